@@ -1,0 +1,164 @@
+"""The FeelWorld data contract: every feature key, shape and dtype, in one place.
+
+The converter (`dataset_tools`), the recorder and the policy all read the contract from
+here. Units and frames of reference are documented in CARD.md.
+
+| key                            | dtype / shape     | meaning                                       |
+| ------------------------------ | ----------------- | --------------------------------------------- |
+| observation.images.<camera>    | video (H, W, 3)   | one RGB stream per camera                     |
+| observation.state              | float32 (7,)      | 6 joint positions (rad) + gripper (mm)        |
+| action                         | float32 (7,)      | the 7-D command, same layout as the state     |
+| observation.tactile.<sensor>   | float32 (N, 3)    | tactile point cloud in the sensor frame (mm)  |
+| observation.contact            | float32 (1,)      | 1.0 when the sensor API reports contact       |
+| observation.slip               | float32 (1,)      | 1.0 when the sensor API reports slip          |
+
+Precomputed encoder latents (written by `feelworld-cache-latents`, read by the policy in place
+of the frozen encoders):
+
+| key                                   | dtype / shape          | meaning                        |
+| ------------------------------------- | ---------------------- | ------------------------------ |
+| observation.latent.visual             | float32 (S, D_v)       | pooled V-JEPA 2 tokens, all    |
+|                                       |                        | cameras concatenated (S = V*P) |
+| observation.latent.tactile.<sensor>   | float32 (d_tau,)       | tactile encoder output h_t     |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+OBS_PREFIX = "observation."
+IMAGE_PREFIX = "observation.images."
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+TACTILE_PREFIX = "observation.tactile."
+CONTACT_KEY = "observation.contact"
+SLIP_KEY = "observation.slip"
+VISUAL_LATENT_KEY = "observation.latent.visual"
+TACTILE_LATENT_PREFIX = "observation.latent.tactile."
+PAD_SUFFIX = "_is_pad"
+
+# Imeta-Y1 camera names in the official recorder.
+IMETA_CAMERAS: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+# The two views the paper feeds the world model (left external + wrist camera).
+DEFAULT_MODEL_CAMERAS: tuple[str, ...] = ("cam_high", "cam_left_wrist")
+DEFAULT_TACTILE_SENSORS: tuple[str, ...] = ("left_finger", "right_finger")
+
+STATE_DIM = 7
+ACTION_DIM = 7
+# Names end in ".pos" so that LeRobot's robot-side tooling accepts them as float features.
+JOINT_NAMES: tuple[str, ...] = (
+    "joint_1.pos",
+    "joint_2.pos",
+    "joint_3.pos",
+    "joint_4.pos",
+    "joint_5.pos",
+    "joint_6.pos",
+    "gripper.pos",
+)
+
+# Label keys: binary flags that must never be mean/std normalised like a state.
+LABEL_KEYS: tuple[str, ...] = (CONTACT_KEY, SLIP_KEY)
+
+
+def image_key(camera: str) -> str:
+    return f"{IMAGE_PREFIX}{camera}"
+
+
+def tactile_key(sensor: str) -> str:
+    return f"{TACTILE_PREFIX}{sensor}"
+
+
+def tactile_latent_key(sensor: str) -> str:
+    return f"{TACTILE_LATENT_PREFIX}{sensor}"
+
+
+def camera_of(key: str) -> str:
+    if not key.startswith(IMAGE_PREFIX):
+        raise ValueError(f"'{key}' is not an image key (expected prefix '{IMAGE_PREFIX}')")
+    return key[len(IMAGE_PREFIX) :]
+
+
+def sensor_of(key: str) -> str:
+    for prefix in (TACTILE_PREFIX, TACTILE_LATENT_PREFIX):
+        if key.startswith(prefix):
+            return key[len(prefix) :]
+    raise ValueError(f"'{key}' is not a tactile key (expected prefix '{TACTILE_PREFIX}')")
+
+
+def is_tactile_key(key: str) -> bool:
+    return key.startswith(TACTILE_PREFIX)
+
+
+def is_latent_key(key: str) -> bool:
+    return key == VISUAL_LATENT_KEY or key.startswith(TACTILE_LATENT_PREFIX)
+
+
+def is_normalised_key(key: str) -> bool:
+    """Whether a feature takes mean/std normalisation: only the state and the action do.
+
+    Images are normalised by the visual encoder itself, tactile point clouds are fed in
+    millimetres to the tactile encoder, latents are already in encoder space and the contact
+    and slip labels are binary targets.
+    """
+    return key in (STATE_KEY, ACTION_KEY)
+
+
+def build_features(
+    cameras: Mapping[str, tuple[int, int]],
+    tactile_sensors: Mapping[str, int],
+    *,
+    use_videos: bool = True,
+) -> dict[str, dict]:
+    """Feature schema for `LeRobotDataset.create`.
+
+    Args:
+        cameras: camera name -> (height, width) in pixels.
+        tactile_sensors: sensor name -> number of points N of its point cloud. Empty for a
+            vision-only dataset (then contact and slip are left out too).
+        use_videos: store cameras as video (True) or as PNG images.
+    """
+    features: dict[str, dict] = {}
+    for cam, (h, w) in cameras.items():
+        features[image_key(cam)] = {
+            "dtype": "video" if use_videos else "image",
+            "shape": (int(h), int(w), 3),
+            "names": ["height", "width", "channels"],
+        }
+    features[STATE_KEY] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(JOINT_NAMES)}
+    features[ACTION_KEY] = {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(JOINT_NAMES)}
+    for sensor, n_points in tactile_sensors.items():
+        features[tactile_key(sensor)] = {
+            "dtype": "float32",
+            "shape": (int(n_points), 3),
+            "names": ["points", "xyz_mm"],
+        }
+    if tactile_sensors:
+        features[CONTACT_KEY] = {"dtype": "float32", "shape": (1,), "names": ["contact"]}
+        features[SLIP_KEY] = {"dtype": "float32", "shape": (1,), "names": ["slip"]}
+    return features
+
+
+def split_keys(keys: Sequence[str]) -> dict[str, list[str]]:
+    """Group feature keys by role: images, tactile, labels, state, latents, other."""
+    groups: dict[str, list[str]] = {
+        "images": [],
+        "tactile": [],
+        "labels": [],
+        "state": [],
+        "latents": [],
+        "other": [],
+    }
+    for key in keys:
+        if key.startswith(IMAGE_PREFIX):
+            groups["images"].append(key)
+        elif is_tactile_key(key):
+            groups["tactile"].append(key)
+        elif key in LABEL_KEYS:
+            groups["labels"].append(key)
+        elif key == STATE_KEY:
+            groups["state"].append(key)
+        elif is_latent_key(key):
+            groups["latents"].append(key)
+        else:
+            groups["other"].append(key)
+    return groups
