@@ -1,0 +1,80 @@
+"""The Imeta-Y1 recorder's HDF5 layout and the FeelWorld tactile extension, as constants.
+
+Both the reader (`imeta_hdf5.py`) and the synthetic generator (`synth.py`) take every path
+from here, so that what the generator writes is what the reader reads. The layout is documented
+for users in `TACTILE_EXTENSION.md`.
+
+Official layout (IMETA recorder, one file per episode, 30 Hz, no timestamps):
+
+    episode_<i>.hdf5
+      attrs["task"]                      str
+      /observation/state                 float32 (T, 7)   6 joints (rad) + gripper (mm)
+      /observation/velocity              float32 (T, 7)   optional
+      /observation/effort                float32 (T, 7)   optional
+      /action                            float32 (T, 7)
+      /observation/images/<camera>       vlen uint8 (T,)  one JPEG per frame
+
+Tactile extension (FeelWorld, attrs["feelworld_tactile_version"] = "1"):
+
+      /observation/tactile/<sensor>/points   float32 (T_s, N, 3) mm, sensor frame
+                                             (or vlen float32 (T_s,), 3*N values per frame)
+      /observation/tactile/<sensor>/contact  uint8 (T_s,)  sensor API contact flag
+      /observation/tactile/<sensor>/slip     uint8 (T_s,)  sensor API slip flag
+      /timestamps/state                      float64 (T,)   optional, seconds
+      /timestamps/images/<camera>            float64 (T_c,) optional
+      /timestamps/tactile/<sensor>           float64 (T_s,) optional
+      attrs["skip_static_data"]              bool, optional (recorder option was on)
+"""
+
+from __future__ import annotations
+
+import re
+
+RAW_FPS = 30.0
+EPISODE_GLOB = "episode_*.hdf5"
+EPISODE_RE = re.compile(r"^episode_(\d+)\.hdf5$")
+
+ATTR_TASK = "task"
+ATTR_TACTILE_VERSION = "feelworld_tactile_version"
+TACTILE_VERSION = "1"
+ATTR_SKIP_STATIC = "skip_static_data"
+ATTR_RAW_FPS = "fps"  # optional; the official recorder does not write it (30 Hz is assumed)
+
+STATE = "/observation/state"
+VELOCITY = "/observation/velocity"
+EFFORT = "/observation/effort"
+ACTION = "/action"
+IMAGES = "/observation/images"
+TACTILE = "/observation/tactile"
+TIMESTAMPS = "/timestamps"
+
+POINTS = "points"
+CONTACT = "contact"
+SLIP = "slip"
+
+JOINT_DIM = 7
+
+
+def image_path(camera: str) -> str:
+    return f"{IMAGES}/{camera}"
+
+
+def tactile_path(sensor: str, field: str) -> str:
+    return f"{TACTILE}/{sensor}/{field}"
+
+
+def timestamps_state() -> str:
+    return f"{TIMESTAMPS}/state"
+
+
+def timestamps_image(camera: str) -> str:
+    return f"{TIMESTAMPS}/images/{camera}"
+
+
+def timestamps_tactile(sensor: str) -> str:
+    return f"{TIMESTAMPS}/tactile/{sensor}"
+
+
+def episode_index_of(name: str) -> int | None:
+    m = EPISODE_RE.match(name)
+    return int(m.group(1)) if m else None
