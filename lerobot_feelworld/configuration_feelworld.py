@@ -1,0 +1,380 @@
+"""FeelWorldConfig: every hyperparameter of the FeelWorld paper, registered as `feelworld`.
+
+Equation numbers refer to `paper/feelworld.tex` (FeelWorld: Visuo-Tactile World Model for
+Hierarchical Contact Prediction and Planning). Size fields left at `None` take the value of the
+chosen `preset`; the resolved values are read through properties (`model_dim`, ...), so the
+config is never rewritten at run time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamWConfig
+
+from lerobot_feelworld import features as F
+
+# Size presets. `tiny` and `small` use random-initialised encoders (no download, no pretrained
+# features): they exercise the code, they do not reproduce the paper. `base` is the paper's
+# setting: V-JEPA 2 ViT-L at 224x224 (300M parameters, GPU).
+PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": {
+        # Random-initialised 1-layer V-JEPA 2 (32 px, patch 8 -> 16 tokens per view).
+        "vision_encoder": None,
+        "vision_encoder_arch": {
+            "crop_size": 32,
+            "patch_size": 8,
+            "hidden_size": 32,
+            "num_hidden_layers": 1,
+            "num_attention_heads": 2,
+            "mlp_ratio": 2.0,
+            "pred_hidden_size": 16,
+            "pred_num_hidden_layers": 1,
+            "pred_num_attention_heads": 2,
+            "frames_per_clip": 2,
+        },
+        "image_size": 32,
+        "visual_pool_grid": 2,
+        "tactile_dim": 16,
+        "tactile_hidden": 32,
+        "dim": 32,
+        "depth": 2,
+        "heads": 2,
+    },
+    "small": {
+        # Random-initialised 2-layer V-JEPA 2 (64 px, patch 16 -> 16 tokens per view), sized for
+        # the 2-core CPU demo; pass `vision_encoder` to use real weights.
+        "vision_encoder": None,
+        "vision_encoder_arch": {
+            "crop_size": 64,
+            "patch_size": 16,
+            "hidden_size": 96,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 4,
+            "mlp_ratio": 4.0,
+            "pred_hidden_size": 32,
+            "pred_num_hidden_layers": 1,
+            "pred_num_attention_heads": 2,
+            "frames_per_clip": 2,
+        },
+        "image_size": 64,
+        "visual_pool_grid": 4,
+        "tactile_dim": 64,
+        "tactile_hidden": 64,
+        "dim": 128,
+        "depth": 4,
+        "heads": 4,
+    },
+    "base": {
+        # The paper's encoder. 224 px, patch 16 -> 14x14 = 196 tokens per view; pooled to 7x7
+        # (see `visual_pool_grid`) so that planning can reach the data rate.
+        "vision_encoder": "facebook/vjepa2-vitl-fpc64-256",
+        "vision_encoder_arch": None,
+        "image_size": 224,
+        "visual_pool_grid": 7,
+        "tactile_dim": 256,
+        "tactile_hidden": 256,
+        "dim": 512,
+        "depth": 8,
+        "heads": 8,
+    },
+}
+
+ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
+PLANNER_COSTS = ("contact_aware", "visual_only", "naive")
+IMAGINED_PROPRIO = ("action", "hold")
+
+
+@PreTrainedConfig.register_subclass("feelworld")
+@dataclass
+class FeelWorldConfig(PreTrainedConfig):
+    """FeelWorld world model and contact-aware CEM planner.
+
+    Inputs follow the data contract in `lerobot_feelworld.features`: one or more
+    `observation.images.<camera>`, `observation.state` (q_t), `action` (a_t),
+    `observation.tactile.<sensor>` point clouds, `observation.contact` and `observation.slip`
+    labels. Precomputed latents (`observation.latent.visual`,
+    `observation.latent.tactile.<sensor>`) replace the frozen encoders when present.
+    """
+
+    # Size preset: "tiny" (tests, seconds on CPU), "small" (CPU demo), "base" (GPU, ViT-L).
+    preset: str = "tiny"
+
+    # Inputs
+    # Number of observed frames the dynamics model conditions on (9 frames = 1.5 s at 6 fps).
+    n_context: int = 9
+    # Cameras fed to the model, by name (`observation.images.<name>`); None = every camera in
+    # the dataset, in dataset order. The paper uses the left external and the wrist camera.
+    cameras: list[str] | None = None
+    # Square input size of the visual encoder in pixels (None = preset).
+    image_size: int | None = None
+
+    # Frozen visual encoder E_v (Sec. III-A): V-JEPA 2 via `transformers.VJEPA2Model`.
+    # Hub id or local path of a checkpoint; None = the preset's (random-initialised for
+    # tiny/small, `facebook/vjepa2-vitl-fpc64-256` for base).
+    vision_encoder: str | None = None
+    # Seed of the random initialisation when no checkpoint is given.
+    encoder_seed: int = 0
+    # Encoder tokens of each view are average-pooled to a G x G grid (None = preset). The
+    # paper does not pool (G = 14 at 224 px); pooling is this project's choice for planning
+    # speed, see DESIGN.md's cost model.
+    visual_pool_grid: int | None = None
+
+    # Frozen tactile encoder E_tau (Eq. 2): point cloud (N, 3) -> h in R^d_tau, no LayerNorm.
+    # Path of a safetensors file with its weights; None = random initialised (FG-CLTP, the
+    # paper's encoder, is not public).
+    tactile_encoder: str | None = None
+    # d_tau, the tactile latent size (None = preset).
+    tactile_dim: int | None = None
+    tactile_hidden: int | None = None
+
+    # Dynamics transformer W_theta (Eq. 1)
+    dim: int | None = None
+    depth: int | None = None
+    heads: int | None = None
+    mlp_ratio: float = 4.0
+    dropout: float = 0.0
+    # Longest sequence of frames the temporal position table covers.
+    max_frames: int = 64
+    # Ablation of Table I: "full", "no_gate" (w/o contact gate: g = 1 always),
+    # "no_hierarchical" (naive visuo-tactile fusion, no contact / slip heads),
+    # "visual_only" (no tactile input at all, the V-JEPA 2 baseline).
+    ablation: str = "full"
+    # Hard gate g_t = 1[c_hat_t >= gate_threshold] in rollouts and at inference (Eq. 7).
+    gate_threshold: float = 0.5
+
+    # Heads (Eq. 3-8)
+    # Kernel of the causal 1-D convolution of the slip head H_s (Eq. 8).
+    slip_kernel: int = 3
+
+    # Loss (Eq. 9, 12)
+    lambda_tactile: float = 0.3  # lambda_tau
+    lambda_contact: float = 0.03  # lambda_c
+    lambda_slip: float = 0.03  # lambda_s
+    lambda_rollout: float = 0.5  # lambda_roll
+    rollout_steps: int = 4  # R, autoregressive steps of the rollout loss (Eq. 12)
+    context_noise_std: float = 0.007  # sigma of the context noise (Eq. 11), training only
+    focal_alpha: float = 0.95  # alpha of the focal slip loss (Eq. 9), positive class
+    focal_gamma: float = 2.0  # gamma of the focal slip loss (Eq. 9)
+    # Proprioception of imagined frames, which the model does not predict: "action" takes
+    # q_{t+1} = a_t (the Imeta-Y1 action is an absolute joint / gripper target in the state's
+    # layout), "hold" keeps the last observed q. Used in rollout training and planning alike.
+    imagined_proprio: str = "action"
+
+    # Planning: contact-aware CEM (Sec. III-E, Algorithm 1, Eq. 14)
+    cem_samples: int = 400  # N
+    cem_horizon: int = 6  # H_p
+    cem_elites: int = 8  # K
+    cem_iterations: int = 8  # I
+    n_action_steps: int = 2  # actions executed before replanning
+    cem_init_std: float = 1.0  # sigma_0, in normalised action units
+    cem_min_std: float = 0.05  # floor of the refitted std, normalised units
+    planner_cost: str = "contact_aware"  # Table III: "contact_aware", "visual_only", "naive"
+    w_tactile: float = 1.0  # w_tau of Eq. 14
+    w_slip: float = 1.0  # w_s of Eq. 14
+    # Departure from Algorithm 1 (off by default): start each replan from the previous mean,
+    # shifted by the executed steps, instead of mu_0 = 0.
+    cem_warm_start: bool = False
+    cem_seed: int = 0
+    # Action bounds in the dataset's units; None = the dataset's min / max action.
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
+    # Goal of planning, stored with the checkpoint by `set_goal` (see `planning/goals.py`).
+    goal_dataset_root: str | None = None
+    goal_dataset_repo_id: str | None = None
+    goal_episode: int = 0
+    goal_frame: int = -1
+
+    # Normalisation: only the state and the action are mean/std normalised (see
+    # `features.is_normalised_key`); images go to the encoder's own normalisation, tactile
+    # points stay in mm, contact and slip stay binary.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    # Training preset (LeRobot's `use_policy_training_preset`)
+    optimizer_lr: float = 3e-4
+    optimizer_weight_decay: float = 0.01
+    optimizer_grad_clip_norm: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.ablation not in ABLATIONS:
+            raise ValueError(f"ablation must be one of {ABLATIONS}, got {self.ablation!r}")
+        if self.planner_cost not in PLANNER_COSTS:
+            raise ValueError(f"planner_cost must be one of {PLANNER_COSTS}, got {self.planner_cost!r}")
+        if self.imagined_proprio not in IMAGINED_PROPRIO:
+            raise ValueError(
+                f"imagined_proprio must be one of {IMAGINED_PROPRIO}, got {self.imagined_proprio!r}"
+            )
+        if self.n_context < 1:
+            raise ValueError(f"n_context must be >= 1, got {self.n_context}")
+        if self.rollout_steps < 0:
+            raise ValueError(f"rollout_steps must be >= 0, got {self.rollout_steps}")
+        if self.slip_kernel < 1:
+            raise ValueError(f"slip_kernel must be >= 1, got {self.slip_kernel}")
+        if not 0.0 < self.gate_threshold < 1.0:
+            raise ValueError(f"gate_threshold must be in (0, 1), got {self.gate_threshold}")
+        if not 0.0 <= self.focal_alpha <= 1.0:
+            raise ValueError(f"focal_alpha must be in [0, 1], got {self.focal_alpha}")
+        if self.cem_elites < 1 or self.cem_elites > self.cem_samples:
+            raise ValueError(
+                f"cem_elites must be in [1, cem_samples={self.cem_samples}], got {self.cem_elites}"
+            )
+        if self.n_action_steps < 1 or self.n_action_steps > self.cem_horizon:
+            raise ValueError(
+                f"n_action_steps must be in [1, cem_horizon={self.cem_horizon}], got {self.n_action_steps}"
+            )
+        if self.n_context + max(self.rollout_steps, self.cem_horizon) > self.max_frames:
+            raise ValueError(
+                f"n_context + max(rollout_steps, cem_horizon) = "
+                f"{self.n_context + max(self.rollout_steps, self.cem_horizon)} exceeds max_frames={self.max_frames}"
+            )
+        if self.model_dim % self.model_heads != 0:
+            raise ValueError(f"dim={self.model_dim} must be divisible by heads={self.model_heads}")
+        if (self.action_low is None) != (self.action_high is None):
+            raise ValueError("action_low and action_high must be given together")
+
+    # Resolved sizes (preset values unless overridden)
+    def _preset(self, name: str, override: Any) -> Any:
+        return PRESETS[self.preset][name] if override is None else override
+
+    @property
+    def model_dim(self) -> int:
+        return int(self._preset("dim", self.dim))
+
+    @property
+    def model_depth(self) -> int:
+        return int(self._preset("depth", self.depth))
+
+    @property
+    def model_heads(self) -> int:
+        return int(self._preset("heads", self.heads))
+
+    @property
+    def encoder_image_size(self) -> int:
+        return int(self._preset("image_size", self.image_size))
+
+    @property
+    def pool_grid(self) -> int:
+        return int(self._preset("visual_pool_grid", self.visual_pool_grid))
+
+    @property
+    def tactile_latent_dim(self) -> int:
+        return int(self._preset("tactile_dim", self.tactile_dim))
+
+    @property
+    def tactile_hidden_dim(self) -> int:
+        return int(self._preset("tactile_hidden", self.tactile_hidden))
+
+    @property
+    def vision_encoder_source(self) -> str | None:
+        """Hub id or local path of the V-JEPA 2 checkpoint; None = random initialised."""
+        return (
+            self.vision_encoder if self.vision_encoder is not None else PRESETS[self.preset]["vision_encoder"]
+        )
+
+    @property
+    def vision_encoder_arch(self) -> dict[str, Any] | None:
+        return PRESETS[self.preset]["vision_encoder_arch"]
+
+    # Ablation switches (Table I)
+    @property
+    def use_tactile(self) -> bool:
+        return self.ablation != "visual_only"
+
+    @property
+    def use_hierarchical(self) -> bool:
+        """Contact and slip heads with their losses, and the asymmetric attention."""
+        return self.ablation in ("full", "no_gate")
+
+    @property
+    def use_gate(self) -> bool:
+        return self.ablation == "full"
+
+    # Features
+    @property
+    def camera_keys(self) -> list[str]:
+        available = [k for k in self.input_features if k.startswith(F.IMAGE_PREFIX)]
+        if self.cameras is None:
+            return available
+        return [F.image_key(c) for c in self.cameras]
+
+    @property
+    def tactile_keys(self) -> list[str]:
+        if not self.use_tactile:
+            return []
+        return [k for k in self.input_features if F.is_tactile_key(k)]
+
+    @property
+    def tactile_sensors(self) -> list[str]:
+        """Sensor names, from the point-cloud or the latent features of the dataset."""
+        if not self.use_tactile:
+            return []
+        names = [F.sensor_of(k) for k in self.input_features if F.is_tactile_key(k)]
+        if not names:
+            names = [F.sensor_of(k) for k in self.input_features if k.startswith(F.TACTILE_LATENT_PREFIX)]
+        return names
+
+    @property
+    def window(self) -> int:
+        """Frames per training sample: the context plus the R rollout targets."""
+        return self.n_context + self.rollout_steps
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        # Frames t-8 .. t+R (current frame t at position n_context - 1).
+        return list(range(-(self.n_context - 1), self.rollout_steps + 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        # a_{t-8} .. a_{t+R-1}: the action taken at each frame that has a successor.
+        return list(range(-(self.n_context - 1), self.rollout_steps))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        images = [k for k in self.input_features if k.startswith(F.IMAGE_PREFIX)]
+        has_visual_latent = F.VISUAL_LATENT_KEY in self.input_features
+        if not images and not has_visual_latent:
+            raise ValueError(
+                "FeelWorld needs at least one 'observation.images.<camera>' feature or "
+                f"'{F.VISUAL_LATENT_KEY}'; found input features {sorted(self.input_features)}"
+            )
+        for key in self.camera_keys:
+            if not has_visual_latent and key not in self.input_features:
+                raise ValueError(f"camera '{key}' (from `cameras`) is not in the dataset's features {images}")
+        if F.STATE_KEY not in self.input_features:
+            raise ValueError(f"FeelWorld needs '{F.STATE_KEY}' among the input features")
+        if F.ACTION_KEY not in self.output_features:
+            raise ValueError(f"FeelWorld needs '{F.ACTION_KEY}' among the output features")
+        if self.use_tactile:
+            if not self.tactile_sensors:
+                raise ValueError(
+                    f"ablation={self.ablation!r} needs tactile input ('{F.TACTILE_PREFIX}<sensor>'); "
+                    "the dataset has none. Use --policy.ablation=visual_only for a vision-only dataset."
+                )
+            if self.use_hierarchical:
+                for key in F.LABEL_KEYS:
+                    if key not in self.input_features:
+                        raise ValueError(f"ablation={self.ablation!r} needs the label '{key}' in the dataset")

@@ -1,0 +1,90 @@
+"""Cross-entropy method over a diagonal Gaussian on action sequences (Algorithm 1).
+
+A pure optimiser: it takes an objective, samples, keeps elites and refits. It knows nothing of
+robots, cameras, devices or logging. Problems are batched: B independent problems, N
+candidates each, sequences of H actions of size A.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+# objective(actions (B, N, H, A)) -> costs (B, N), or (costs, {name: (B, N)}) for diagnostics.
+Objective = Callable[[Tensor], Tensor | tuple[Tensor, dict[str, Tensor]]]
+
+
+@dataclass
+class CEMResult:
+    best: Tensor  # (B, H, A) lowest-cost sequence found over all iterations
+    best_cost: Tensor  # (B,)
+    mean: Tensor  # (B, H, A) final Gaussian mean
+    std: Tensor  # (B, H, A) final Gaussian std
+    # Per iteration: best cost so far, the iteration's best cost, and the diagnostics of the
+    # iteration's best candidate, each (B,).
+    history: list[dict[str, Tensor]] = field(default_factory=list)
+
+
+def cem(
+    objective: Objective,
+    *,
+    batch: int,
+    horizon: int,
+    action_dim: int,
+    samples: int,
+    elites: int,
+    iterations: int,
+    init_std: float | Tensor = 1.0,
+    min_std: float = 0.0,
+    init_mean: Tensor | None = None,
+    low: Tensor | None = None,
+    high: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float32,
+) -> CEMResult:
+    """Minimise `objective` over action sequences.
+
+    Each iteration samples N sequences from N(mean, std^2), clips them to [low, high] (A,),
+    evaluates them all in one call, and refits mean and std to the K lowest-cost ones
+    (std floored at `min_std`). The best sequence over all iterations is returned, so that
+    more iterations never give a worse result (Algorithm 1 returns the best of the last
+    iteration; keeping the best so far can only lower the cost).
+    """
+    if not 1 <= elites <= samples:
+        raise ValueError(f"elites must be in [1, samples={samples}], got {elites}")
+    shape = (batch, horizon, action_dim)
+    mean = (
+        torch.zeros(shape, device=device, dtype=dtype)
+        if init_mean is None
+        else init_mean.to(device, dtype).clone()
+    )
+    std = torch.as_tensor(init_std, device=device, dtype=dtype).expand(shape).clone()
+    best = mean.clone()
+    best_cost = torch.full((batch,), float("inf"), device=device, dtype=dtype)
+    history: list[dict[str, Tensor]] = []
+    rows = torch.arange(batch, device=device)
+    for _ in range(iterations):
+        noise = torch.randn((batch, samples, *shape[1:]), generator=generator, device=device, dtype=dtype)
+        cand = mean.unsqueeze(1) + std.unsqueeze(1) * noise  # (B, N, H, A)
+        if low is not None or high is not None:
+            cand = cand.clamp(min=low, max=high)
+        out = objective(cand)
+        costs, info = out if isinstance(out, tuple) else (out, {})
+        costs = costs.to(dtype)
+        elite_cost, elite_idx = costs.topk(elites, dim=1, largest=False)  # (B, K)
+        elite = cand[rows[:, None], elite_idx]  # (B, K, H, A)
+        mean = elite.mean(dim=1)
+        std = elite.std(dim=1, unbiased=False).clamp(min=min_std) if elites > 1 else std.clamp(min=min_std)
+        it_best = elite_cost[:, 0]
+        improved = it_best < best_cost
+        best = torch.where(improved[:, None, None], elite[:, 0], best)
+        best_cost = torch.where(improved, it_best, best_cost)
+        record = {"best_cost": best_cost.clone(), "iteration_best_cost": it_best}
+        for name, value in info.items():
+            record[name] = value[rows, elite_idx[:, 0]]
+        history.append(record)
+    return CEMResult(best=best, best_cost=best_cost, mean=mean, std=std, history=history)

@@ -1,0 +1,56 @@
+"""Planning costs (Eq. 14 and the baselines of Table III).
+
+J(A) = sum_k D_v(o_hat_k, o_goal) + g_k (w_tau D_tau(h_hat_k, h_goal) + w_s s_hat_k)
+
+with D_v, D_tau mean absolute (L1) distances in latent space and g_k the hard gate
+1[c_hat_k >= threshold] (`contact_aware`), 1 everywhere (`naive`) or 0 everywhere
+(`visual_only`, the V-JEPA 2 baseline).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+COSTS = ("contact_aware", "visual_only", "naive")
+
+
+def planning_cost(
+    visual: Tensor,
+    goal_visual: Tensor,
+    *,
+    mode: str = "contact_aware",
+    tactile: Tensor | None = None,
+    goal_tactile: Tensor | None = None,
+    contact_prob: Tensor | None = None,
+    slip_prob: Tensor | None = None,
+    w_tactile: float = 1.0,
+    w_slip: float = 1.0,
+    threshold: float = 0.5,
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """Cost of each candidate.
+
+    visual (..., H, S, D_v) predicted visual latents, goal_visual (S, D_v);
+    tactile (..., H, M, d_tau), goal_tactile (M, d_tau); contact_prob, slip_prob (..., H).
+    Returns the total (...,) and its parts: "visual", "tactile", "slip" (each summed over the
+    horizon, gated) and "gate" (the number of gated steps).
+    """
+    if mode not in COSTS:
+        raise ValueError(f"mode must be one of {COSTS}, got {mode!r}")
+    d_visual = (visual - goal_visual).abs().flatten(-2).mean(-1)  # (..., H)
+    zeros = torch.zeros_like(d_visual)
+    if mode == "visual_only":
+        gate = zeros
+    elif mode == "naive":
+        gate = torch.ones_like(d_visual)
+    else:
+        if contact_prob is None:
+            raise ValueError("the contact-aware cost needs the predicted contact probability")
+        gate = (contact_prob >= threshold).to(d_visual.dtype)
+    d_tactile = zeros if tactile is None else (tactile - goal_tactile).abs().flatten(-2).mean(-1)
+    slip = zeros if slip_prob is None else slip_prob.to(d_visual.dtype)
+    tactile_cost = (gate * w_tactile * d_tactile).sum(-1)
+    slip_cost = (gate * w_slip * slip).sum(-1)
+    visual_cost = d_visual.sum(-1)
+    total = visual_cost + tactile_cost + slip_cost
+    return total, {"visual": visual_cost, "tactile": tactile_cost, "slip": slip_cost, "gate": gate.sum(-1)}
