@@ -240,6 +240,13 @@ class FeelWorldConfig(PreTrainedConfig):
             )
         if self.model_dim % self.model_heads != 0:
             raise ValueError(f"dim={self.model_dim} must be divisible by heads={self.model_heads}")
+        if self.planner_cost == "contact_aware" and not self.use_hierarchical:
+            raise ValueError(
+                f"planner_cost='contact_aware' needs the contact head, which ablation={self.ablation!r} "
+                "does not have; use planner_cost='visual_only' (or 'naive' with tactile input)"
+            )
+        if self.planner_cost == "naive" and not self.use_tactile:
+            raise ValueError("planner_cost='naive' needs tactile predictions; ablation='visual_only' has none")
         if (self.action_low is None) != (self.action_high is None):
             raise ValueError("action_low and action_high must be given together")
 
