@@ -43,9 +43,6 @@ class EpisodeSpec:
     resize: tuple[int, int] | None = None  # (height, width)
     action_mode: str = "last"
     time_tolerance_s: float = 0.025
-    # Shapes every episode must have (from the first episode or the existing dataset):
-    camera_shapes: dict[str, tuple[int, int]] | None = None
-    tactile_points: dict[str, int] | None = None
 
 
 @dataclass
@@ -169,10 +166,6 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
             src, L.TACTILE, "tactile point clouds (the FeelWorld tactile extension, see TACTILE_EXTENSION.md)",
             "no tactile data", hint="Pass --vision-only to convert recordings without tactile data",
         )
-    if spec.tactile_points is not None and use_tactile and set(raw.tactile) != set(spec.tactile_points):
-        raise RawDataError(
-            src, L.TACTILE, f"sensors {sorted(spec.tactile_points)} (as the rest of the dataset)", f"sensors {sorted(raw.tactile)}"
-        )
     if not raw.cameras:
         raise RawDataError(src, L.IMAGES, "at least one camera", "none")
 
@@ -186,10 +179,6 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
     for s, t in tac.items():
         if len(t.points) == 0:
             raise RawDataError(src, t.field, f"at least {MIN_FRAMES} point clouds", "0 (empty stream)")
-        if spec.tactile_points is not None and t.points.shape[1] != spec.tactile_points[s]:
-            raise RawDataError(
-                src, t.field, f"{spec.tactile_points[s]} points per cloud (as the rest of the dataset)", f"{t.points.shape[1]}"
-            )
     for c, s in raw.cameras.items():
         if s.num_frames == 0:
             raise RawDataError(src, s.field, f"at least {MIN_FRAMES} frames", "0 frames")
@@ -234,13 +223,6 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
                 )
             frames.append(img)
         images[c] = np.stack(frames)
-        if spec.camera_shapes is not None and spec.resize is None:
-            want = tuple(spec.camera_shapes.get(c, ()))
-            if tuple(images[c].shape[1:3]) != want:
-                raise RawDataError(
-                    src, stream.field, f"{want} pixels (as the rest of the dataset)", f"{images[c].shape[1:3]}",
-                    hint="Pass --resize HxW to convert cameras of different resolutions",
-                )
 
     tactile: dict[str, np.ndarray] = {}
     contact = slip = None
@@ -284,3 +266,24 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         labels_out=labels_out,
         time_gaps=gaps,
     )
+
+
+def check_schema(
+    pe: PreparedEpisode, camera_shapes: dict[str, tuple[int, int]], tactile_points: dict[str, int]
+) -> None:
+    """An episode must match the dataset's schema (set by its first episode)."""
+    if set(pe.images) != set(camera_shapes):
+        raise RawDataError(pe.source, L.IMAGES, f"cameras {sorted(camera_shapes)} (as the dataset)", f"{sorted(pe.images)}")
+    for c, shape in pe.camera_shapes.items():
+        if tuple(shape) != tuple(camera_shapes[c]):
+            raise RawDataError(
+                pe.source, L.image_path(c), f"{tuple(camera_shapes[c])} pixels (as the dataset)", f"{tuple(shape)}",
+                hint="Pass --resize HxW to convert cameras of different resolutions",
+            )
+    if set(pe.tactile) != set(tactile_points):
+        raise RawDataError(pe.source, L.TACTILE, f"sensors {sorted(tactile_points)} (as the dataset)", f"{sorted(pe.tactile)}")
+    for s, n in pe.tactile_points.items():
+        if n != tactile_points[s]:
+            raise RawDataError(
+                pe.source, L.tactile_path(s, L.POINTS), f"{tactile_points[s]} points per cloud (as the dataset)", f"{n}"
+            )
