@@ -246,7 +246,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         tactile = None
         if self.sensors:
             tactile = torch.stack([latents[F.tactile_latent_key(s)] for s in self.sensors], dim=-2)
-        contact = batch[F.CONTACT_KEY][..., 0] if F.CONTACT_KEY in batch else None
+        contact = _label(batch, F.CONTACT_KEY)
         return Frames(
             visual=latents[F.VISUAL_LATENT_KEY],
             tactile=tactile,
@@ -282,7 +282,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         valid = (
             torch.ones(b, w, dtype=torch.bool, device=frames.visual.device) if pad is None else ~pad.bool()
         )
-        slip = batch[F.SLIP_KEY][..., 0] if F.SLIP_KEY in batch else None
+        slip = _label(batch, F.SLIP_KEY)
         total, terms = self.model.losses(
             frames,
             batch[F.ACTION_KEY],
@@ -453,3 +453,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
         action = self._action_queue.popleft()
         self._past_actions.append(action)
         return action
+
+
+def _label(batch: dict[str, Tensor], key: str) -> Tensor | None:
+    """A (1,)-shaped label as (B, T) or (B,): LeRobot may or may not keep the trailing 1."""
+    if key not in batch:
+        return None
+    x = batch[key]
+    return x[..., 0] if x.ndim == batch[F.STATE_KEY].ndim else x

@@ -1,0 +1,59 @@
+"""Video decoding backend: torchcodec when it can load FFmpeg, else PyAV (said once)."""
+
+from __future__ import annotations
+
+import functools
+import logging
+
+logger = logging.getLogger(__name__)
+
+
+@functools.cache
+def video_backend() -> str:
+    """"torchcodec" if its decoder loads (it needs FFmpeg's shared libraries), else "pyav".
+
+    torchcodec can be importable and still fail to load its native library, so the decoder
+    module itself is imported here.
+    """
+    try:
+        import torchcodec.decoders  # noqa: F401
+    except (ImportError, OSError, RuntimeError) as e:
+        first_line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        logger.warning("torchcodec cannot load FFmpeg (%s); decoding video with PyAV instead", first_line)
+        return "pyav"
+    return "torchcodec"
+
+
+class _OnceFilter(logging.Filter):
+    """Lets LeRobot's "torchcodec cannot be loaded" warning through once, as one line.
+
+    LeRobot re-probes torchcodec for every dataset and logs FFmpeg's full loading traceback
+    each time; one line is enough to say that PyAV decodes instead.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if "torchcodec" not in message:
+            return True
+        if self.seen:
+            return False
+        self.seen = True
+        record.msg = "torchcodec cannot load FFmpeg's shared libraries; falling back to PyAV to decode video"
+        record.args = ()
+        return True
+
+
+def quiet_torchcodec_fallback() -> None:
+    """Install `_OnceFilter` on LeRobot's import-utils logger (idempotent)."""
+    target = logging.getLogger("lerobot.utils.import_utils")
+    if not any(isinstance(f, _OnceFilter) for f in target.filters):
+        target.addFilter(_OnceFilter())
+
+
+if __name__ == "__main__":  # `python -m lerobot_feelworld.video` prints the backend to use
+    logging.basicConfig(level=logging.WARNING)
+    print(video_backend())
