@@ -246,7 +246,9 @@ class FeelWorldConfig(PreTrainedConfig):
                 "does not have; use planner_cost='visual_only' (or 'naive' with tactile input)"
             )
         if self.planner_cost == "naive" and not self.use_tactile:
-            raise ValueError("planner_cost='naive' needs tactile predictions; ablation='visual_only' has none")
+            raise ValueError(
+                "planner_cost='naive' needs tactile predictions; ablation='visual_only' has none"
+            )
         if (self.action_low is None) != (self.action_high is None):
             raise ValueError("action_low and action_high must be given together")
 

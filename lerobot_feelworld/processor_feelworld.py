@@ -8,14 +8,51 @@ encoder space and the contact / slip labels stay binary. LeRobot's factory would
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
-from lerobot.processor import NormalizerProcessorStep, PolicyAction, PolicyProcessorPipeline
+from lerobot.configs.types import PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    NormalizerProcessorStep,
+    ObservationProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStepRegistry,
+)
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
+from torch import Tensor
 
+from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.features import is_normalised_key
+
+
+@dataclass
+@ProcessorStepRegistry.register(name="feelworld_add_batch_dim")
+class FeelWorldBatchStep(ObservationProcessorStep):
+    """Adds the batch axis to the FeelWorld observations LeRobot's own step leaves alone: a
+    single point cloud (N, 3), a contact / slip flag (1,), precomputed latents."""
+
+    def observation(self, observation: dict[str, Tensor]) -> dict[str, Tensor]:
+        out = dict(observation)
+        for key, value in observation.items():
+            if not isinstance(value, Tensor):
+                continue
+            single = (
+                (F.is_tactile_key(key) and value.dim() == 2)
+                or (key in F.LABEL_KEYS and value.dim() == 1)
+                or (key == F.VISUAL_LATENT_KEY and value.dim() == 2)
+                or (key.startswith(F.TACTILE_LATENT_PREFIX) and value.dim() == 1)
+            )
+            if single:
+                out[key] = value.unsqueeze(0)
+        return out
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
 
 
 def make_feelworld_pre_post_processors(
@@ -33,6 +70,12 @@ def make_feelworld_pre_post_processors(
         features=normalised, norm_map=config.normalization_mapping, stats=dataset_stats
     )
     return make_policy_processor_pipelines(
-        input_steps=[steps.rename_observations, steps.add_batch_dim, steps.to_device, normalize],
+        input_steps=[
+            steps.rename_observations,
+            steps.add_batch_dim,
+            FeelWorldBatchStep(),
+            steps.to_device,
+            normalize,
+        ],
         output_steps=[steps.unnormalize, steps.to_cpu],
     )

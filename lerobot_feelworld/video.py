@@ -10,7 +10,7 @@ logger = logging.getLogger(__name__)
 
 @functools.cache
 def video_backend() -> str:
-    """"torchcodec" if its decoder loads (it needs FFmpeg's shared libraries), else "pyav".
+    """ "torchcodec" if its decoder loads (it needs FFmpeg's shared libraries), else "pyav".
 
     torchcodec can be importable and still fail to load its native library, so the decoder
     module itself is imported here.

@@ -1,0 +1,258 @@
+"""LeRobot contract: discovery, config, processors, save / load, latents, select_action."""
+
+import json
+
+import pytest
+import torch
+from helpers import observation, tiny_config, training_batch
+from safetensors.torch import load_file, save_file
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
+
+
+def test_factory_finds_the_plugin():
+    from lerobot.policies.factory import get_policy_class, make_policy_config
+
+    import lerobot_policy_feelworld  # noqa: F401  (what LeRobot imports by distribution name)
+
+    assert get_policy_class("feelworld") is FeelWorldPolicy
+    assert isinstance(make_policy_config("feelworld"), FeelWorldConfig)
+
+
+def test_distribution_name_is_discoverable():
+    from importlib.metadata import distribution
+
+    name = distribution("lerobot_policy_feelworld").metadata["Name"]
+    assert name.startswith("lerobot_policy_")  # LeRobot imports exactly this name
+    __import__(name)
+
+
+def test_paper_defaults():
+    c = FeelWorldConfig()
+    assert (c.lambda_tactile, c.lambda_contact, c.lambda_slip, c.lambda_rollout) == (0.3, 0.03, 0.03, 0.5)
+    assert (c.rollout_steps, c.context_noise_std, c.n_context) == (4, 0.007, 9)
+    assert (c.focal_alpha, c.focal_gamma, c.slip_kernel, c.gate_threshold) == (0.95, 2.0, 3, 0.5)
+    assert (c.cem_samples, c.cem_horizon, c.cem_elites, c.cem_iterations, c.n_action_steps) == (
+        400,
+        6,
+        8,
+        8,
+        2,
+    )
+    assert c.observation_delta_indices == list(range(-8, 5))
+    assert c.action_delta_indices == list(range(-8, 4))
+
+
+def test_presets_and_ablations():
+    assert FeelWorldConfig(preset="base").vision_encoder_source == "facebook/vjepa2-vitl-fpc64-256"
+    assert FeelWorldConfig(preset="tiny").vision_encoder_source is None
+    assert FeelWorldConfig(preset="small").model_dim > FeelWorldConfig(preset="tiny").model_dim
+    assert FeelWorldConfig(preset="tiny", dim=48, heads=4).model_dim == 48
+    switches = {
+        a: (c.use_tactile, c.use_hierarchical, c.use_gate)
+        for a in ("full", "no_gate", "no_hierarchical", "visual_only")
+        for c in [FeelWorldConfig(ablation=a, planner_cost="visual_only")]
+    }
+    assert switches == {
+        "full": (True, True, True),
+        "no_gate": (True, True, False),
+        "no_hierarchical": (True, False, False),
+        "visual_only": (False, False, False),
+    }
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"preset": "huge"}, "preset"),
+        ({"ablation": "nope"}, "ablation"),
+        ({"cem_elites": 500}, "cem_elites"),
+        ({"n_action_steps": 7}, "n_action_steps"),
+        ({"ablation": "visual_only"}, "contact_aware"),
+        ({"gate_threshold": 1.5}, "gate_threshold"),
+    ],
+)
+def test_bad_config_names_the_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FeelWorldConfig(**kwargs)
+
+
+def test_missing_tactile_is_refused_unless_visual_only():
+    cfg = tiny_config()
+    inputs = {k: v for k, v in cfg.input_features.items() if not F.is_tactile_key(k)}
+    with pytest.raises(ValueError, match="visual_only"):
+        tiny_config(input_features=inputs).validate_features()
+    tiny_config(input_features=inputs, ablation="visual_only", planner_cost="visual_only").validate_features()
+
+
+def _stats(cfg):
+    stats = {}
+    for key, ft in cfg.input_features.items():
+        if ft.type.name == "VISUAL":
+            continue
+        shape = ft.shape[-1:]
+        stats[key] = {"mean": torch.full(shape, 3.0), "std": torch.full(shape, 2.0)}
+    stats[F.ACTION_KEY] = {
+        "mean": torch.zeros(7),
+        "std": torch.ones(7),
+        "min": -torch.ones(7) * 0.5,
+        "max": torch.ones(7) * 0.25,
+    }
+    return stats
+
+
+def test_processor_normalises_state_only():
+    cfg = tiny_config()
+    pre, _ = make_feelworld_pre_post_processors(cfg, dataset_stats=_stats(cfg))
+    batch = observation(training_batch(cfg, batch=1), 0)
+    batch = {k: v[0] for k, v in batch.items()}
+    batch[F.CONTACT_KEY] = torch.ones(1)
+    out = pre(batch)
+    assert torch.allclose(out[F.STATE_KEY][0], (batch[F.STATE_KEY] - 3.0) / 2.0)
+    for key in (F.CONTACT_KEY, F.SLIP_KEY, F.tactile_key("left_finger")):
+        assert torch.equal(out[key][0], batch[key]), key  # batch axis added, values untouched
+
+
+def test_processed_single_observation_drives_select_action(tmp_path):
+    """A raw single observation (no batch axis) through the saved preprocessor to an action."""
+    cfg = tiny_config()
+    stats = _stats(cfg)
+    pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
+    pre.save_pretrained(tmp_path)
+    from lerobot.processor import PolicyProcessorPipeline
+
+    pre = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
+    torch.manual_seed(0)
+    pol = FeelWorldPolicy(cfg, dataset_stats=stats).eval()
+    batch = training_batch(cfg, batch=1)
+    pol.set_goal({k: v for k, v in observation(batch, 4).items()})
+    raw = {k: v[0] for k, v in observation(batch, 0).items()}
+    action = post(pol.select_action(pre(raw)))
+    assert action.shape == (1, 7)
+    assert (action >= stats[F.ACTION_KEY]["min"] - 1e-5).all() and (
+        action <= stats[F.ACTION_KEY]["max"] + 1e-5
+    ).all()
+
+
+def _policy(**kw):
+    torch.manual_seed(0)
+    cfg = tiny_config(**kw)
+    return FeelWorldPolicy(cfg, dataset_stats=_stats(cfg)).eval()
+
+
+def test_save_load_bit_identical(tmp_path):
+    pol = _policy()
+    batch = training_batch(pol.config)
+    pol.set_goal({k: v[:1] for k, v in observation(batch, 4).items()})
+    pol.save_pretrained(tmp_path)
+    loaded = FeelWorldPolicy.from_pretrained(tmp_path).eval()
+    with torch.no_grad():
+        a, b = pol.forward(batch), loaded.forward(batch)
+    assert torch.equal(a[0], b[0]) and a[1] == b[1]
+    for name, t in pol.state_dict().items():
+        assert torch.equal(t, loaded.state_dict()[name]), name
+    assert bool(loaded.goal_is_set) and torch.equal(loaded.goal_visual, pol.goal_visual)
+    # The planner gives the same action too.
+    pol.reset()
+    loaded.reset()
+    obs = observation(batch, 0)
+    assert torch.equal(pol.select_action(obs), loaded.select_action(obs))
+
+
+def test_checkpoint_with_missing_or_extra_weights_is_refused(tmp_path):
+    pol = _policy()
+    pol.save_pretrained(tmp_path)
+    path = tmp_path / "model.safetensors"
+    state = load_file(str(path))
+    dropped = sorted(state)[3]
+    broken = {k: v for k, v in state.items() if k != dropped}
+    broken["model.extra.weight"] = torch.zeros(2)
+    save_file(broken, str(path))
+    with pytest.raises(ValueError) as err:
+        FeelWorldPolicy.from_pretrained(tmp_path)
+    assert dropped in str(err.value) and "model.extra.weight" in str(err.value)
+
+
+def test_external_encoder_weights_are_not_copied(tmp_path):
+    """A tactile encoder loaded from its own safetensors file is not duplicated in the
+    checkpoint, and loads again from that file."""
+    from lerobot_feelworld.world_model.encoders import TactileEncoder
+
+    enc = TactileEncoder(latent_dim=16, hidden=32, seed=5)
+    weights = tmp_path / "tactile.safetensors"
+    save_file({k: v.contiguous() for k, v in enc.state_dict().items()}, str(weights))
+    pol = _policy(tactile_encoder=str(weights))
+    assert torch.equal(pol.tactile_encoder.proj.weight, enc.proj.weight)
+    pol.save_pretrained(tmp_path / "ckpt")
+    keys = load_file(str(tmp_path / "ckpt" / "model.safetensors")).keys()
+    assert not any(k.startswith("tactile_encoder.") for k in keys)
+    assert any(k.startswith("vision_encoder.") for k in keys)  # random-initialised: kept
+    loaded = FeelWorldPolicy.from_pretrained(tmp_path / "ckpt")
+    assert torch.equal(loaded.tactile_encoder.proj.weight, enc.proj.weight)
+
+
+def test_bad_tactile_weights_name_the_keys(tmp_path):
+    from lerobot_feelworld.world_model.encoders import TactileEncoder
+
+    path = tmp_path / "bad.safetensors"
+    save_file({"proj.weight": torch.zeros(16, 32)}, str(path))
+    with pytest.raises(ValueError, match="point_mlp"):
+        TactileEncoder(latent_dim=16, hidden=32, weights=path)
+
+
+def test_precomputed_latents_give_the_same_loss():
+    pol = _policy()
+    batch = training_batch(pol.config)
+    with torch.no_grad():
+        latents = pol.encode_observations(batch)
+    from_latents = {
+        k: v for k, v in batch.items() if not (k.startswith(F.IMAGE_PREFIX) or F.is_tactile_key(k))
+    }
+    from_latents.update(latents)
+    with torch.no_grad():
+        a, b = pol.forward(batch), pol.forward(from_latents)
+    assert torch.allclose(a[0], b[0], atol=1e-6)
+    assert latents[F.VISUAL_LATENT_KEY].shape == (2, pol.config.window, 8, 32)
+
+
+def test_latent_cache_from_another_encoder_is_refused(tmp_path):
+    pol = _policy()
+    meta = tmp_path / "meta"
+    meta.mkdir()
+    fp = pol.encoder_fingerprint()
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
+    pol.check_latent_cache(tmp_path)  # same encoders: accepted
+    fp["visual"] = {**fp["visual"], "weights_sha256_16": "0" * 16}
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
+    with pytest.raises(ValueError, match="visual"):
+        pol.check_latent_cache(tmp_path)
+
+
+def test_select_action_replans_every_n_action_steps():
+    pol = _policy(n_action_steps=2)
+    batch = training_batch(pol.config)
+    pol.set_goal({k: v[:1] for k, v in observation(batch, 4).items()})
+    plans = []
+    original = pol.plan
+
+    def counting(*a, **k):
+        plans.append(1)
+        return original(*a, **k)
+
+    pol.plan = counting
+    actions = [pol.select_action(observation(batch, t)) for t in range(5)]
+    assert len(plans) == 3  # calls 0, 2, 4
+    for a in actions:
+        assert a.shape == (2, 7)
+        assert (a >= pol.action_low - 1e-6).all() and (a <= pol.action_high + 1e-6).all()
+    pol.reset()
+    assert len(pol._action_queue) == 0 and len(pol._history) == 0
+
+
+def test_select_action_needs_a_goal():
+    pol = _policy()
+    with pytest.raises(RuntimeError, match="set_goal"):
+        pol.select_action(observation(training_batch(pol.config), 0))
