@@ -18,6 +18,7 @@ import concurrent.futures as cf
 import functools
 import importlib
 import logging
+import multiprocessing as mp
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -171,7 +172,8 @@ def _prepared(cfg: ConvertConfig, paths: list[Path]) -> Iterator[tuple[Path, Pre
         for p in paths:
             yield p, _prepare_safe(cfg.reader, p, spec)
         return
-    with cf.ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+    # spawn, not fork: the parent runs encoder and image-writer threads.
+    with cf.ProcessPoolExecutor(max_workers=cfg.workers, mp_context=mp.get_context("spawn")) as pool:
         window: list[tuple[Path, cf.Future]] = []
         it = iter(paths)
         for p in it:

@@ -1,0 +1,280 @@
+"""End-to-end conversion through LeRobot's writer: CLI, downsampling, rerun/resume, interrupts,
+--skip-bad, --vision-only and the v2.1 export read back by LeRobot's own v2.1 -> v3.0 converter.
+
+Tiny data: 60 raw frames (2 s) per episode, 64x48 images, 64-point clouds, h264 video.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from test_dataset_tools_raw import _bad_jpeg, _nan_points, write_official
+
+from dataset_tools import convert as conv
+from dataset_tools.convert import ConvertConfig, convert
+from dataset_tools.errors import RawDataError
+from dataset_tools.imeta_hdf5 import ImetaHdf5Reader
+from dataset_tools.journal import Journal
+from dataset_tools.synth import SynthConfig, generate
+from lerobot_feelworld.features import (
+    ACTION_KEY,
+    CONTACT_KEY,
+    SLIP_KEY,
+    STATE_KEY,
+    image_key,
+    tactile_key,
+)
+
+CAMS = ("cam_high", "cam_left_wrist")
+SYNTH = SynthConfig(frames=60, height=48, width=64, points=64, cameras=CAMS, slip_prob=1.0)
+FAST = ["--vcodec", "h264", "--no-progress"]
+
+
+def lerobot(root: Path, repo_id: str = "test/feelworld"):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(repo_id, root=root, video_backend=conv.decoding_backend())
+
+
+def column(ds, key) -> np.ndarray:
+    return np.stack([np.asarray(x) for x in ds.hf_dataset[key]])
+
+
+def cfg(raw: Path, root: Path, **kw) -> ConvertConfig:
+    return ConvertConfig(raw_dir=raw, repo_id="test/feelworld", root=root, vcodec="h264", progress=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def raw_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("raw")
+    generate(d, 3, SYNTH)
+    return d
+
+
+@pytest.fixture(scope="module")
+def converted(raw_dir, tmp_path_factory):
+    """The three episodes converted once through the console script's main()."""
+    root = tmp_path_factory.mktemp("out") / "ds"
+    import io
+    from contextlib import redirect_stdout
+
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        conv.main(["--raw-dir", str(raw_dir), "--repo-id", "test/feelworld", "--root", str(root), *FAST])
+    return root, buf.getvalue()
+
+
+def test_cli_converts_at_6fps_with_label_stats(raw_dir, converted):
+    root, out = converted
+    assert "3 episodes, 36 frames" in out
+    assert "before (raw)" in out and "after" in out and "slip share" in out
+    ds = lerobot(root)
+    assert ds.fps == 6 and ds.num_episodes == 3 and ds.num_frames == 36
+    assert ds.meta.features[tactile_key("left_finger")]["shape"] == (64, 3)
+    assert ds.meta.features[image_key("cam_high")]["shape"] == (48, 64, 3)
+
+    reader = ImetaHdf5Reader()
+    state, tac, contact, slip, lengths = column(ds, STATE_KEY), column(ds, tactile_key("right_finger")), [], [], []
+    offset = 0
+    for i, path in enumerate(reader.list_episodes(raw_dir)):
+        raw = reader.read(path)
+        sl = slice(offset, offset + 12)
+        # state and tactile at the kept frames, bit for bit (tactile is stored losslessly)
+        np.testing.assert_array_equal(state[sl], raw.state[::5])
+        np.testing.assert_array_equal(tac[sl], raw.tactile["right_finger"].points[::5])
+        np.testing.assert_array_equal(column(ds, ACTION_KEY)[sl], raw.action[4::5])
+        t = raw.tactile
+        want_contact = (t["left_finger"].contact | t["right_finger"].contact)[::5]
+        want_slip = (t["left_finger"].slip | t["right_finger"].slip).reshape(12, 5).any(axis=1)
+        np.testing.assert_array_equal(column(ds, CONTACT_KEY)[sl].reshape(-1), want_contact)
+        np.testing.assert_array_equal(column(ds, SLIP_KEY)[sl].reshape(-1), want_slip)
+        contact.append(want_contact.sum())
+        slip.append(want_slip.sum())
+        # the video decodes back to the camera image at the kept frame
+        item = ds[offset + 7]
+        img = raw.cameras["cam_high"].decode(35).astype(np.float32) / 255
+        assert np.abs(item[image_key("cam_high")].numpy().transpose(1, 2, 0) - img).mean() < 0.05
+        assert int(item["episode_index"]) == i
+        offset += 12
+    assert sum(slip) >= 3  # every synthetic episode slips; each slip survives downsampling
+    state_json = Journal.load(root).state
+    assert [e["labels_out"]["slip_frames"] for e in state_json["episodes"]] == slip
+
+
+def test_rerun_skips_finished_and_converts_new_episodes(raw_dir, tmp_path):
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for p in sorted(raw_dir.glob("*.hdf5"))[:2]:
+        shutil.copy(p, raw / p.name)
+    root = tmp_path / "ds"
+    r1 = convert(cfg(raw, root))
+    assert (len(r1.converted), r1.episodes) == (2, 2)
+    r2 = convert(cfg(raw, root))
+    assert (len(r2.converted), r2.already_done, r2.episodes) == (0, 2, 2)
+    shutil.copy(raw_dir / "episode_2.hdf5", raw / "episode_2.hdf5")
+    r3 = convert(cfg(raw, root, commit_every=1))
+    assert [e["name"] for e in r3.converted] == ["episode_2.hdf5"]
+    assert r3.verification["episodes"] == 3 and r3.verification["frames"] == 36
+    ds = lerobot(root)
+    assert column(ds, "episode_index").tolist() == sorted(column(ds, "episode_index").tolist())
+    assert column(ds, "index").tolist() == list(range(36))
+    with pytest.raises(ValueError, match="fps: dataset has 6, this run asks for 10"):
+        convert(cfg(raw, root, fps=10))
+
+
+def test_existing_foreign_root_is_refused(raw_dir, tmp_path):
+    root = tmp_path / "ds"
+    root.mkdir()
+    (root / "my_file.txt").write_text("keep me")
+    with pytest.raises(FileExistsError, match="not written by feelworld-convert"):
+        convert(cfg(raw_dir, root))
+    assert (root / "my_file.txt").read_text() == "keep me"
+
+
+def test_killed_inside_save_episode_leaves_nothing_half_written(raw_dir, converted, tmp_path):
+    """SIGKILL after the second episode's data rows are written, before its video and index."""
+    root = tmp_path / "ds"
+    script = textwrap.dedent(
+        f"""
+        import os, signal
+        from lerobot.datasets import dataset_writer
+        from dataset_tools.convert import ConvertConfig, convert
+        calls = []
+        orig = dataset_writer.DatasetWriter._save_episode_video
+        def killer(self, *a, **k):
+            calls.append(1)
+            if len(calls) > {len(CAMS)}:  # second episode: data parquet written, then the process dies
+                os.kill(os.getpid(), signal.SIGKILL)
+            return orig(self, *a, **k)
+        dataset_writer.DatasetWriter._save_episode_video = killer
+        convert(ConvertConfig(raw_dir={str(raw_dir)!r}, repo_id="test/feelworld", root={str(root)!r},
+                              vcodec="h264", progress=False, commit_every=1))
+        """
+    )
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, timeout=300)
+    assert proc.returncode == -9, proc.stderr.decode()[-2000:]
+    # The dataset on disk is inconsistent now (info.json counts the half-saved episode) ...
+    assert Journal.load(root).state["episodes"][-1]["name"] == "episode_0.hdf5"
+    # ... and the next run rolls back to the last commit and finishes.
+    report = convert(cfg(raw_dir, root))
+    assert [e["name"] for e in report.converted] == ["episode_1.hdf5", "episode_2.hdf5"]
+    ds, ref = lerobot(root), lerobot(converted[0])
+    assert ds.num_episodes == 3 and ds.num_frames == ref.num_frames
+    for key in (STATE_KEY, tactile_key("left_finger"), SLIP_KEY, "index", "episode_index"):
+        np.testing.assert_array_equal(column(ds, key), column(ref, key))
+    assert not any(p.name.startswith("tmp") for p in root.iterdir())
+
+
+def test_interrupt_while_adding_frames_keeps_saved_episodes(raw_dir, tmp_path, monkeypatch):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "ds"
+    orig = LeRobotDataset.add_frame
+    calls = []
+
+    def add_frame(self, frame):
+        calls.append(1)
+        if len(calls) == 12 + 4:  # 4 frames into the second episode
+            raise KeyboardInterrupt
+        return orig(self, frame)
+
+    monkeypatch.setattr(LeRobotDataset, "add_frame", add_frame)
+    with pytest.raises(KeyboardInterrupt):
+        convert(cfg(raw_dir, root))
+    monkeypatch.setattr(LeRobotDataset, "add_frame", orig)
+    ds = lerobot(root)  # valid as it stands: one whole episode, no partial one
+    assert ds.num_episodes == 1 and ds.num_frames == 12
+    assert not (root / "images").exists() or not any((root / "images").rglob("*.png"))
+    report = convert(cfg(raw_dir, root))
+    assert report.already_done == 1 and report.episodes == 3
+
+
+def _bad_raw(raw_dir: Path, tmp_path: Path) -> Path:
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for i, p in enumerate(sorted(raw_dir.glob("*.hdf5"))):
+        shutil.copy(p, raw / f"episode_{2 * i}.hdf5")
+    shutil.copy(raw / "episode_0.hdf5", raw / "episode_1.hdf5")
+    with h5py.File(raw / "episode_1.hdf5", "a") as f:
+        _nan_points(f)
+    shutil.copy(raw / "episode_0.hdf5", raw / "episode_3.hdf5")
+    with h5py.File(raw / "episode_3.hdf5", "a") as f:
+        _bad_jpeg(f)
+    (raw / "episode_5.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)  # truncated after the signature
+    return raw
+
+
+def test_bad_episode_stops_the_run_but_loses_nothing_then_skip_bad(raw_dir, tmp_path, capsys):
+    raw = _bad_raw(raw_dir, tmp_path)
+    root = tmp_path / "ds"
+    with pytest.raises(RawDataError) as e:
+        convert(cfg(raw, root))
+    assert "episode_1.hdf5" in str(e.value) and "/observation/tactile/left_finger/points" in str(e.value)
+    assert lerobot(root).num_episodes == 1  # episode_0 was converted before the bad one and is kept
+
+    conv.main(["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(root), "--skip-bad", *FAST])
+    out = capsys.readouterr().out
+    assert "3 skipped" in out
+    for name, field in [
+        ("episode_1.hdf5", "points"),
+        ("episode_3.hdf5", "/observation/images/cam_left_wrist[5]"),
+        ("episode_5.hdf5", "<file>"),
+    ]:
+        assert any(name in line and field in line for line in out.splitlines() if line.startswith("skipped")), out
+    ds = lerobot(root)
+    assert ds.num_episodes == 3 and ds.num_frames == 36
+    skipped = Journal.load(root).state["skipped"]
+    assert sorted(Path(s["source"]).name for s in skipped) == ["episode_1.hdf5", "episode_3.hdf5", "episode_5.hdf5"]
+
+
+def test_vision_only_conversion_of_official_files(tmp_path):
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for i in range(2):
+        write_official(raw / f"episode_{i}.hdf5", T=30)
+    with pytest.raises(SystemExit, match="--vision-only"):
+        conv.main(["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(tmp_path / "a"), *FAST])
+    report = convert(cfg(raw, tmp_path / "b", vision_only=True, workers=2, resize=(24, 32)))
+    ds = lerobot(tmp_path / "b")
+    assert ds.num_episodes == 2 and ds.num_frames == 12
+    assert CONTACT_KEY not in ds.meta.features and not any("tactile" in k for k in ds.meta.features)
+    assert ds[0][image_key("cam_high")].shape == (3, 24, 32)
+    assert report.labels_raw == {}
+
+
+def test_v21_export_is_accepted_by_lerobot_v21_to_v30(raw_dir, converted, tmp_path):
+    from lerobot.scripts.convert_dataset_v21_to_v30 import convert_dataset
+
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for p in sorted(raw_dir.glob("*.hdf5"))[:2]:
+        shutil.copy(p, raw / p.name)
+    v21 = tmp_path / "ds_v21"
+    conv.main(["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(v21), "--format", "v2.1", *FAST])
+    import json
+
+    info = json.loads((v21 / "meta/info.json").read_text())
+    assert info["codebase_version"] == "v2.1"
+    assert (v21 / "data/chunk-000/episode_000001.parquet").is_file()
+    assert (v21 / "videos/chunk-000/observation.images.cam_high/episode_000001.mp4").is_file()
+    assert len((v21 / "meta/episodes.jsonl").read_text().splitlines()) == 2
+
+    # LeRobot's own converter, called on a local folder (root given, push_to_hub off: no download).
+    copy = tmp_path / "roundtrip"
+    shutil.copytree(v21, copy)
+    convert_dataset(repo_id="test/feelworld", root=copy, push_to_hub=False)
+    back, ref = lerobot(copy), lerobot(converted[0])
+    assert back.num_episodes == 2 and back.num_frames == 24
+    for key in (STATE_KEY, ACTION_KEY, tactile_key("left_finger"), CONTACT_KEY, SLIP_KEY, "timestamp"):
+        np.testing.assert_array_equal(column(back, key), column(ref, key)[:24])
+    a, b = back[20], ref[20]
+    assert np.abs(a[image_key("cam_left_wrist")].numpy() - b[image_key("cam_left_wrist")].numpy()).mean() < 0.05
