@@ -278,3 +278,50 @@ def test_v21_export_is_accepted_by_lerobot_v21_to_v30(raw_dir, converted, tmp_pa
         np.testing.assert_array_equal(column(back, key), column(ref, key)[:24])
     a, b = back[20], ref[20]
     assert np.abs(a[image_key("cam_left_wrist")].numpy() - b[image_key("cam_left_wrist")].numpy()).mean() < 0.05
+
+
+class _RecordingHfApi:
+    """Stands in for huggingface_hub.HfApi: records every call, uploads nothing."""
+
+    calls: list[tuple[str, dict]] = []
+
+    def __init__(self, *a, **k):
+        pass
+
+    def __getattr__(self, name):
+        def record(*args, **kwargs):
+            _RecordingHfApi.calls.append((name, kwargs))
+
+        return record
+
+
+def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypatch, capsys):
+    from huggingface_hub import repocard
+    from huggingface_hub.utils import filter_repo_objects
+    from lerobot.datasets import lerobot_dataset
+
+    root, _ = converted
+    cards = []
+    _RecordingHfApi.calls = []
+    monkeypatch.setattr(lerobot_dataset, "HfApi", _RecordingHfApi)
+    monkeypatch.setattr(repocard.RepoCard, "push_to_hub", lambda self, **kw: cards.append((str(self), kw)))
+    conv.main(["--raw-dir", str(raw_dir), "--repo-id", "test/feelworld", "--root", str(root), "--push-to-hub", *FAST])
+    assert "pushed" in capsys.readouterr().out
+    names = [c[0] for c in _RecordingHfApi.calls]
+    assert names[:2] == ["create_repo", "upload_folder"] and "create_tag" in names
+    upload = dict(_RecordingHfApi.calls)["upload_folder"]
+    assert upload["repo_id"] == "test/feelworld" and Path(upload["folder_path"]) == root
+    files = [p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()]
+    sent = set(filter_repo_objects(files, allow_patterns=upload["allow_patterns"], ignore_patterns=upload["ignore_patterns"]))
+    assert sent == {f for f in files if not f.startswith(".feelworld_convert/")}
+    assert {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "data/chunk-000/file-000.parquet",
+            "videos/observation.images.cam_high/chunk-000/file-000.mp4"} <= sent
+
+    (card, kw), = cards
+    assert kw["repo_id"] == "test/feelworld" and kw["repo_type"] == "dataset"
+    for text in ("Imeta-Y1", "observation.tactile.left_finger", "(64, 3)", "mm", "Tactile extension",
+                 "Label statistics", "slip share", "observation.contact", "feelworld", "LeRobot"):
+        assert text in card, text
+    ep = Journal.load(root).state["episodes"]
+    slip_frames = sum(e["labels_out"]["slip_frames"] for e in ep)
+    assert f"| dataset (6 fps) | 36 |" in card and f"| {slip_frames} |" in card
