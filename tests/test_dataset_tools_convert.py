@@ -325,3 +325,57 @@ def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypa
     ep = Journal.load(root).state["episodes"]
     slip_frames = sum(e["labels_out"]["slip_frames"] for e in ep)
     assert f"| dataset (6 fps) | 36 |" in card and f"| {slip_frames} |" in card
+
+
+def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp_path, monkeypatch):
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    from dataset_tools.cache_latents import LATENT_CACHE_INFO, build_policy, cache_latents
+    from lerobot_feelworld.features import VISUAL_LATENT_KEY, tactile_latent_key
+
+    root = converted[0]
+    src_meta = LeRobotDatasetMetadata("test/feelworld", root=root)
+    policy = build_policy(src_meta.features, preset="tiny", cameras=list(CAMS))
+    out = tmp_path / "cache"
+
+    orig = LeRobotDataset.save_episode
+    calls = []
+
+    def save_episode(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # inside the second save: rolled back on the next run
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(LeRobotDataset, "save_episode", save_episode)
+    with pytest.raises(KeyboardInterrupt):
+        cache_latents("test/feelworld", root, out, policy, batch_size=5, commit_every=1, progress=False)
+    monkeypatch.setattr(LeRobotDataset, "save_episode", orig)
+    assert len(Journal.load(out).episodes) == 1
+    res = cache_latents("test/feelworld", root, out, policy, batch_size=5, progress=False)
+    assert (res["episodes"], res["cached_now"]) == (3, 2)
+
+    cache = lerobot(out, "test/feelworld_latents")
+    assert cache.num_frames == 36 and not any(k.startswith("observation.images") for k in cache.meta.features)
+    src = lerobot(root)
+    np.testing.assert_array_equal(column(cache, SLIP_KEY), column(src, SLIP_KEY))
+    np.testing.assert_array_equal(column(cache, STATE_KEY), column(src, STATE_KEY))
+    for i in (0, 17, 35):  # the cached latent is what the encoders give for that frame
+        item = src[i]
+        with torch.no_grad():
+            want = policy.encode_observations({k: item[k][None] for k in policy.camera_keys + [tactile_key("left_finger"), tactile_key("right_finger")]})
+        got = cache[i]
+        torch.testing.assert_close(got[VISUAL_LATENT_KEY], want[VISUAL_LATENT_KEY][0], rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(got[tactile_latent_key("left_finger")], want[tactile_latent_key("left_finger")][0], rtol=1e-4, atol=1e-5)
+    made = __import__("json").loads((out / "meta" / LATENT_CACHE_INFO).read_text())
+    assert made["encoders"] == policy.encoder_fingerprint()
+
+    # A policy trained on the cache: the same encoders are accepted, other ones refused.
+    cache_meta = LeRobotDatasetMetadata("test/feelworld_latents", root=out)
+    build_policy(cache_meta.features, preset="tiny", cameras=list(CAMS)).check_latent_cache(out)
+    other = build_policy(cache_meta.features, preset="tiny", cameras=list(CAMS), encoder_seed=1)
+    with pytest.raises(ValueError, match="latent cache"):
+        other.check_latent_cache(out)
+    with pytest.raises(ValueError, match="other encoders"):
+        cache_latents("test/feelworld", root, out, build_policy(src_meta.features, preset="tiny", cameras=list(CAMS), encoder_seed=1), progress=False)

@@ -1,0 +1,237 @@
+"""feelworld-cache-latents: run the frozen encoders once over a dataset and store the latents.
+
+The cache is a derived LeRobot dataset (v3.0, same fps, same episodes and frames, in order) at
+`--out-root` with:
+
+    observation.latent.visual            float32 (S, D_v)  V-JEPA 2 tokens of every camera, pooled,
+                                                           concatenated in the policy's camera order
+    observation.latent.tactile.<sensor>  float32 (d_tau,)  tactile encoder output h_t
+    observation.state, action, observation.contact, observation.slip   copied unchanged
+    meta/feelworld_latents.json          which encoders made it (`FeelWorldPolicy.encoder_fingerprint()`),
+                                         from which dataset, with which policy config
+
+Images and point clouds are left out: training reads the latents instead of decoding video and
+running the encoders every step. The policy refuses a cache whose recorded encoders differ from
+its own (`FeelWorldPolicy.check_latent_cache`). The run is resumable exactly like
+`feelworld-convert` (same commit journal): finished episodes are skipped, and a rerun with other
+encoders into the same folder is refused.
+
+    feelworld-cache-latents --repo-id user/name --root DATASET --out-root CACHE
+        [--policy-path CKPT | --preset tiny --vision-encoder ID --tactile-encoder PATH --cameras a,b]
+        [--batch-size 32] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_feelworld.features import (
+    ACTION_KEY,
+    LABEL_KEYS,
+    STATE_KEY,
+    TACTILE_LATENT_PREFIX,
+    VISUAL_LATENT_KEY,
+    is_tactile_key,
+)
+
+from .journal import Journal
+
+logger = logging.getLogger(__name__)
+
+LATENT_CACHE_INFO = "feelworld_latents.json"  # the same name the policy reads (modeling_feelworld)
+COPIED_KEYS = (STATE_KEY, ACTION_KEY, *LABEL_KEYS)
+
+
+def build_policy(dataset_features: dict, *, policy_path: str | None = None, device: str = "cpu", **config):
+    """The policy whose frozen encoders make the latents: a checkpoint, or a fresh config."""
+    from lerobot.configs.types import FeatureType
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    if policy_path is not None:
+        policy = FeelWorldPolicy.from_pretrained(policy_path)
+    else:
+        feats = dataset_to_policy_features(dataset_features)
+        cfg = FeelWorldConfig(
+            device=device,
+            input_features={k: f for k, f in feats.items() if f.type is not FeatureType.ACTION},
+            output_features={k: f for k, f in feats.items() if f.type is FeatureType.ACTION},
+            **{k: v for k, v in config.items() if v is not None},
+        )
+        policy = FeelWorldPolicy(cfg)
+    return policy.to(device).eval()
+
+
+def _frames_batch(items: list[dict], keys: list[str]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([it[k] for it in items]) for k in keys}
+
+
+def cache_latents(
+    repo_id: str,
+    root: Path,
+    out_root: Path,
+    policy,
+    *,
+    out_repo_id: str | None = None,
+    batch_size: int = 32,
+    commit_every: int = 10,
+    progress: bool = True,
+) -> dict:
+    """Write (or resume) the latent cache of the dataset at `root` into `out_root`."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from .convert import decoding_backend
+
+    root, out_root = Path(root), Path(out_root)
+    out_repo_id = out_repo_id or f"{repo_id}_latents"
+    src = LeRobotDataset(repo_id, root=root, video_backend=decoding_backend())
+    fingerprint = policy.encoder_fingerprint()
+    device = next(policy.parameters()).device
+    in_keys = list(policy.camera_keys) + [k for k in src.meta.features if is_tactile_key(k)]
+    copied = [k for k in COPIED_KEYS if k in src.meta.features]
+    info = {
+        "encoders": fingerprint,
+        "source": {
+            "repo_id": repo_id, "root": str(root), "episodes": src.num_episodes, "frames": src.num_frames,
+            "fps": src.fps, "codebase_version": src.meta.info.codebase_version if hasattr(src.meta.info, "codebase_version") else None,
+        },
+        "inputs": in_keys,
+        "policy_config": {"type": policy.config.type, "preset": getattr(policy.config, "preset", None)},
+    }
+
+    journal = Journal.load(out_root)
+    if journal is not None:
+        journal.rollback()
+        made = json.loads((out_root / "meta" / LATENT_CACHE_INFO).read_text())
+        if made["encoders"] != fingerprint:
+            raise ValueError(
+                f"{out_root} holds latents made by other encoders ({made['encoders']}); this run uses "
+                f"{fingerprint}. Write the new cache into another --out-root."
+            )
+        if made["source"]["root"] != str(root) or made["source"]["repo_id"] != repo_id:
+            raise ValueError(f"{out_root} caches {made['source']['root']}, not {root}")
+    elif out_root.exists():
+        raise FileExistsError(f"{out_root} exists and is not a latent cache written by feelworld-cache-latents")
+    done = {e["name"] for e in journal.episodes} if journal else set()
+    todo = [i for i in range(src.num_episodes) if f"episode_{i}" not in done]
+
+    dst = None
+    t0 = time.perf_counter()
+    frames_done = 0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(todo), unit="ep", desc="caching latents")
+    eps = src.meta.episodes
+    pending: list[dict] = []
+    phase = "idle"
+    cached_now = 0
+    try:
+        if journal is not None and todo:
+            dst = LeRobotDataset.resume(out_repo_id, root=out_root)
+        for ep in todo:
+            lo, hi = int(eps[ep]["dataset_from_index"]), int(eps[ep]["dataset_to_index"])
+            items_all, latents_all = [], []
+            for start in range(lo, hi, batch_size):
+                items = [src[i] for i in range(start, min(start + batch_size, hi))]
+                batch = {k: v.to(device) for k, v in _frames_batch(items, in_keys).items()}
+                with torch.no_grad():
+                    lat = policy.encode_observations(batch)
+                items_all += items
+                latents_all.append({k: v.float().cpu().numpy() for k, v in lat.items()})
+            lat = {k: np.concatenate([d[k] for d in latents_all]) for k in latents_all[0]}
+            if dst is None:
+                features = {k: dict(src.meta.features[k]) for k in copied}
+                for k, v in lat.items():
+                    features[k] = {"dtype": "float32", "shape": tuple(v.shape[1:]), "names": None}
+                dst = LeRobotDataset.create(
+                    out_repo_id, src.fps, features, root=out_root, robot_type=src.meta.robot_type, use_videos=False
+                )
+                (out_root / "meta" / LATENT_CACHE_INFO).write_text(json.dumps(info, indent=1))
+                journal = Journal.start(out_root, {"source": str(root)}, features)
+            phase = "adding"
+            for j, it in enumerate(items_all):
+                frame = {k: np.asarray(it[k], np.float32).reshape(src.meta.features[k]["shape"]) for k in copied}
+                frame.update({k: v[j] for k, v in lat.items()})
+                frame["task"] = it["task"]
+                dst.add_frame(frame)
+            phase = "saving"
+            dst.save_episode()
+            phase = "idle"
+            pending.append({"name": f"episode_{ep}", "source_episode": ep, "frames": hi - lo})
+            cached_now += 1
+            frames_done += hi - lo
+            if len(pending) >= commit_every:
+                dst.finalize()
+                journal.commit(pending, [])
+                pending = []
+                dst = LeRobotDataset.resume(out_repo_id, root=out_root)
+            if bar is not None:
+                bar.set_postfix_str(f"{frames_done / max(time.perf_counter() - t0, 1e-9):.1f} frames/s")
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        if dst is not None:
+            if phase == "adding":
+                dst.clear_episode_buffer()
+            dst.finalize()
+            if phase == "saving":
+                journal.rollback()
+            else:
+                journal.commit(pending, [])
+    return {
+        "root": str(out_root), "episodes": len(journal.episodes) if journal else 0, "cached_now": cached_now,
+        "frames_now": frames_done, "seconds": time.perf_counter() - t0,
+        "latent_shapes": {k: v["shape"] for k, v in journal.state["features"].items() if k.startswith((VISUAL_LATENT_KEY, TACTILE_LATENT_PREFIX))} if journal else {},
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="feelworld-cache-latents", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repo-id", required=True)
+    ap.add_argument("--root", type=Path, required=True, help="the converted dataset")
+    ap.add_argument("--out-root", type=Path, required=True, help="the cache (a derived LeRobot dataset)")
+    ap.add_argument("--out-repo-id", default=None, help="default: <repo-id>_latents")
+    ap.add_argument("--policy-path", default=None, help="FeelWorld checkpoint whose encoders to use")
+    ap.add_argument("--preset", default="tiny", help="without --policy-path: the config preset")
+    ap.add_argument("--vision-encoder", default=None, help="V-JEPA 2 Hub id or local path")
+    ap.add_argument("--tactile-encoder", default=None, help="tactile encoder safetensors")
+    ap.add_argument("--cameras", default=None, help="comma-separated cameras, in the policy's order")
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--commit-every", type=int, default=10, help="episodes between commits")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
+    policy = build_policy(
+        meta.features, policy_path=args.policy_path, device=args.device, preset=args.preset,
+        vision_encoder=args.vision_encoder, tactile_encoder=args.tactile_encoder,
+        cameras=args.cameras.split(",") if args.cameras else None,
+    )
+    out = cache_latents(
+        args.repo_id, args.root, args.out_root, policy, out_repo_id=args.out_repo_id,
+        batch_size=args.batch_size, commit_every=args.commit_every, progress=not args.no_progress,
+    )
+    print(
+        f"latent cache {out['root']}: {out['episodes']} episodes ({out['cached_now']} now, "
+        f"{out['frames_now']} frames in {out['seconds']:.1f} s); latents {out['latent_shapes']}; "
+        f"encoders recorded in meta/{LATENT_CACHE_INFO}"
+    )
+
+
+if __name__ == "__main__":
+    main()
