@@ -52,7 +52,7 @@ def test_cem_respects_bounds_and_batches_problems():
     res = cem(obj, batch=2, horizon=3, action_dim=2, samples=100, elites=5, iterations=8, low=low, high=high)
     assert res.best.shape == (2, 3, 2)
     for cand in seen:
-        assert cand.shape == (2, 50, 3, 2)  # one batched call for all candidates
+        assert cand.shape == (2, 100, 3, 2)  # one batched call for all candidates
         assert (cand >= low).all() and (cand <= high).all()
     assert torch.allclose(res.best[0], TARGET.clamp(-0.2, 0.2), atol=0.05)
 
