@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from helpers import observation
-from lerobot_feelworld import features as F
 from tiny_dataset import write_tiny_dataset
+
+from lerobot_feelworld import features as F
 
 BIN = Path(sys.executable).parent
 COMMON = [
@@ -37,7 +37,9 @@ COMMON = [
 def _run(args, log: Path, timeout=600):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
     with open(log, "w") as f:
-        proc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent)
+        proc = subprocess.run(
+            args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent
+        )
     text = log.read_text()
     assert proc.returncode == 0, text[-4000:]
     return text
@@ -53,7 +55,14 @@ def trained(dataset, tmp_path_factory):
     work = tmp_path_factory.mktemp("train")
     out = work / "out"
     log = _run(
-        [str(BIN / "lerobot-train"), *COMMON, f"--dataset.root={dataset}", f"--output_dir={out}", "--steps=4", "--save_freq=2"],
+        [
+            str(BIN / "lerobot-train"),
+            *COMMON,
+            f"--dataset.root={dataset}",
+            f"--output_dir={out}",
+            "--steps=4",
+            "--save_freq=2",
+        ],
         work / "train.log",
     )
     return out, log
@@ -88,7 +97,9 @@ def test_lerobot_train_writes_checkpoints_that_load(trained, dataset):
     assert not torch.equal(first.model.visual_head.weight, policy.model.visual_head.weight)
     # Plan one action from a dataset frame toward the episode's last frame.
     item = ds[5]
-    policy.set_goal({k: item[k][-1] for k in (*cfg.camera_keys, *(F.tactile_key(s) for s in cfg.tactile_sensors))})
+    policy.set_goal(
+        {k: item[k][-1] for k in (*cfg.camera_keys, *(F.tactile_key(s) for s in cfg.tactile_sensors))}
+    )
     obs = observation(torch.utils.data.default_collate([item]), -1)
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, 7) and torch.isfinite(action).all()
@@ -102,7 +113,10 @@ def test_resume_continues_from_the_checkpoint(trained, tmp_path):
     cfg = json.loads(cfg_path.read_text())
     cfg["output_dir"] = str(copy)
     cfg_path.write_text(json.dumps(cfg))
-    log = _run([str(BIN / "lerobot-train"), f"--config_path={cfg_path}", "--resume=true", "--steps=6"], tmp_path / "resume.log")
+    log = _run(
+        [str(BIN / "lerobot-train"), f"--config_path={cfg_path}", "--resume=true", "--steps=6"],
+        tmp_path / "resume.log",
+    )
     assert "step:5" in log and "step:1 " not in log  # continues at step 5, does not restart
     assert (copy / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").is_file()
 
@@ -124,3 +138,59 @@ def test_two_process_data_parallel_training(dataset, tmp_path):
     )
     assert "Effective batch size: 2 x 2 = 4" in log
     assert (tmp_path / "out" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def test_feelworld_plan_reports_curves_gate_and_action_distance(trained, dataset, tmp_path):
+    from lerobot_feelworld.plan import main
+
+    out, _ = trained
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    args = ["--policy-path", str(ckpt), "--dataset-root", str(dataset), "--repo-id", "local/tiny_feelworld"]
+    main(
+        [
+            *args,
+            "--episode",
+            "1",
+            "--frame",
+            "4",
+            "--samples",
+            "32",
+            "--iterations",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    report = json.loads((tmp_path / "plan.json").read_text())
+    curves = report["cost_per_iteration"]
+    assert len(curves["best_so_far"]) == 3 and len(curves["iteration_best_tactile"]) == 3
+    assert all(b <= a for a, b in zip(curves["best_so_far"], curves["best_so_far"][1:], strict=False))
+    assert len(report["gate_over_horizon"]) == 6 and set(report["gate_over_horizon"]) <= {0.0, 1.0}
+    assert report["goal_frame"] == 13 and report["demonstrated_steps_compared"] == 6
+    assert report["action_l1_planned_vs_demonstrated_normalised"] > 0
+    assert (tmp_path / "plan.png").stat().st_size > 10_000
+
+
+def test_goal_from_the_dataset_through_config(trained, dataset):
+    """The goal given by flags (as with `lerobot-rollout --policy.goal_dataset_root=...`)."""
+    from dataclasses import replace
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    out, _ = trained
+    policy = FeelWorldPolicy.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    assert not bool(policy.goal_is_set)
+    policy.config = replace(policy.config, goal_dataset_root=str(dataset), goal_episode=1, goal_frame=-1)
+    ds = LeRobotDataset("local/tiny_feelworld", root=dataset, video_backend="pyav")
+    obs = {
+        k: v.unsqueeze(0)
+        for k, v in ds[3].items()
+        if k.startswith(F.OBS_PREFIX) and isinstance(v, torch.Tensor)
+    }
+    policy.select_action(obs)
+    last = ds[27]  # episode 1 holds frames 14..27
+    keys = [*policy.camera_keys, *(F.tactile_key(s) for s in policy.sensors)]
+    want = policy.encode_observations({k: last[k].unsqueeze(0) for k in keys})[F.VISUAL_LATENT_KEY][0]
+    assert torch.allclose(policy.goal_visual, want, atol=1e-6)

@@ -2,8 +2,8 @@
 
 import pytest
 import torch
-
 from helpers import observation, tiny_config, training_batch
+
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.planning.cem import cem
 from lerobot_feelworld.planning.costs import planning_cost
