@@ -22,10 +22,11 @@ from torch import Tensor
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
-from lerobot_feelworld.planning.cem import CEMResult, cem
-from lerobot_feelworld.planning.costs import planning_cost
+from lerobot_feelworld.planning import latent_planner
+from lerobot_feelworld.planning.cem import CEMResult
+from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.world_model.encoders import TactileEncoder, VisionEncoder
-from lerobot_feelworld.world_model.model import ContextState, FeelWorldModel, Frames
+from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
 logger = logging.getLogger(__name__)
 
@@ -343,30 +344,20 @@ class FeelWorldPolicy(PreTrainedPolicy):
         )
 
     # Planning
-    def _cost(self, state: ContextState, cand: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        """CEM objective: candidates (B, N, H, A) -> cost (B, N) (Eq. 14)."""
-        b, n, h, a = cand.shape
-        pred = self.model.imagine(state, cand.reshape(b * n, h, a))
+    def planner_settings(self) -> PlannerSettings:
         cfg = self.config
-
-        def per_row(t: Tensor | None) -> Tensor | None:
-            return None if t is None else t.view(b, n, *t.shape[1:])
-
-        contact = None if pred.contact_logit is None else torch.sigmoid(pred.contact_logit)
-        slip = None if pred.slip_logit is None else torch.sigmoid(pred.slip_logit)
-        total, parts = planning_cost(
-            per_row(pred.visual),
-            self.goal_visual,
-            mode=cfg.planner_cost,
-            tactile=per_row(pred.tactile),
-            goal_tactile=self.goal_tactile,
-            contact_prob=per_row(contact),
-            slip_prob=per_row(slip),
+        return PlannerSettings(
+            samples=cfg.cem_samples,
+            horizon=cfg.cem_horizon,
+            elites=cfg.cem_elites,
+            iterations=cfg.cem_iterations,
+            init_std=cfg.cem_init_std,
+            min_std=cfg.cem_min_std,
+            cost=cfg.planner_cost,
             w_tactile=cfg.w_tactile,
             w_slip=cfg.w_slip,
             threshold=cfg.gate_threshold,
         )
-        return total, parts
 
     @torch.no_grad()
     def plan(
@@ -377,30 +368,23 @@ class FeelWorldPolicy(PreTrainedPolicy):
         Returns the CEM result in normalised action units.
         """
         cfg = self.config
-        state = self.model.prepare_context(context, past_actions)  # once per replan
         b = context.visual.shape[0]
-        a = self.action_low.shape[0]
         if generator is None:
             generator = torch.Generator(device=context.visual.device).manual_seed(cfg.cem_seed)
         init_mean = None
         if cfg.cem_warm_start and self._warm_mean is not None and self._warm_mean.shape[0] == b:
             init_mean = self._warm_mean
-        result = cem(
-            lambda cand: self._cost(state, cand),
-            batch=b,
-            horizon=cfg.cem_horizon,
-            action_dim=a,
-            samples=cfg.cem_samples,
-            elites=cfg.cem_elites,
-            iterations=cfg.cem_iterations,
-            init_std=cfg.cem_init_std,
-            min_std=cfg.cem_min_std,
-            init_mean=init_mean,
+        result = latent_planner.plan(
+            self.model,
+            context,
+            past_actions,
+            self.goal_visual,
+            self.goal_tactile if self.sensors else None,
+            self.planner_settings(),
             low=self.action_low,
             high=self.action_high,
             generator=generator,
-            device=context.visual.device,
-            dtype=context.visual.dtype,
+            init_mean=init_mean,
         )
         if cfg.cem_warm_start:
             # Departure from Algorithm 1 (option): next replan starts from this mean shifted by

@@ -1,0 +1,107 @@
+"""Contact-aware CEM through the world model (Algorithm 1): objective = rollout + Eq. 14 cost.
+
+The context is processed once per replan (`FeelWorldModel.prepare_context`) and shared by all
+candidates and iterations; each iteration imagines all N candidates in one batched call per
+step. `reference=True` instead recomputes the whole sequence at every imagined step, as
+DINO-WM and V-JEPA 2-AC do; it gives the same plan and serves as the speed baseline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from lerobot_feelworld.planning.cem import CEMResult, cem
+from lerobot_feelworld.planning.costs import planning_cost
+from lerobot_feelworld.world_model.model import FeelWorldModel, Frames, Prediction
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    samples: int = 400
+    horizon: int = 6
+    elites: int = 8
+    iterations: int = 8
+    init_std: float = 1.0
+    min_std: float = 0.05
+    cost: str = "contact_aware"
+    w_tactile: float = 1.0
+    w_slip: float = 1.0
+    threshold: float = 0.5
+
+
+def candidate_cost(
+    pred: Prediction, b: int, goal_visual: Tensor, goal_tactile: Tensor | None, s: PlannerSettings
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """Predictions of (B*N, H) candidates -> cost (B, N) and its parts."""
+
+    def rows(t: Tensor | None) -> Tensor | None:
+        return None if t is None else t.view(b, -1, *t.shape[1:])
+
+    contact = None if pred.contact_logit is None else torch.sigmoid(pred.contact_logit)
+    slip = None if pred.slip_logit is None else torch.sigmoid(pred.slip_logit)
+    return planning_cost(
+        rows(pred.visual),
+        goal_visual,
+        mode=s.cost,
+        tactile=rows(pred.tactile),
+        goal_tactile=goal_tactile,
+        contact_prob=rows(contact),
+        slip_prob=rows(slip),
+        w_tactile=s.w_tactile,
+        w_slip=s.w_slip,
+        threshold=s.threshold,
+    )
+
+
+@torch.no_grad()
+def plan(
+    model: FeelWorldModel,
+    context: Frames,
+    past_actions: Tensor,
+    goal_visual: Tensor,
+    goal_tactile: Tensor | None,
+    settings: PlannerSettings,
+    *,
+    low: Tensor | None = None,
+    high: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    init_mean: Tensor | None = None,
+    reference: bool = False,
+) -> CEMResult:
+    """Plan H actions for each of the B context rows (B, C) toward the goal latents."""
+    b = context.visual.shape[0]
+    action_dim = past_actions.shape[-1]
+    if reference:
+
+        def imagine(flat: Tensor) -> Prediction:
+            return model.rollout_reference(context, past_actions, flat)
+    else:
+        state = model.prepare_context(context, past_actions)  # once per replan
+
+        def imagine(flat: Tensor) -> Prediction:
+            return model.imagine(state, flat)
+
+    def objective(cand: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        flat = cand.reshape(b * cand.shape[1], *cand.shape[2:])  # (B*N, H, A), rows grouped
+        return candidate_cost(imagine(flat), b, goal_visual, goal_tactile, settings)
+
+    return cem(
+        objective,
+        batch=b,
+        horizon=settings.horizon,
+        action_dim=action_dim,
+        samples=settings.samples,
+        elites=settings.elites,
+        iterations=settings.iterations,
+        init_std=settings.init_std,
+        min_std=settings.min_std,
+        init_mean=init_mean,
+        low=low,
+        high=high,
+        generator=generator,
+        device=context.visual.device,
+        dtype=context.visual.dtype,
+    )
