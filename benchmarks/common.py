@@ -1,0 +1,65 @@
+"""Shared pieces of the benchmark scripts: synthetic inputs, timers, matmul peak."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import torch
+
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_feelworld import features as F
+
+CAMERAS = ("cam_high", "cam_left_wrist")
+SENSORS = ("left_finger", "right_finger")
+
+
+def policy_features(image_hw=(240, 320), n_points=256):
+    inputs = {F.image_key(c): PolicyFeature(FeatureType.VISUAL, (3, *image_hw)) for c in CAMERAS}
+    inputs[F.STATE_KEY] = PolicyFeature(FeatureType.STATE, (7,))
+    for s in SENSORS:
+        inputs[F.tactile_key(s)] = PolicyFeature(FeatureType.STATE, (n_points, 3))
+    inputs[F.CONTACT_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    inputs[F.SLIP_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    return inputs, {F.ACTION_KEY: PolicyFeature(FeatureType.ACTION, (7,))}
+
+
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed(fn: Callable[[], object], device: torch.device, repeat: int = 3) -> float:
+    """Median wall time of `fn` in seconds over `repeat` runs (after the caller's warm-up)."""
+    times = []
+    for _ in range(repeat):
+        sync(device)
+        t = time.perf_counter()
+        fn()
+        sync(device)
+        times.append(time.perf_counter() - t)
+    return sorted(times)[len(times) // 2]
+
+
+def count_flops(fn: Callable[[], object]) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def matmul_peak(device: torch.device, dtype: torch.dtype, n: int = 2048, repeat: int = 5) -> float:
+    """Measured dense matmul throughput in FLOP/s on this device and dtype."""
+    a = torch.randn(n, n, device=device, dtype=dtype)
+    b = torch.randn(n, n, device=device, dtype=dtype)
+    a @ b
+    sec = timed(lambda: a @ b, device, repeat)
+    return 2 * n**3 / sec
+
+
+def describe_device(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"CPU, {torch.get_num_threads()} threads"
