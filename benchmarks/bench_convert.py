@@ -36,12 +36,21 @@ def bench_convert(raw: Path, work: Path, codec: str, workers: int, episodes: int
     if root.exists():
         shutil.rmtree(root)  # our own benchmark output
     t0 = time.perf_counter()
-    rep = convert(ConvertConfig(raw_dir=raw, repo_id="bench/feelworld", root=root, vcodec=codec, workers=workers, progress=False))
+    rep = convert(
+        ConvertConfig(
+            raw_dir=raw, repo_id="bench/feelworld", root=root, vcodec=codec, workers=workers, progress=False
+        )
+    )
     wall = time.perf_counter() - t0
     raw_frames = episodes * frames
     return {
-        "codec": codec, "workers": workers, "wall_s": wall, "raw_fps": raw_frames / wall,
-        "out_fps": rep.frames / wall, "x_realtime": raw_frames / 30.0 / wall, "root": root,
+        "codec": codec,
+        "workers": workers,
+        "wall_s": wall,
+        "raw_fps": raw_frames / wall,
+        "out_fps": rep.frames / wall,
+        "x_realtime": raw_frames / 30.0 / wall,
+        "root": root,
     }
 
 
@@ -50,9 +59,16 @@ def _loader(repo_id, root, policy, batch_size):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     meta = LeRobotDatasetMetadata(repo_id, root=root)
-    ds = LeRobotDataset(repo_id, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta), video_backend=decoding_backend())
+    ds = LeRobotDataset(
+        repo_id,
+        root=root,
+        delta_timestamps=resolve_delta_timestamps(policy.config, meta),
+        video_backend=decoding_backend(),
+    )
     g = torch.Generator().manual_seed(0)
-    return meta, torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=True, num_workers=0, drop_last=True, generator=g)
+    return meta, torch.utils.data.DataLoader(
+        ds, batch_size=batch_size, shuffle=True, num_workers=0, drop_last=True, generator=g
+    )
 
 
 def bench_train(repo_id: str, root: Path, policy, steps: int, batch_size: int) -> dict:
@@ -85,7 +101,11 @@ def bench_train(repo_id: str, root: Path, policy, steps: int, batch_size: int) -
             step_s += t2 - t1
         done += 1
     total = data_s + step_s
-    return {"steps_per_s": steps / total, "data_s_per_step": data_s / steps, "compute_s_per_step": step_s / steps}
+    return {
+        "steps_per_s": steps / total,
+        "data_s_per_step": data_s / steps,
+        "compute_s_per_step": step_s / steps,
+    }
 
 
 def main() -> None:
@@ -106,18 +126,26 @@ def main() -> None:
     raw = args.work / "raw"
     if not raw.exists():
         t0 = time.perf_counter()
-        generate(raw, args.episodes, SynthConfig(frames=args.frames, height=args.height, width=args.width, points=256))
+        generate(
+            raw,
+            args.episodes,
+            SynthConfig(frames=args.frames, height=args.height, width=args.width, points=256),
+        )
         print(f"synthesised {args.episodes} x {args.frames} raw frames in {time.perf_counter() - t0:.1f} s")
     print(f"machine: {machine()}")
-    print(f"recording: {args.episodes} episodes x {args.frames} frames at 30 Hz = {args.episodes * args.frames / 30:.1f} s, "
-          f"3 cameras {args.width}x{args.height} JPEG, 2 x 256-point tactile clouds -> 6 fps")
+    print(
+        f"recording: {args.episodes} episodes x {args.frames} frames at 30 Hz = {args.episodes * args.frames / 30:.1f} s, "
+        f"3 cameras {args.width}x{args.height} JPEG, 2 x 256-point tactile clouds -> 6 fps"
+    )
     results = []
     for codec in args.codecs.split(","):
         for w in (int(x) for x in args.workers.split(",")):
             r = bench_convert(raw, args.work, codec, w, args.episodes, args.frames)
             results.append(r)
-            print(f"convert  codec={codec:10s} workers={w}: {r['wall_s']:6.1f} s  {r['raw_fps']:6.1f} raw frames/s  "
-                  f"{r['out_fps']:5.1f} output frames/s  {r['x_realtime']:.2f}x real time")
+            print(
+                f"convert  codec={codec:10s} workers={w}: {r['wall_s']:6.1f} s  {r['raw_fps']:6.1f} raw frames/s  "
+                f"{r['out_fps']:5.1f} output frames/s  {r['x_realtime']:.2f}x real time"
+            )
 
     if args.train_steps <= 0:
         return
@@ -132,7 +160,9 @@ def main() -> None:
         shutil.rmtree(cache)
     t0 = time.perf_counter()
     c = cache_latents("bench/feelworld", src, cache, policy, progress=False)
-    print(f"cache latents ({args.preset} encoders): {c['frames_now']} frames in {time.perf_counter() - t0:.1f} s, shapes {c['latent_shapes']}")
+    print(
+        f"cache latents ({args.preset} encoders): {c['frames_now']} frames in {time.perf_counter() - t0:.1f} s, shapes {c['latent_shapes']}"
+    )
 
     torch.manual_seed(0)
     video_policy = build_policy(meta.features, preset=args.preset, cameras=cams)
@@ -143,8 +173,10 @@ def main() -> None:
     latent_policy.check_latent_cache(cache)
     r_lat = bench_train("bench/feelworld_latents", cache, latent_policy, args.train_steps, args.batch_size)
     for name, r in (("video + encoders", r_img), ("latent cache", r_lat)):
-        print(f"train {args.preset} batch={args.batch_size} window={video_policy.config.window} from {name:16s}: "
-              f"{r['steps_per_s']:.2f} steps/s (data {r['data_s_per_step'] * 1e3:.0f} ms, compute {r['compute_s_per_step'] * 1e3:.0f} ms per step)")
+        print(
+            f"train {args.preset} batch={args.batch_size} window={video_policy.config.window} from {name:16s}: "
+            f"{r['steps_per_s']:.2f} steps/s (data {r['data_s_per_step'] * 1e3:.0f} ms, compute {r['compute_s_per_step'] * 1e3:.0f} ms per step)"
+        )
     print(f"latent cache speed-up: {r_lat['steps_per_s'] / r_img['steps_per_s']:.2f}x")
 
 

@@ -101,8 +101,12 @@ def cache_latents(
     info = {
         "encoders": fingerprint,
         "source": {
-            "repo_id": repo_id, "root": str(root), "episodes": src.num_episodes, "frames": src.num_frames,
-            "fps": src.fps, "codebase_version": src.meta.info.codebase_version if hasattr(src.meta.info, "codebase_version") else None,
+            "repo_id": repo_id,
+            "root": str(root),
+            "episodes": src.num_episodes,
+            "frames": src.num_frames,
+            "fps": src.fps,
+            "codebase_version": src.meta.info.codebase_version,
         },
         "inputs": in_keys,
         "policy_config": {"type": policy.config.type, "preset": getattr(policy.config, "preset", None)},
@@ -120,7 +124,9 @@ def cache_latents(
         if made["source"]["root"] != str(root) or made["source"]["repo_id"] != repo_id:
             raise ValueError(f"{out_root} caches {made['source']['root']}, not {root}")
     elif out_root.exists():
-        raise FileExistsError(f"{out_root} exists and is not a latent cache written by feelworld-cache-latents")
+        raise FileExistsError(
+            f"{out_root} exists and is not a latent cache written by feelworld-cache-latents"
+        )
     done = {e["name"] for e in journal.episodes} if journal else set()
     todo = [i for i in range(src.num_episodes) if f"episode_{i}" not in done]
 
@@ -155,13 +161,20 @@ def cache_latents(
                 for k, v in lat.items():
                     features[k] = {"dtype": "float32", "shape": tuple(v.shape[1:]), "names": None}
                 dst = LeRobotDataset.create(
-                    out_repo_id, src.fps, features, root=out_root, robot_type=src.meta.robot_type, use_videos=False
+                    out_repo_id,
+                    src.fps,
+                    features,
+                    root=out_root,
+                    robot_type=src.meta.robot_type,
+                    use_videos=False,
                 )
                 (out_root / "meta" / LATENT_CACHE_INFO).write_text(json.dumps(info, indent=1))
                 journal = Journal.start(out_root, {"source": str(root)}, features)
             phase = "adding"
             for j, it in enumerate(items_all):
-                frame = {k: np.asarray(it[k], np.float32).reshape(src.meta.features[k]["shape"]) for k in copied}
+                frame = {
+                    k: np.asarray(it[k], np.float32).reshape(src.meta.features[k]["shape"]) for k in copied
+                }
                 frame.update({k: v[j] for k, v in lat.items()})
                 frame["task"] = it["task"]
                 dst.add_frame(frame)
@@ -191,9 +204,18 @@ def cache_latents(
             else:
                 journal.commit(pending, [])
     return {
-        "root": str(out_root), "episodes": len(journal.episodes) if journal else 0, "cached_now": cached_now,
-        "frames_now": frames_done, "seconds": time.perf_counter() - t0,
-        "latent_shapes": {k: v["shape"] for k, v in journal.state["features"].items() if k.startswith((VISUAL_LATENT_KEY, TACTILE_LATENT_PREFIX))} if journal else {},
+        "root": str(out_root),
+        "episodes": len(journal.episodes) if journal else 0,
+        "cached_now": cached_now,
+        "frames_now": frames_done,
+        "seconds": time.perf_counter() - t0,
+        "latent_shapes": {
+            k: v["shape"]
+            for k, v in journal.state["features"].items()
+            if k.startswith((VISUAL_LATENT_KEY, TACTILE_LATENT_PREFIX))
+        }
+        if journal
+        else {},
     }
 
 
@@ -218,13 +240,23 @@ def main(argv: list[str] | None = None) -> None:
 
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
     policy = build_policy(
-        meta.features, policy_path=args.policy_path, device=args.device, preset=args.preset,
-        vision_encoder=args.vision_encoder, tactile_encoder=args.tactile_encoder,
+        meta.features,
+        policy_path=args.policy_path,
+        device=args.device,
+        preset=args.preset,
+        vision_encoder=args.vision_encoder,
+        tactile_encoder=args.tactile_encoder,
         cameras=args.cameras.split(",") if args.cameras else None,
     )
     out = cache_latents(
-        args.repo_id, args.root, args.out_root, policy, out_repo_id=args.out_repo_id,
-        batch_size=args.batch_size, commit_every=args.commit_every, progress=not args.no_progress,
+        args.repo_id,
+        args.root,
+        args.out_root,
+        policy,
+        out_repo_id=args.out_repo_id,
+        batch_size=args.batch_size,
+        commit_every=args.commit_every,
+        progress=not args.no_progress,
     )
     print(
         f"latent cache {out['root']}: {out['episodes']} episodes ({out['cached_now']} now, "

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import dataclasses
 import functools
 import importlib
 import logging
 import multiprocessing as mp
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,6 @@ from lerobot_feelworld.features import (
     SLIP_KEY,
     build_features,
     camera_of,
-    image_key,
     sensor_of,
     split_keys,
 )
@@ -65,6 +65,9 @@ class ConvertConfig:
     preset: str | int | None = None
     encoder_threads: int | None = None
     image_writer_threads: int = 4
+    # Encode video while frames are added (LeRobot's streaming encoder) instead of writing PNGs
+    # and encoding them at save_episode: 1.5-1.8x faster here (see benchmarks/bench_convert.py).
+    streaming_encoding: bool = True
     workers: int = 1
     skip_bad: bool = False
     commit_every: int = 10
@@ -83,7 +86,9 @@ class ConvertConfig:
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got '{self.action_mode}'")
         if self.fps <= 0 or self.workers < 1 or self.commit_every < 1:
-            raise ValueError(f"fps, workers and commit_every must be positive, got {self.fps}, {self.workers}, {self.commit_every}")
+            raise ValueError(
+                f"fps, workers and commit_every must be positive, got {self.fps}, {self.workers}, {self.commit_every}"
+            )
 
     @property
     def dataset_root(self) -> Path:
@@ -92,16 +97,24 @@ class ConvertConfig:
 
     def spec(self) -> EpisodeSpec:
         return EpisodeSpec(
-            fps=float(self.fps), cameras=self.cameras, vision_only=self.vision_only, resize=self.resize,
-            action_mode=self.action_mode, time_tolerance_s=self.time_tolerance_ms / 1e3,
+            fps=float(self.fps),
+            cameras=self.cameras,
+            vision_only=self.vision_only,
+            resize=self.resize,
+            action_mode=self.action_mode,
+            time_tolerance_s=self.time_tolerance_ms / 1e3,
         )
 
     def settings(self) -> dict:
         """Settings that must not change between a run and its resumption."""
         return {
-            "repo_id": self.repo_id, "fps": self.fps, "vision_only": self.vision_only,
-            "resize": list(self.resize) if self.resize else None, "action_mode": self.action_mode,
-            "use_videos": self.use_videos, "reader": self.reader,
+            "repo_id": self.repo_id,
+            "fps": self.fps,
+            "vision_only": self.vision_only,
+            "resize": list(self.resize) if self.resize else None,
+            "action_mode": self.action_mode,
+            "use_videos": self.use_videos,
+            "reader": self.reader,
         }
 
 
@@ -133,8 +146,12 @@ class ConversionReport:
         if self.labels_raw:
             r, o = self.labels_raw, self.labels_out
             lines.append("labels          frames  contact share  slip share  (slip frames)")
-            lines.append(f"  before (raw) {r['frames']:8d}  {r['contact_share']:13.4f}  {r['slip_share']:10.4f}  ({r['slip_frames']})")
-            lines.append(f"  after        {o['frames']:8d}  {o['contact_share']:13.4f}  {o['slip_share']:10.4f}  ({o['slip_frames']})")
+            lines.append(
+                f"  before (raw) {r['frames']:8d}  {r['contact_share']:13.4f}  {r['slip_share']:10.4f}  ({r['slip_frames']})"
+            )
+            lines.append(
+                f"  after        {o['frames']:8d}  {o['contact_share']:13.4f}  {o['slip_share']:10.4f}  ({o['slip_frames']})"
+            )
         for s in self.skipped:
             lines.append(f"skipped {s['source']}: {s['error']}")
         return "\n".join(lines)
@@ -151,7 +168,9 @@ def decoding_backend() -> str:
         importlib.import_module("torchcodec")
         return "torchcodec"
     except (ImportError, OSError, RuntimeError) as e:
-        logger.info("torchcodec cannot be loaded (%s); decoding videos with PyAV", str(e).strip().splitlines()[-2:])
+        logger.info(
+            "torchcodec cannot be loaded (%s); decoding videos with PyAV", str(e).strip().splitlines()[-2:]
+        )
         return "pyav"
 
 
@@ -165,15 +184,20 @@ def _prepare_safe(reader_name: str, path: Path, spec: EpisodeSpec) -> PreparedEp
         return RawDataError(path, "<file>", "a readable recording", f"{type(e).__name__}: {e}")
 
 
-def _prepared(cfg: ConvertConfig, paths: list[Path]) -> Iterator[tuple[Path, PreparedEpisode | RawDataError]]:
+def _prepared(
+    cfg: ConvertConfig, spec: EpisodeSpec, paths: list[Path]
+) -> Iterator[tuple[Path, PreparedEpisode | RawDataError]]:
     """Prepared episodes in order; with workers > 1 up to `workers` episodes are read ahead."""
-    spec = cfg.spec()
     if cfg.workers == 1:
         for p in paths:
             yield p, _prepare_safe(cfg.reader, p, spec)
         return
-    # spawn, not fork: the parent runs encoder and image-writer threads.
-    with cf.ProcessPoolExecutor(max_workers=cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+    # Not fork: the parent runs encoder and image-writer threads. A forkserver that has imported
+    # this package once forks the workers, instead of each spawned worker paying the import of
+    # lerobot (about 5 s of CPU here).
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["dataset_tools.convert"])
+    with cf.ProcessPoolExecutor(max_workers=cfg.workers, mp_context=ctx) as pool:
         window: list[tuple[Path, cf.Future]] = []
         it = iter(paths)
         for p in it:
@@ -288,10 +312,13 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
     todo = [p for p in sources if p.name not in done]
     report.already_done = len(sources) - len(todo)
     if report.already_done:
-        logger.info("%d of %d episodes already converted, %d to go", report.already_done, len(sources), len(todo))
-    cfg_cameras = cfg.cameras
-    if journal is not None and cfg_cameras is None:
-        cfg.cameras = tuple(cams)
+        logger.info(
+            "%d of %d episodes already converted, %d to go", report.already_done, len(sources), len(todo)
+        )
+    # Resuming without --cameras reads the cameras the dataset already has.
+    spec = cfg.spec()
+    if journal is not None and spec.cameras is None:
+        spec = dataclasses.replace(spec, cameras=tuple(cams))
 
     ds = None
     pending: list[dict] = []
@@ -299,14 +326,17 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
     phase = "idle"
     progress = _Progress(len(todo), cfg.progress)
     writer_kw = dict(
-        video_backend=decoding_backend(), rgb_encoder=_encoder(cfg),
-        image_writer_threads=cfg.image_writer_threads, encoder_threads=cfg.encoder_threads,
+        video_backend=decoding_backend(),
+        rgb_encoder=_encoder(cfg),
+        image_writer_threads=cfg.image_writer_threads,
+        encoder_threads=cfg.encoder_threads,
+        streaming_encoding=cfg.streaming_encoding,
     )
     try:
         if journal is not None and todo:
             ds = LeRobotDataset.resume(cfg.repo_id, root=root, **writer_kw)
         next_index = len(journal.episodes) if journal else 0
-        for path, pe in _prepared(cfg, todo):
+        for path, pe in _prepared(cfg, spec, todo):
             if isinstance(pe, PreparedEpisode) and cams is not None:
                 try:
                     check_schema(pe, cams, tac)
@@ -323,8 +353,13 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
                 cams, tac = pe.camera_shapes, pe.tactile_points
                 features = build_features(cams, tac, use_videos=cfg.use_videos)
                 ds = LeRobotDataset.create(
-                    cfg.repo_id, cfg.fps, features, root=root, robot_type=cfg.robot_type,
-                    use_videos=cfg.use_videos, **writer_kw,
+                    cfg.repo_id,
+                    cfg.fps,
+                    features,
+                    root=root,
+                    robot_type=cfg.robot_type,
+                    use_videos=cfg.use_videos,
+                    **writer_kw,
                 )
                 journal = Journal.start(root, cfg.settings(), features)
             phase = "adding"
@@ -360,7 +395,10 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
     report.skipped = skipped
     if journal is None:
         raise RawDataError(
-            cfg.raw_dir, "<all episodes>", "at least one convertible episode", f"{len(skipped)} bad episodes, none converted"
+            cfg.raw_dir,
+            "<all episodes>",
+            "at least one convertible episode",
+            f"{len(skipped)} bad episodes, none converted",
         )
     report.episodes = len(journal.episodes)
     report.frames = sum(e["frames"] for e in journal.episodes)
@@ -372,7 +410,6 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
         from .v21 import export_v21
 
         export_v21(root, cfg.root)
-    cfg.cameras = cfg_cameras
     return report
 
 
@@ -420,9 +457,13 @@ def verify(repo_id: str, root: Path, journal: Journal) -> dict:
                 if ft["dtype"] in ("video", "image"):
                     shape = (shape[2], shape[0], shape[1])
                 if k in item and tuple(item[k].shape) != shape and not (shape == (1,) and item[k].ndim == 0):
-                    problems.append(f"frame {idx} '{k}': expected shape {shape}, found {tuple(item[k].shape)}")
+                    problems.append(
+                        f"frame {idx} '{k}': expected shape {shape}, found {tuple(item[k].shape)}"
+                    )
     if problems:
-        raise VerificationError(f"{root}: reopened dataset does not match the conversion: " + "; ".join(problems))
+        raise VerificationError(
+            f"{root}: reopened dataset does not match the conversion: " + "; ".join(problems)
+        )
     return {"episodes": ds.num_episodes, "frames": ds.num_frames, **stats}
 
 
@@ -440,20 +481,50 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--repo-id", required=True, help="dataset id, e.g. user/imeta_y1_grasp")
     ap.add_argument("--root", type=Path, required=True, help="output folder (created; rerun to resume)")
     ap.add_argument("--fps", type=int, default=6, help="output rate (raw recordings are 30 Hz)")
-    ap.add_argument("--cameras", default=None, help="comma-separated cameras to keep (default: all in the files)")
+    ap.add_argument(
+        "--cameras", default=None, help="comma-separated cameras to keep (default: all in the files)"
+    )
     ap.add_argument("--vision-only", action="store_true", help="convert recordings without tactile data")
     ap.add_argument("--resize", type=_size, default=None, help="HEIGHTxWIDTH (default: native resolution)")
     ap.add_argument("--action-mode", choices=ACTION_MODES, default="last", help="how actions are downsampled")
-    ap.add_argument("--time-tolerance-ms", type=float, default=25.0, help="report samples further than this from the frame time")
+    ap.add_argument(
+        "--time-tolerance-ms",
+        type=float,
+        default=25.0,
+        help="report samples further than this from the frame time",
+    )
     ap.add_argument("--images", action="store_true", help="store cameras as PNG images instead of video")
-    ap.add_argument("--vcodec", default="libsvtav1", help="video codec: libsvtav1 (LeRobot's default), h264, hevc, libaom-av1")
+    ap.add_argument(
+        "--vcodec",
+        default="libsvtav1",
+        help="video codec: libsvtav1 (LeRobot's default), h264, hevc, libaom-av1",
+    )
     ap.add_argument("--crf", type=int, default=None, help="video quality (codec default if unset)")
     ap.add_argument("--preset", default=None, help="codec speed preset")
     ap.add_argument("--encoder-threads", type=int, default=None)
-    ap.add_argument("--workers", type=int, default=1, help="processes reading and decoding raw episodes ahead of the writer")
-    ap.add_argument("--skip-bad", action="store_true", help="skip bad episodes (listed at the end) instead of stopping")
-    ap.add_argument("--commit-every", type=int, default=10, help="episodes between commits (work lost at most on a crash)")
-    ap.add_argument("--format", choices=FORMATS, default="v3.0", help="v2.1 writes the older layout (v3.0 kept next to it)")
+    ap.add_argument(
+        "--no-streaming-encoding",
+        action="store_true",
+        help="write PNG frames, encode at episode end (LeRobot's default path)",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes reading and decoding raw episodes ahead of the writer",
+    )
+    ap.add_argument(
+        "--skip-bad", action="store_true", help="skip bad episodes (listed at the end) instead of stopping"
+    )
+    ap.add_argument(
+        "--commit-every", type=int, default=10, help="episodes between commits (work lost at most on a crash)"
+    )
+    ap.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="v3.0",
+        help="v2.1 writes the older layout (v3.0 kept next to it)",
+    )
     ap.add_argument("--reader", choices=READER_NAMES, default="imeta-hdf5", help="raw layout")
     ap.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub")
     ap.add_argument("--private", action="store_true")
@@ -468,13 +539,29 @@ def main(argv: list[str] | None = None) -> None:
     if preset is not None and preset.isdigit():
         preset = int(preset)
     cfg = ConvertConfig(
-        raw_dir=args.raw_dir, repo_id=args.repo_id, root=args.root, fps=args.fps,
+        raw_dir=args.raw_dir,
+        repo_id=args.repo_id,
+        root=args.root,
+        fps=args.fps,
         cameras=tuple(c for c in args.cameras.split(",") if c) if args.cameras else None,
-        vision_only=args.vision_only, resize=args.resize, action_mode=args.action_mode,
-        time_tolerance_ms=args.time_tolerance_ms, use_videos=not args.images, vcodec=args.vcodec, crf=args.crf,
-        preset=preset, encoder_threads=args.encoder_threads, workers=args.workers, skip_bad=args.skip_bad,
-        commit_every=args.commit_every, format=args.format, push_to_hub=args.push_to_hub, private=args.private,
-        reader=args.reader, progress=not args.no_progress,
+        vision_only=args.vision_only,
+        resize=args.resize,
+        action_mode=args.action_mode,
+        time_tolerance_ms=args.time_tolerance_ms,
+        use_videos=not args.images,
+        vcodec=args.vcodec,
+        crf=args.crf,
+        preset=preset,
+        encoder_threads=args.encoder_threads,
+        streaming_encoding=not args.no_streaming_encoding,
+        workers=args.workers,
+        skip_bad=args.skip_bad,
+        commit_every=args.commit_every,
+        format=args.format,
+        push_to_hub=args.push_to_hub,
+        private=args.private,
+        reader=args.reader,
+        progress=not args.no_progress,
     )
     try:
         report = convert(cfg)

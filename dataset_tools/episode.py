@@ -116,19 +116,24 @@ class PreparedEpisode:
             yield frame
 
 
-def _stream_times(raw: RawEpisode, n: int, own: np.ndarray | None, field_name: str, ts_field: str) -> np.ndarray:
+def _stream_times(
+    raw: RawEpisode, n: int, own: np.ndarray | None, field_name: str, ts_field: str
+) -> np.ndarray:
     """Sample times of a stream; checks its length against the state when there are no timestamps."""
     if own is not None:
         return own
     if n != raw.num_frames:
         if raw.has_timestamps:
             raise RawDataError(
-                raw.source, ts_field,
+                raw.source,
+                ts_field,
                 f"timestamps for {field_name}, or {raw.num_frames} samples (as {L.STATE}) to share its timestamps",
                 f"{n} samples and no timestamps",
             )
         raise RawDataError(
-            raw.source, field_name, f"{raw.num_frames} samples (as {L.STATE}; without timestamps all streams share frame indices)",
+            raw.source,
+            field_name,
+            f"{raw.num_frames} samples (as {L.STATE}; without timestamps all streams share frame indices)",
             f"{n} samples",
         )
     if raw.has_timestamps:
@@ -155,7 +160,8 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         raise RawDataError(src, L.STATE, f"at least {MIN_FRAMES} frames", "0 frames (empty episode)")
     if raw.frame_skipping and not raw.has_timestamps:
         raise RawDataError(
-            src, f"attrs['{L.ATTR_SKIP_STATIC}']",
+            src,
+            f"attrs['{L.ATTR_SKIP_STATIC}']",
             f"timestamps ({L.timestamps_state()}) in a recording made with frame skipping",
             "skip_static_data=True and no timestamps: frame index / 30 would shift time",
             hint="Re-record with timestamps, or with skip_static_data off",
@@ -163,8 +169,11 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
     use_tactile = not spec.vision_only
     if use_tactile and not raw.tactile:
         raise RawDataError(
-            src, L.TACTILE, "tactile point clouds (the FeelWorld tactile extension, see TACTILE_EXTENSION.md)",
-            "no tactile data", hint="Pass --vision-only to convert recordings without tactile data",
+            src,
+            L.TACTILE,
+            "tactile point clouds (the FeelWorld tactile extension, see TACTILE_EXTENSION.md)",
+            "no tactile data",
+            hint="Pass --vision-only to convert recordings without tactile data",
         )
     if not raw.cameras:
         raise RawDataError(src, L.IMAGES, "at least one camera", "none")
@@ -172,14 +181,18 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
     # Sample times of every stream.
     state_t = raw.state_times if raw.has_timestamps else np.arange(T) / raw.raw_fps
     cam_t = {
-        c: _stream_times(raw, s.num_frames, s.times, s.field, L.timestamps_image(c)) for c, s in raw.cameras.items()
+        c: _stream_times(raw, s.num_frames, s.times, s.field, L.timestamps_image(c))
+        for c, s in raw.cameras.items()
     }
     tac = raw.tactile if use_tactile else {}
-    tac_t = {s: _stream_times(raw, len(t.points), t.times, t.field, L.timestamps_tactile(s)) for s, t in tac.items()}
-    for s, t in tac.items():
+    tac_t = {
+        s: _stream_times(raw, len(t.points), t.times, t.field, L.timestamps_tactile(s))
+        for s, t in tac.items()
+    }
+    for t in tac.values():
         if len(t.points) == 0:
             raise RawDataError(src, t.field, f"at least {MIN_FRAMES} point clouds", "0 (empty stream)")
-    for c, s in raw.cameras.items():
+    for s in raw.cameras.values():
         if s.num_frames == 0:
             raise RawDataError(src, s.field, f"at least {MIN_FRAMES} frames", "0 frames")
 
@@ -189,7 +202,9 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
     K = len(grid.times)
     if K < MIN_FRAMES:
         raise RawDataError(
-            src, L.STATE, f"at least {MIN_FRAMES} frames at {spec.fps:g} fps (LeRobot cannot store one-frame episodes)",
+            src,
+            L.STATE,
+            f"at least {MIN_FRAMES} frames at {spec.fps:g} fps (LeRobot cannot store one-frame episodes)",
             f"{K} frame(s) from {T} raw frame(s)",
         )
 
@@ -213,12 +228,17 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         for k, i in enumerate(idx):
             img = stream.decode(int(i))
             if img.ndim != 3 or img.shape[2] != 3:
-                raise RawDataError(src, f"{stream.field}[{i}]", "an RGB image (H, W, 3)", f"shape {img.shape}")
+                raise RawDataError(
+                    src, f"{stream.field}[{i}]", "an RGB image (H, W, 3)", f"shape {img.shape}"
+                )
             if spec.resize is not None:
                 img = _resize(img, spec.resize)
             elif k > 0 and img.shape != frames[0].shape:
                 raise RawDataError(
-                    src, f"{stream.field}[{i}]", f"{frames[0].shape[:2]} pixels (as frame {idx[0]})", f"{img.shape[:2]}",
+                    src,
+                    f"{stream.field}[{i}]",
+                    f"{frames[0].shape[:2]} pixels (as frame {idx[0]})",
+                    f"{img.shape[:2]}",
                     hint="Pass --resize HxW to convert cameras whose resolution changes",
                 )
             frames.append(img)
@@ -250,7 +270,12 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         logger.warning(
             "%s: %s: %d of %d frames have no sample within %.0f ms of the frame time (largest gap %.0f ms); "
             "the nearest sample was used",
-            src, name, count, K, spec.time_tolerance_s * 1e3, worst * 1e3,
+            src,
+            name,
+            count,
+            K,
+            spec.time_tolerance_s * 1e3,
+            worst * 1e3,
         )
     return PreparedEpisode(
         source=src,
@@ -273,17 +298,30 @@ def check_schema(
 ) -> None:
     """An episode must match the dataset's schema (set by its first episode)."""
     if set(pe.images) != set(camera_shapes):
-        raise RawDataError(pe.source, L.IMAGES, f"cameras {sorted(camera_shapes)} (as the dataset)", f"{sorted(pe.images)}")
+        raise RawDataError(
+            pe.source, L.IMAGES, f"cameras {sorted(camera_shapes)} (as the dataset)", f"{sorted(pe.images)}"
+        )
     for c, shape in pe.camera_shapes.items():
         if tuple(shape) != tuple(camera_shapes[c]):
             raise RawDataError(
-                pe.source, L.image_path(c), f"{tuple(camera_shapes[c])} pixels (as the dataset)", f"{tuple(shape)}",
+                pe.source,
+                L.image_path(c),
+                f"{tuple(camera_shapes[c])} pixels (as the dataset)",
+                f"{tuple(shape)}",
                 hint="Pass --resize HxW to convert cameras of different resolutions",
             )
     if set(pe.tactile) != set(tactile_points):
-        raise RawDataError(pe.source, L.TACTILE, f"sensors {sorted(tactile_points)} (as the dataset)", f"{sorted(pe.tactile)}")
+        raise RawDataError(
+            pe.source,
+            L.TACTILE,
+            f"sensors {sorted(tactile_points)} (as the dataset)",
+            f"{sorted(pe.tactile)}",
+        )
     for s, n in pe.tactile_points.items():
         if n != tactile_points[s]:
             raise RawDataError(
-                pe.source, L.tactile_path(s, L.POINTS), f"{tactile_points[s]} points per cloud (as the dataset)", f"{n}"
+                pe.source,
+                L.tactile_path(s, L.POINTS),
+                f"{tactile_points[s]} points per cloud (as the dataset)",
+                f"{n}",
             )

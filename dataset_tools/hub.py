@@ -30,11 +30,11 @@ _MEANING = {
 
 
 def _feature_rows(features: dict) -> list[str]:
-    groups = split_keys([k for k in features if features[k].get("dtype") not in (None,)])
+    groups = split_keys(list(features))
     rows = ["| key | dtype | shape | meaning |", "| --- | --- | --- | --- |"]
     for k in groups["images"]:
         rows.append(f"| `{k}` | {features[k]['dtype']} | {tuple(features[k]['shape'])} | RGB camera, uint8 |")
-    for k in groups["state"] + [ACTION_KEY] * (ACTION_KEY in features):
+    for k in (STATE_KEY, ACTION_KEY):
         rows.append(f"| `{k}` | float32 | {tuple(features[k]['shape'])} | {_MEANING[k]} |")
     for k in groups["tactile"]:
         rows.append(

@@ -65,7 +65,9 @@ def _joint_array(f: h5py.File, path: Path, name: str, *, required: bool = True) 
     if arr is None:
         return None
     if arr.ndim != 2 or arr.shape[1] != L.JOINT_DIM or not np.issubdtype(arr.dtype, np.number):
-        raise RawDataError(path, name, f"numeric array of shape (T, {L.JOINT_DIM})", f"{arr.dtype} {arr.shape}")
+        raise RawDataError(
+            path, name, f"numeric array of shape (T, {L.JOINT_DIM})", f"{arr.dtype} {arr.shape}"
+        )
     arr = arr.astype(np.float32)
     bad = ~np.isfinite(arr)
     if bad.any():
@@ -82,7 +84,9 @@ def _times(f: h5py.File, path: Path, name: str, length: int, of: str) -> np.ndar
     if arr.shape[0] != length:
         raise RawDataError(path, name, f"{length} timestamps (one per sample of {of})", f"{arr.shape[0]}")
     if not np.all(np.isfinite(arr)) or np.any(np.diff(arr) <= 0):
-        raise RawDataError(path, name, "finite, strictly increasing seconds", "non-increasing or non-finite values")
+        raise RawDataError(
+            path, name, "finite, strictly increasing seconds", "non-increasing or non-finite values"
+        )
     return arr
 
 
@@ -120,7 +124,10 @@ def _points(f: h5py.File, path: Path, name: str) -> np.ndarray:
     if bad.any():
         t, n, c = np.argwhere(bad)[0]
         raise RawDataError(
-            path, name, "finite coordinates", f"{arr[t, n, c]} at frame {t}, point {n} ({bad.sum()} bad values)"
+            path,
+            name,
+            "finite coordinates",
+            f"{arr[t, n, c]} at frame {t}, point {n} ({bad.sum()} bad values)",
         )
     return arr
 
@@ -172,7 +179,10 @@ class ImetaHdf5Reader:
             has_times = state_times is not None
             if L.TIMESTAMPS in f and not has_times:
                 raise RawDataError(
-                    path, L.timestamps_state(), "the state's timestamps (other streams refer to them)", "nothing"
+                    path,
+                    L.timestamps_state(),
+                    "the state's timestamps (other streams refer to them)",
+                    "nothing",
                 )
 
             if L.IMAGES not in f:
@@ -186,7 +196,9 @@ class ImetaHdf5Reader:
                     raise RawDataError(path, field, f"camera '{cam}'", f"only cameras {available}")
                 frames = _read(f, path, field)
                 if frames.dtype != object and not (frames.ndim == 2 and frames.dtype == np.uint8):
-                    raise RawDataError(path, field, "variable-length uint8 JPEG bytes (T,)", f"{frames.dtype} {frames.shape}")
+                    raise RawDataError(
+                        path, field, "variable-length uint8 JPEG bytes (T,)", f"{frames.dtype} {frames.shape}"
+                    )
                 frames = list(frames)
                 times = _times(f, path, L.timestamps_image(cam), len(frames), field)
                 cams[cam] = CameraStream(

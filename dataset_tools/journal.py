@@ -81,7 +81,14 @@ class Journal:
     def start(cls, root: Path, settings: dict, features: dict) -> Journal:
         """First commit of a freshly created dataset (nothing converted yet)."""
         feats = {k: {"dtype": v["dtype"], "shape": list(v["shape"])} for k, v in features.items()}
-        state = {"version": STATE_VERSION, "settings": settings, "features": feats, "episodes": [], "skipped": [], "commits": 0}
+        state = {
+            "version": STATE_VERSION,
+            "settings": settings,
+            "features": feats,
+            "episodes": [],
+            "skipped": [],
+            "commits": 0,
+        }
         j = cls(root, state)
         j.dir.mkdir(parents=True, exist_ok=True)
         j.commit()

@@ -56,7 +56,9 @@ def _smooth(x: np.ndarray) -> np.ndarray:
 def simulate(T: int, rng: np.random.Generator, slip_prob: float) -> dict[str, np.ndarray]:
     """Scene trajectory per raw frame: gripper pose, opening, grip force, slip."""
     u = np.arange(T) / max(T - 1, 1)
-    t_touch, t_grasp, t_lift, t_release, t_retreat = (np.array([0.28, 0.40, 0.48, 0.80, 0.90]) + rng.uniform(-0.03, 0.03))
+    t_touch, t_grasp, t_lift, t_release, t_retreat = np.array([0.28, 0.40, 0.48, 0.80, 0.90]) + rng.uniform(
+        -0.03, 0.03
+    )
     obj_x = rng.uniform(0.4, 0.6)
     obj_w_mm = rng.uniform(30.0, 50.0)
     kind = "insert" if rng.random() < 0.5 else "lift"
@@ -94,8 +96,18 @@ def simulate(T: int, rng: np.random.Generator, slip_prob: float) -> dict[str, np
         obj_z[last + 1 :] = 0.0 if kind == "lift" else max(obj_z[last] - 0.05, 0.0)
         obj_xs[last + 1 :] = gx[last]
     return {
-        "u": u, "gx": gx, "gz": gz, "grip_mm": grip_mm, "force": force, "contact": contact, "slip": slip,
-        "obj_x": obj_xs, "obj_z": obj_z, "obj_w_mm": np.full(T, obj_w_mm), "kind": kind, "f_max": f_max,
+        "u": u,
+        "gx": gx,
+        "gz": gz,
+        "grip_mm": grip_mm,
+        "force": force,
+        "contact": contact,
+        "slip": slip,
+        "obj_x": obj_xs,
+        "obj_z": obj_z,
+        "obj_w_mm": np.full(T, obj_w_mm),
+        "kind": kind,
+        "f_max": f_max,
     }
 
 
@@ -154,7 +166,9 @@ def tactile_clouds(sc: dict, n_points: int, rng: np.random.Generator, side: int)
     """(T, N, 3) point clouds in mm, sensor frame: pad in x-y, indentation along -z."""
     nx = int(np.ceil(np.sqrt(n_points * PAD_MM[0] / PAD_MM[1])))
     ny = int(np.ceil(n_points / nx))
-    gx, gy = np.meshgrid(np.linspace(-PAD_MM[0] / 2, PAD_MM[0] / 2, nx), np.linspace(-PAD_MM[1] / 2, PAD_MM[1] / 2, ny))
+    gx, gy = np.meshgrid(
+        np.linspace(-PAD_MM[0] / 2, PAD_MM[0] / 2, nx), np.linspace(-PAD_MM[1] / 2, PAD_MM[1] / 2, ny)
+    )
     base = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)[:n_points]
     T = len(sc["force"])
     depth = MAX_DEPTH_MM * sc["force"] / sc["f_max"]  # deformation follows the contact force
@@ -193,13 +207,17 @@ def write_episode(path: Path, index: int, cfg: SynthConfig) -> dict:
             ds = f.create_dataset(L.image_path(cam), (T,), dtype=vlen)
             for t in range(T):
                 rgb = render(sc, t, cam, cfg.height, cfg.width)
-                ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+                ok, jpg = cv2.imencode(
+                    ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality]
+                )
                 assert ok
                 ds[t] = jpg.reshape(-1)
         if cfg.tactile:
             f.attrs[L.ATTR_TACTILE_VERSION] = L.TACTILE_VERSION
             for side, sensor in zip((-1, 1), cfg.sensors, strict=False):
-                f.create_dataset(L.tactile_path(sensor, L.POINTS), data=tactile_clouds(sc, cfg.points, rng, side))
+                f.create_dataset(
+                    L.tactile_path(sensor, L.POINTS), data=tactile_clouds(sc, cfg.points, rng, side)
+                )
                 f.create_dataset(L.tactile_path(sensor, L.CONTACT), data=sc["contact"].astype(np.uint8))
                 f.create_dataset(L.tactile_path(sensor, L.SLIP), data=sc["slip"].astype(np.uint8))
                 if cfg.timestamps:
@@ -210,7 +228,11 @@ def write_episode(path: Path, index: int, cfg: SynthConfig) -> dict:
             for cam in cfg.cameras:
                 f.create_dataset(L.timestamps_image(cam), data=times)
     tmp.replace(path)
-    return {"kind": sc["kind"], "contact_frames": int(sc["contact"].sum()), "slip_frames": int(sc["slip"].sum())}
+    return {
+        "kind": sc["kind"],
+        "contact_frames": int(sc["contact"].sum()),
+        "slip_frames": int(sc["slip"].sum()),
+    }
 
 
 def generate(out: Path, episodes: int, cfg: SynthConfig, start: int = 0) -> list[Path]:
@@ -230,7 +252,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--cameras", default=",".join(IMETA_CAMERAS), help="comma-separated camera names")
-    ap.add_argument("--sensors", default=",".join(DEFAULT_TACTILE_SENSORS), help="comma-separated tactile sensors")
+    ap.add_argument(
+        "--sensors", default=",".join(DEFAULT_TACTILE_SENSORS), help="comma-separated tactile sensors"
+    )
     ap.add_argument("--points", type=int, default=256, help="points per tactile cloud")
     ap.add_argument("--slip-prob", type=float, default=0.5, help="share of episodes with a slip event")
     ap.add_argument("--no-tactile", action="store_true", help="official layout only (no tactile extension)")
@@ -240,10 +264,16 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = SynthConfig(
-        frames=args.frames, height=args.height, width=args.width,
-        cameras=tuple(c for c in args.cameras.split(",") if c), sensors=tuple(s for s in args.sensors.split(",") if s),
-        points=args.points, slip_prob=args.slip_prob, tactile=not args.no_tactile,
-        timestamps=args.timestamps, seed=args.seed,
+        frames=args.frames,
+        height=args.height,
+        width=args.width,
+        cameras=tuple(c for c in args.cameras.split(",") if c),
+        sensors=tuple(s for s in args.sensors.split(",") if s),
+        points=args.points,
+        slip_prob=args.slip_prob,
+        tactile=not args.no_tactile,
+        timestamps=args.timestamps,
+        seed=args.seed,
     )
     paths = generate(args.out, args.episodes, cfg, start=args.start_index)
     print(f"wrote {len(paths)} episodes of {cfg.frames} frames to {args.out}")

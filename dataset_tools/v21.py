@@ -103,7 +103,9 @@ def _encode(frames: list[np.ndarray], path: Path, fps: int, codec: str, pix_fmt:
 
 def _remove_own_export(dst: Path) -> None:
     if not (dst / MARKER).is_file():
-        raise FileExistsError(f"{dst} exists and is not a v2.1 export made by feelworld-convert; choose another --root")
+        raise FileExistsError(
+            f"{dst} exists and is not a v2.1 export made by feelworld-convert; choose another --root"
+        )
     for p in sorted(dst.rglob("*"), key=lambda p: -len(p.parts)):
         p.unlink() if p.is_file() else p.rmdir()
     dst.rmdir()
@@ -114,7 +116,9 @@ def export_v21(src: Path, dst: Path) -> Path:
     src, dst = Path(src), Path(dst)
     info = json.loads((src / "meta/info.json").read_text())
     ep_files = sorted((src / "meta/episodes").glob("*/*.parquet"))
-    episodes = pd.concat([pd.read_parquet(f) for f in ep_files], ignore_index=True).sort_values("episode_index")
+    episodes = pd.concat([pd.read_parquet(f) for f in ep_files], ignore_index=True).sort_values(
+        "episode_index"
+    )
     tasks = pd.read_parquet(src / "meta/tasks.parquet")
     chunks_size = int(info["chunks_size"])
     fps = int(info["fps"])
@@ -140,7 +144,9 @@ def export_v21(src: Path, dst: Path) -> Path:
         out = tmp / V21_DATA_PATH.format(episode_chunk=chunk, episode_index=i)
         out.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(sel, out)
-        ep_rows.append({"episode_index": i, "tasks": [str(t) for t in ep["tasks"]], "length": int(ep["length"])})
+        ep_rows.append(
+            {"episode_index": i, "tasks": [str(t) for t in ep["tasks"]], "length": int(ep["length"])}
+        )
         stats_rows.append({"episode_index": i, "stats": _unflatten_stats(ep.to_dict())})
 
     # Videos: decode each v3.0 file once, cut by the episode's timestamps, re-encode per episode.
@@ -152,7 +158,9 @@ def export_v21(src: Path, dst: Path) -> Path:
         for _, ep in episodes.iterrows():
             i = int(ep["episode_index"])
             vf = src / info["video_path"].format(
-                video_key=key, chunk_index=int(ep[f"videos/{key}/chunk_index"]), file_index=int(ep[f"videos/{key}/file_index"])
+                video_key=key,
+                chunk_index=int(ep[f"videos/{key}/chunk_index"]),
+                file_index=int(ep[f"videos/{key}/file_index"]),
             )
             if vf not in decoded:
                 decoded = {vf: _decode_frames(vf)}  # files are visited in order: keep one in memory
@@ -161,8 +169,16 @@ def export_v21(src: Path, dst: Path) -> Path:
             first = int(np.argmin(np.abs(np.asarray(times) - t0)))
             clip = frames[first : first + n]
             if len(clip) != n:
-                raise RuntimeError(f"{vf}: episode {i} of '{key}': expected {n} frames from {t0:.3f} s, found {len(clip)}")
-            _encode(clip, tmp / V21_VIDEO_PATH.format(episode_chunk=i // chunks_size, video_key=key, episode_index=i), fps, codec, pix_fmt)
+                raise RuntimeError(
+                    f"{vf}: episode {i} of '{key}': expected {n} frames from {t0:.3f} s, found {len(clip)}"
+                )
+            _encode(
+                clip,
+                tmp / V21_VIDEO_PATH.format(episode_chunk=i // chunks_size, video_key=key, episode_index=i),
+                fps,
+                codec,
+                pix_fmt,
+            )
 
     n_eps = len(ep_rows)
     v21_info = {k: v for k, v in info.items() if k not in ("data_files_size_in_mb", "video_files_size_in_mb")}
@@ -179,7 +195,9 @@ def export_v21(src: Path, dst: Path) -> Path:
     (tmp / "meta/info.json").write_text(json.dumps(v21_info, indent=4))
     _jsonl(tmp / "meta/episodes.jsonl", ep_rows)
     _jsonl(tmp / "meta/episodes_stats.jsonl", stats_rows)
-    _jsonl(tmp / "meta/tasks.jsonl", [{"task_index": int(r.task_index), "task": t} for t, r in tasks.iterrows()])
+    _jsonl(
+        tmp / "meta/tasks.jsonl", [{"task_index": int(r.task_index), "task": t} for t, r in tasks.iterrows()]
+    )
 
     if dst.exists():
         _remove_own_export(dst)

@@ -49,7 +49,9 @@ def column(ds, key) -> np.ndarray:
 
 
 def cfg(raw: Path, root: Path, **kw) -> ConvertConfig:
-    return ConvertConfig(raw_dir=raw, repo_id="test/feelworld", root=root, vcodec="h264", progress=False, **kw)
+    return ConvertConfig(
+        raw_dir=raw, repo_id="test/feelworld", root=root, vcodec="h264", progress=False, **kw
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +84,7 @@ def test_cli_converts_at_6fps_with_label_stats(raw_dir, converted):
     assert ds.meta.features[image_key("cam_high")]["shape"] == (48, 64, 3)
 
     reader = ImetaHdf5Reader()
-    state, tac, contact, slip, lengths = column(ds, STATE_KEY), column(ds, tactile_key("right_finger")), [], [], []
+    state, tac, contact, slip = column(ds, STATE_KEY), column(ds, tactile_key("right_finger")), [], []
     offset = 0
     for i, path in enumerate(reader.list_episodes(raw_dir)):
         raw = reader.read(path)
@@ -221,7 +223,9 @@ def test_bad_episode_stops_the_run_but_loses_nothing_then_skip_bad(raw_dir, tmp_
     assert "episode_1.hdf5" in str(e.value) and "/observation/tactile/left_finger/points" in str(e.value)
     assert lerobot(root).num_episodes == 1  # episode_0 was converted before the bad one and is kept
 
-    conv.main(["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(root), "--skip-bad", *FAST])
+    conv.main(
+        ["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(root), "--skip-bad", *FAST]
+    )
     out = capsys.readouterr().out
     assert "3 skipped" in out
     for name, field in [
@@ -229,11 +233,17 @@ def test_bad_episode_stops_the_run_but_loses_nothing_then_skip_bad(raw_dir, tmp_
         ("episode_3.hdf5", "/observation/images/cam_left_wrist[5]"),
         ("episode_5.hdf5", "<file>"),
     ]:
-        assert any(name in line and field in line for line in out.splitlines() if line.startswith("skipped")), out
+        assert any(
+            name in line and field in line for line in out.splitlines() if line.startswith("skipped")
+        ), out
     ds = lerobot(root)
     assert ds.num_episodes == 3 and ds.num_frames == 36
     skipped = Journal.load(root).state["skipped"]
-    assert sorted(Path(s["source"]).name for s in skipped) == ["episode_1.hdf5", "episode_3.hdf5", "episode_5.hdf5"]
+    assert sorted(Path(s["source"]).name for s in skipped) == [
+        "episode_1.hdf5",
+        "episode_3.hdf5",
+        "episode_5.hdf5",
+    ]
 
 
 def test_vision_only_conversion_of_official_files(tmp_path):
@@ -242,7 +252,9 @@ def test_vision_only_conversion_of_official_files(tmp_path):
     for i in range(2):
         write_official(raw / f"episode_{i}.hdf5", T=30)
     with pytest.raises(SystemExit, match="--vision-only"):
-        conv.main(["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(tmp_path / "a"), *FAST])
+        conv.main(
+            ["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(tmp_path / "a"), *FAST]
+        )
     report = convert(cfg(raw, tmp_path / "b", vision_only=True, workers=2, resize=(24, 32)))
     ds = lerobot(tmp_path / "b")
     assert ds.num_episodes == 2 and ds.num_frames == 12
@@ -259,7 +271,9 @@ def test_v21_export_is_accepted_by_lerobot_v21_to_v30(raw_dir, converted, tmp_pa
     for p in sorted(raw_dir.glob("*.hdf5"))[:2]:
         shutil.copy(p, raw / p.name)
     v21 = tmp_path / "ds_v21"
-    conv.main(["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(v21), "--format", "v2.1", *FAST])
+    conv.main(
+        ["--raw-dir", str(raw), "--repo-id", "test/feelworld", "--root", str(v21), "--format", "v2.1", *FAST]
+    )
     import json
 
     info = json.loads((v21 / "meta/info.json").read_text())
@@ -277,7 +291,9 @@ def test_v21_export_is_accepted_by_lerobot_v21_to_v30(raw_dir, converted, tmp_pa
     for key in (STATE_KEY, ACTION_KEY, tactile_key("left_finger"), CONTACT_KEY, SLIP_KEY, "timestamp"):
         np.testing.assert_array_equal(column(back, key), column(ref, key)[:24])
     a, b = back[20], ref[20]
-    assert np.abs(a[image_key("cam_left_wrist")].numpy() - b[image_key("cam_left_wrist")].numpy()).mean() < 0.05
+    assert (
+        np.abs(a[image_key("cam_left_wrist")].numpy() - b[image_key("cam_left_wrist")].numpy()).mean() < 0.05
+    )
 
 
 class _RecordingHfApi:
@@ -305,26 +321,56 @@ def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypa
     _RecordingHfApi.calls = []
     monkeypatch.setattr(lerobot_dataset, "HfApi", _RecordingHfApi)
     monkeypatch.setattr(repocard.RepoCard, "push_to_hub", lambda self, **kw: cards.append((str(self), kw)))
-    conv.main(["--raw-dir", str(raw_dir), "--repo-id", "test/feelworld", "--root", str(root), "--push-to-hub", *FAST])
+    conv.main(
+        [
+            "--raw-dir",
+            str(raw_dir),
+            "--repo-id",
+            "test/feelworld",
+            "--root",
+            str(root),
+            "--push-to-hub",
+            *FAST,
+        ]
+    )
     assert "pushed" in capsys.readouterr().out
     names = [c[0] for c in _RecordingHfApi.calls]
     assert names[:2] == ["create_repo", "upload_folder"] and "create_tag" in names
     upload = dict(_RecordingHfApi.calls)["upload_folder"]
     assert upload["repo_id"] == "test/feelworld" and Path(upload["folder_path"]) == root
     files = [p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()]
-    sent = set(filter_repo_objects(files, allow_patterns=upload["allow_patterns"], ignore_patterns=upload["ignore_patterns"]))
+    sent = set(
+        filter_repo_objects(
+            files, allow_patterns=upload["allow_patterns"], ignore_patterns=upload["ignore_patterns"]
+        )
+    )
     assert sent == {f for f in files if not f.startswith(".feelworld_convert/")}
-    assert {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "data/chunk-000/file-000.parquet",
-            "videos/observation.images.cam_high/chunk-000/file-000.mp4"} <= sent
+    assert {
+        "meta/info.json",
+        "meta/stats.json",
+        "meta/tasks.parquet",
+        "data/chunk-000/file-000.parquet",
+        "videos/observation.images.cam_high/chunk-000/file-000.mp4",
+    } <= sent
 
-    (card, kw), = cards
+    ((card, kw),) = cards
     assert kw["repo_id"] == "test/feelworld" and kw["repo_type"] == "dataset"
-    for text in ("Imeta-Y1", "observation.tactile.left_finger", "(64, 3)", "mm", "Tactile extension",
-                 "Label statistics", "slip share", "observation.contact", "feelworld", "LeRobot"):
+    for text in (
+        "Imeta-Y1",
+        "observation.tactile.left_finger",
+        "(64, 3)",
+        "mm",
+        "Tactile extension",
+        "Label statistics",
+        "slip share",
+        "observation.contact",
+        "feelworld",
+        "LeRobot",
+    ):
         assert text in card, text
     ep = Journal.load(root).state["episodes"]
     slip_frames = sum(e["labels_out"]["slip_frames"] for e in ep)
-    assert f"| dataset (6 fps) | 36 |" in card and f"| {slip_frames} |" in card
+    assert "| dataset (6 fps) | 36 |" in card and f"| {slip_frames} |" in card
 
 
 def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp_path, monkeypatch):
@@ -364,10 +410,20 @@ def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp
     for i in (0, 17, 35):  # the cached latent is what the encoders give for that frame
         item = src[i]
         with torch.no_grad():
-            want = policy.encode_observations({k: item[k][None] for k in policy.camera_keys + [tactile_key("left_finger"), tactile_key("right_finger")]})
+            want = policy.encode_observations(
+                {
+                    k: item[k][None]
+                    for k in policy.camera_keys + [tactile_key("left_finger"), tactile_key("right_finger")]
+                }
+            )
         got = cache[i]
         torch.testing.assert_close(got[VISUAL_LATENT_KEY], want[VISUAL_LATENT_KEY][0], rtol=1e-4, atol=1e-5)
-        torch.testing.assert_close(got[tactile_latent_key("left_finger")], want[tactile_latent_key("left_finger")][0], rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(
+            got[tactile_latent_key("left_finger")],
+            want[tactile_latent_key("left_finger")][0],
+            rtol=1e-4,
+            atol=1e-5,
+        )
     made = __import__("json").loads((out / "meta" / LATENT_CACHE_INFO).read_text())
     assert made["encoders"] == policy.encoder_fingerprint()
 
@@ -378,4 +434,10 @@ def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp
     with pytest.raises(ValueError, match="latent cache"):
         other.check_latent_cache(out)
     with pytest.raises(ValueError, match="other encoders"):
-        cache_latents("test/feelworld", root, out, build_policy(src_meta.features, preset="tiny", cameras=list(CAMS), encoder_seed=1), progress=False)
+        cache_latents(
+            "test/feelworld",
+            root,
+            out,
+            build_policy(src_meta.features, preset="tiny", cameras=list(CAMS), encoder_seed=1),
+            progress=False,
+        )

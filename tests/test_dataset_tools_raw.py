@@ -54,7 +54,9 @@ def write_official(path: Path, T: int = 40, cams=("cam_high", "cam_left_wrist"),
                 pts = np.zeros((T, 16, 3), np.float32)
                 pts[:, :, 2] = -np.arange(T, dtype=np.float32)[:, None] / 100
                 f.create_dataset(f"observation/tactile/{s}/points", data=pts)
-                f.create_dataset(f"observation/tactile/{s}/contact", data=(np.arange(T) >= 10).astype(np.uint8))
+                f.create_dataset(
+                    f"observation/tactile/{s}/contact", data=(np.arange(T) >= 10).astype(np.uint8)
+                )
                 slip = np.zeros(T, np.uint8)
                 slip[17] = s == "right_finger"  # one raw frame, not a kept one (kept: 0, 5, 10, 15, 20 ...)
                 f.create_dataset(f"observation/tactile/{s}/slip", data=slip)
@@ -281,7 +283,9 @@ def _one_frame(f):
 def _changing_cloud(f):
     pts = f["observation/tactile/left_finger/points"][()]
     del f["observation/tactile/left_finger/points"]
-    ds = f.create_dataset("observation/tactile/left_finger/points", (len(pts),), dtype=h5py.vlen_dtype(np.float32))
+    ds = f.create_dataset(
+        "observation/tactile/left_finger/points", (len(pts),), dtype=h5py.vlen_dtype(np.float32)
+    )
     for t, p in enumerate(pts):
         ds[t] = (p[:60] if t == 17 else p).reshape(-1)
 
