@@ -6,7 +6,6 @@ The `tiny` preset uses random-initialised encoders: these tests check the code, 
 from __future__ import annotations
 
 import torch
-
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_feelworld import features as F
@@ -60,4 +59,8 @@ def training_batch(cfg: FeelWorldConfig, batch: int = 2, seed: int = 0, contact:
 
 def observation(batch_item: dict, t: int) -> dict:
     """Frame t of a training batch as a single observation (B, ...)."""
-    return {k: v[:, t] for k, v in batch_item.items() if k.startswith(F.OBS_PREFIX) and not k.endswith(F.PAD_SUFFIX)}
+    return {
+        k: v[:, t]
+        for k, v in batch_item.items()
+        if k.startswith(F.OBS_PREFIX) and not k.endswith(F.PAD_SUFFIX)
+    }

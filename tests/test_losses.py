@@ -66,4 +66,6 @@ def test_slip_loss_ignores_frames_without_contact():
 
 def test_combine_weights():
     terms = {"vis": torch.tensor(1.0), "tis": torch.tensor(2.0), "contact": torch.tensor(3.0)}
-    assert math.isclose(L.combine(terms, {"vis": 1.0, "tis": 0.3, "contact": 0.03}).item(), 1 + 0.6 + 0.09, rel_tol=1e-6)
+    assert math.isclose(
+        L.combine(terms, {"vis": 1.0, "tis": 0.3, "contact": 0.03}).item(), 1 + 0.6 + 0.09, rel_tol=1e-6
+    )

@@ -5,8 +5,8 @@ Tiny random-initialised configs (preset `tiny`): these tests check the mechanics
 
 import pytest
 import torch
-
 from helpers import tiny_config, training_batch
+
 from lerobot_feelworld import features as F
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.world_model.heads import SlipHead
@@ -101,7 +101,9 @@ def test_slip_head_is_causal():
     x3[:, 3] += 10.0
     assert torch.equal(head(x3)[:, 6], y[:, 6])
     # Step by step with the carried window equals one pass.
-    step = torch.cat([head(x[:, t : t + 1], past=x[:, max(0, t - 2) : t] if t else None) for t in range(7)], 1)
+    step = torch.cat(
+        [head(x[:, t : t + 1], past=x[:, max(0, t - 2) : t] if t else None) for t in range(7)], 1
+    )
     assert torch.allclose(step, y, atol=1e-6)
 
 
@@ -183,7 +185,12 @@ def test_rollout_loss_uses_lambda_roll(policy):
         total, terms = policy.forward(batch)
     assert abs(total.item() - (terms["tf"] + 0.5 * terms["rollout"])) < 1e-5
     w = policy.loss_weights()
-    tf = terms["tf_vis"] + w["tis"] * terms["tf_tis"] + w["contact"] * terms["tf_contact"] + w["slip"] * terms["tf_slip"]
+    tf = (
+        terms["tf_vis"]
+        + w["tis"] * terms["tf_tis"]
+        + w["contact"] * terms["tf_contact"]
+        + w["slip"] * terms["tf_slip"]
+    )
     assert abs(tf - terms["tf"]) < 1e-5
 
 

@@ -8,18 +8,22 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
+from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_feelworld import features as F
 
-from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS
 
-
-def write_tiny_dataset(root: Path, episodes: int = 2, frames: int = 14, seed: int = 0, use_videos: bool = True) -> Path:
+def write_tiny_dataset(
+    root: Path, episodes: int = 2, frames: int = 14, seed: int = 0, use_videos: bool = True
+) -> Path:
     rng = np.random.default_rng(seed)
-    feats = F.build_features({c: IMAGE_HW for c in CAMERAS}, {s: N_POINTS for s in SENSORS}, use_videos=use_videos)
-    ds = LeRobotDataset.create(repo_id="local/tiny_feelworld", fps=6, features=feats, root=root, robot_type="imeta_y1")
+    feats = F.build_features(
+        {c: IMAGE_HW for c in CAMERAS}, {s: N_POINTS for s in SENSORS}, use_videos=use_videos
+    )
+    ds = LeRobotDataset.create(
+        repo_id="local/tiny_feelworld", fps=6, features=feats, root=root, robot_type="imeta_y1"
+    )
     try:
         for _ in range(episodes):
             q = np.cumsum(rng.normal(0, 0.05, size=(frames, 7)), axis=0).astype(np.float32)
@@ -35,7 +39,9 @@ def write_tiny_dataset(root: Path, episodes: int = 2, frames: int = 14, seed: in
                 for c in CAMERAS:
                     frame[F.image_key(c)] = rng.integers(0, 255, size=(*IMAGE_HW, 3), dtype=np.uint8)
                 for s in SENSORS:
-                    frame[F.tactile_key(s)] = (rng.normal(0, 1, size=(N_POINTS, 3)) * (1 + 3 * contact[t])).astype(np.float32)
+                    frame[F.tactile_key(s)] = (
+                        rng.normal(0, 1, size=(N_POINTS, 3)) * (1 + 3 * contact[t])
+                    ).astype(np.float32)
                 ds.add_frame(frame)
             ds.save_episode()
     finally:
