@@ -316,3 +316,61 @@ def test_bad_input_names_file_field_expected_found(tmp_path, case):
     msg = str(err)
     assert "episode_0.hdf5" in msg and f"'{field}'" in msg and "expected" in msg and "found" in msg
     assert found.lower() in msg.lower(), msg
+
+
+def test_frame_skipping_with_timestamps_keeps_time_and_reports_gaps(tmp_path, caplog):
+    """skip_static_data dropped raw frames 10-19; timestamps say so, and time is not shifted."""
+    p = tmp_path / "episode_0.hdf5"
+    full_state, _ = write_official(p, T=40)
+    keep = np.delete(np.arange(40), np.arange(10, 20))
+    with h5py.File(p, "a") as f:
+        f.attrs["skip_static_data"] = True
+        for name in ("observation/state", "action", "observation/velocity", "observation/effort"):
+            d = f[name][()][keep]
+            del f[name]
+            f.create_dataset(name, data=d)
+        for cam in list(f["observation/images"]):
+            d = f[f"observation/images/{cam}"][()][keep]
+            del f[f"observation/images/{cam}"]
+            ds = f.create_dataset(f"observation/images/{cam}", (len(d),), dtype=h5py.vlen_dtype(np.uint8))
+            for i, x in enumerate(d):
+                ds[i] = x
+        f.create_dataset("timestamps/state", data=keep / 30.0)
+    with caplog.at_level("WARNING"):
+        pe = prepare_episode(READER, p, EpisodeSpec(vision_only=True))
+    assert pe.num_frames == 8  # 0 .. 35/30 s, as without skipping
+    # output frames 2 and 3 (raw 10 and 15) were dropped: the nearest recorded samples (raw 9
+    # and 20) stand in, and everything after the gap is at its true time
+    np.testing.assert_array_equal(pe.state[:, 0], full_state[[0, 5, 9, 20, 20, 25, 30, 35], 0])
+    assert pe.time_gaps["/observation/state"][0] == 2
+    assert "/observation/images/cam_high" in pe.time_gaps
+    assert "no sample within 25 ms" in caplog.text and "episode_0.hdf5" in caplog.text
+
+
+def test_synth_cli_flags(tmp_path):
+    from dataset_tools import synth
+
+    synth.main(
+        [
+            "--out",
+            str(tmp_path),
+            "--episodes",
+            "2",
+            "--frames",
+            "12",
+            "--height",
+            "24",
+            "--width",
+            "32",
+            "--cameras",
+            "cam_high",
+            "--no-tactile",
+            "--timestamps",
+            "--start-index",
+            "5",
+        ]
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_5.hdf5", "episode_6.hdf5"]
+    raw = READER.read(tmp_path / "episode_6.hdf5")
+    assert list(raw.cameras) == ["cam_high"] and raw.tactile == {}
+    np.testing.assert_allclose(raw.state_times, np.arange(12) / 30)
