@@ -19,8 +19,7 @@ import json
 import time
 
 import torch
-
-from common import describe_device, matmul_peak, timed, count_flops, sync
+from common import count_flops, describe_device, matmul_peak, sync, timed
 
 from lerobot_feelworld.configuration_feelworld import PRESETS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
@@ -33,17 +32,21 @@ N_VIEWS, N_SENSORS, CONTEXT = 2, 2, 9
 def build(preset: str, device, dtype):
     p = PRESETS[preset]
     tokens = N_VIEWS * p["visual_pool_grid"] ** 2
-    model = FeelWorldModel(
-        visual_dim=ENCODER_DIM[preset],
-        n_visual_tokens=tokens,
-        tactile_dim=p["tactile_dim"],
-        n_sensors=N_SENSORS,
-        state_dim=7,
-        action_dim=7,
-        dim=p["dim"],
-        depth=p["depth"],
-        heads=p["heads"],
-    ).to(device, dtype).eval()
+    model = (
+        FeelWorldModel(
+            visual_dim=ENCODER_DIM[preset],
+            n_visual_tokens=tokens,
+            tactile_dim=p["tactile_dim"],
+            n_sensors=N_SENSORS,
+            state_dim=7,
+            action_dim=7,
+            dim=p["dim"],
+            depth=p["depth"],
+            heads=p["heads"],
+        )
+        .to(device, dtype)
+        .eval()
+    )
     g = torch.Generator().manual_seed(0)
 
     def rnd(*shape):
@@ -74,18 +77,35 @@ def main() -> None:
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args()
     device = torch.device(args.device)
-    dtype = getattr(torch, args.dtype) if args.dtype else (torch.bfloat16 if device.type == "cuda" else torch.float32)
+    dtype = (
+        getattr(torch, args.dtype)
+        if args.dtype
+        else (torch.bfloat16 if device.type == "cuda" else torch.float32)
+    )
     peak = matmul_peak(device, dtype)
     print(f"device: {describe_device(device)}, dtype {dtype}, measured matmul peak {peak / 1e9:.1f} GFLOP/s")
     settings = PlannerSettings(
         samples=args.samples, horizon=args.horizon, elites=args.elites, iterations=args.iterations
     )
-    results = {"device": describe_device(device), "dtype": str(dtype), "matmul_peak_flops": peak, "presets": {}}
+    results = {
+        "device": describe_device(device),
+        "dtype": str(dtype),
+        "matmul_peak_flops": peak,
+        "presets": {},
+    }
     for preset in args.presets:
         model, ctx, past, goal, params, tokens = build(preset, device, dtype)
 
         def replan(s=settings, reference=False):
-            return plan(model, ctx, past, *goal, s, generator=torch.Generator(device=device).manual_seed(0), reference=reference)
+            return plan(
+                model,
+                ctx,
+                past,
+                *goal,
+                s,
+                generator=torch.Generator(device=device).manual_seed(0),
+                reference=reference,
+            )
 
         one_iter = PlannerSettings(**{**settings.__dict__, "iterations": 1})
         replan(one_iter)  # warm-up
@@ -98,7 +118,10 @@ def main() -> None:
         if t_ref_iter * settings.iterations <= args.max_reference_seconds:
             t_ref, ref_note = timed(lambda: replan(reference=True), device, repeat=1), "measured"
         else:
-            t_ref, ref_note = t_ref_iter * settings.iterations, f"1 iteration measured x {settings.iterations}"
+            t_ref, ref_note = (
+                t_ref_iter * settings.iterations,
+                f"1 iteration measured x {settings.iterations}",
+            )
         ref_flops = count_flops(lambda: replan(one_iter, reference=True)) * settings.iterations
         row = {
             "params": params,
@@ -132,7 +155,10 @@ def main() -> None:
                 replan(s)
                 scale[f"H={h}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
             row["scaling_ms_per_replan"] = scale
-            print(f"[{preset}] ms/replan (1 iteration x {settings.iterations}): " + ", ".join(f"{k}: {v:.1f}" for k, v in scale.items()))
+            print(
+                f"[{preset}] ms/replan (1 iteration x {settings.iterations}): "
+                + ", ".join(f"{k}: {v:.1f}" for k, v in scale.items())
+            )
         results["presets"][preset] = row
         sync(device)
     if args.json:

@@ -16,7 +16,6 @@ import argparse
 import json
 
 import torch
-
 from common import count_flops, describe_device, policy_features, timed
 
 from lerobot_feelworld import features as F
@@ -48,11 +47,15 @@ def main() -> None:
     ap.add_argument("--json")
     args = ap.parse_args()
     device = torch.device(args.device)
-    print(f"device: {describe_device(device)}; batch {args.batch_size}; images {args.image_size}; {args.points} points")
+    print(
+        f"device: {describe_device(device)}; batch {args.batch_size}; images {args.image_size}; {args.points} points"
+    )
     results = {"device": describe_device(device), "presets": {}}
     for preset in args.presets:
         inputs, outputs = policy_features(tuple(args.image_size), args.points)
-        cfg = FeelWorldConfig(preset=preset, device=args.device, input_features=inputs, output_features=outputs)
+        cfg = FeelWorldConfig(
+            preset=preset, device=args.device, input_features=inputs, output_features=outputs
+        )
         torch.manual_seed(0)
         policy = FeelWorldPolicy(cfg).to(device).train()
         opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)

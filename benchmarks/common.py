@@ -6,7 +6,6 @@ import time
 from collections.abc import Callable
 
 import torch
-
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_feelworld import features as F

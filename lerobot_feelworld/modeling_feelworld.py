@@ -426,7 +426,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
         """One observation (B, ...) -> one action (B, A) in normalised units; replans every
         n_action_steps calls (receding horizon). The sensor's contact gives g_0."""
         self.eval()
-        obs = {k: v for k, v in batch.items() if k.startswith(F.OBS_PREFIX)}
+        obs = {k: v for k, v in batch.items() if k.startswith(F.OBS_PREFIX) and isinstance(v, Tensor)}
+        b = obs[F.STATE_KEY].shape[0]
+        for key in F.LABEL_KEYS:
+            if key in obs:
+                obs[key] = obs[key].reshape(b)  # () / (B,) / (B, 1) -> (B,)
         frame = self._frames({k: v.unsqueeze(1) for k, v in obs.items()})
         if frame.contact is None and self.model.dynamics.mode == "gated":
             raise KeyError(f"observation is missing '{F.CONTACT_KEY}', which gives the gate g_0")

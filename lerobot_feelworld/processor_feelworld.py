@@ -32,7 +32,7 @@ from lerobot_feelworld.features import is_normalised_key
 @ProcessorStepRegistry.register(name="feelworld_add_batch_dim")
 class FeelWorldBatchStep(ObservationProcessorStep):
     """Adds the batch axis to the FeelWorld observations LeRobot's own step leaves alone: a
-    single point cloud (N, 3), a contact / slip flag (1,), precomputed latents."""
+    single point cloud (N, 3), a contact / slip flag (() or (1,)), precomputed latents."""
 
     def observation(self, observation: dict[str, Tensor]) -> dict[str, Tensor]:
         out = dict(observation)
@@ -41,7 +41,7 @@ class FeelWorldBatchStep(ObservationProcessorStep):
                 continue
             single = (
                 (F.is_tactile_key(key) and value.dim() == 2)
-                or (key in F.LABEL_KEYS and value.dim() == 1)
+                or (key in F.LABEL_KEYS and value.dim() <= 1)
                 or (key == F.VISUAL_LATENT_KEY and value.dim() == 2)
                 or (key.startswith(F.TACTILE_LATENT_PREFIX) and value.dim() == 1)
             )

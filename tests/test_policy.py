@@ -116,8 +116,10 @@ def test_processor_normalises_state_only():
         assert torch.equal(out[key][0], batch[key]), key  # batch axis added, values untouched
 
 
-def test_processed_single_observation_drives_select_action(tmp_path):
-    """A raw single observation (no batch axis) through the saved preprocessor to an action."""
+@pytest.mark.parametrize("label_shape", [(), (1,)])
+def test_processed_single_observation_drives_select_action(tmp_path, label_shape):
+    """A raw single observation (no batch axis; LeRobot datasets give (1,) labels as 0-d
+    tensors) through the saved preprocessor to an action."""
     cfg = tiny_config()
     stats = _stats(cfg)
     pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
@@ -130,6 +132,8 @@ def test_processed_single_observation_drives_select_action(tmp_path):
     batch = training_batch(cfg, batch=1)
     pol.set_goal({k: v for k, v in observation(batch, 4).items()})
     raw = {k: v[0] for k, v in observation(batch, 0).items()}
+    for key in (F.CONTACT_KEY, F.SLIP_KEY):
+        raw[key] = raw[key].reshape(label_shape)
     action = post(pol.select_action(pre(raw)))
     assert action.shape == (1, 7)
     assert (action >= stats[F.ACTION_KEY]["min"] - 1e-5).all() and (

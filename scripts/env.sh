@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Creates (or reuses) the project's virtual environment, .venv, with Python 3.12 and installs
+# the project into it. Sourced by scripts/demo.sh and scripts/test.sh; safe to rerun.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+
+find_python312() {
+  local candidate
+  for candidate in python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12 "$HOME"/.pyenv/versions/3.12*/bin/python3.12 /root/.pyenv/versions/3.12*/bin/python3.12; do
+    if "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))' >/dev/null 2>&1; then
+      command -v "$candidate" 2>/dev/null || echo "$candidate"
+      return 0
+    fi
+  done
+  return 1
+}
+
+if [ ! -x .venv/bin/python ]; then
+  PY="$(find_python312)" || { echo "error: LeRobot 0.6 needs Python 3.12; no python3.12 found (tried PATH and pyenv)" >&2; exit 1; }
+  echo "Creating .venv with $PY"
+  "$PY" -m venv .venv
+fi
+# Reinstall only when the project's requirements changed.
+STAMP=".venv/.feelworld-installed-$(sha1sum pyproject.toml | cut -c1-12)"
+if [ ! -f "$STAMP" ]; then
+  echo "Installing the project and its dependencies into .venv (LeRobot pulls a CUDA build of torch, ~6 GB)"
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  .venv/bin/python -m pip install --quiet -e ".[dev]"
+  rm -f .venv/.feelworld-installed-*
+  touch "$STAMP"
+fi
+export PATH="$ROOT/.venv/bin:$PATH"
+export HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
+export WANDB_MODE="${WANDB_MODE:-disabled}"
