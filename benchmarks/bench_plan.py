@@ -63,6 +63,76 @@ def build(preset: str, device, dtype):
     return model, ctx, rnd(1, CONTEXT - 1, 7), goal, params, tokens
 
 
+def bench_preset(preset: str, settings: PlannerSettings, device, dtype, peak: float, args) -> dict:
+    model, ctx, past, goal, params, tokens = build(preset, device, dtype)
+
+    def replan(s=settings, reference=False):
+        return plan(
+            model,
+            ctx,
+            past,
+            *goal,
+            s,
+            generator=torch.Generator(device=device).manual_seed(0),
+            reference=reference,
+        )
+
+    one_iter = PlannerSettings(**{**settings.__dict__, "iterations": 1})
+    replan(one_iter)  # warm-up
+    t_iter = timed(lambda: replan(one_iter), device, repeat=1)
+    repeat = 3 if t_iter * settings.iterations < 20 else 1
+    t_cached = timed(replan, device, repeat=repeat)
+    flops = count_flops(lambda: replan(one_iter)) * settings.iterations
+    # Reference: full recompute of context + imagined frames at every step.
+    t_ref_iter = timed(lambda: replan(one_iter, reference=True), device, repeat=1)
+    if t_ref_iter * settings.iterations <= args.max_reference_seconds:
+        t_ref, ref_note = timed(lambda: replan(reference=True), device, repeat=1), "measured"
+    else:
+        t_ref, ref_note = (
+            t_ref_iter * settings.iterations,
+            f"1 iteration measured x {settings.iterations}",
+        )
+    ref_flops = count_flops(lambda: replan(one_iter, reference=True)) * settings.iterations
+    row = {
+        "params": params,
+        "visual_tokens_per_frame": tokens,
+        "ms_per_replan": t_cached * 1e3,
+        "reference_ms_per_replan": t_ref * 1e3,
+        "reference_timing": ref_note,
+        "speedup_vs_reference": t_ref / t_cached,
+        "flops_per_replan": flops,
+        "reference_flops_per_replan": ref_flops,
+        "achieved_flops": flops / t_cached,
+        "fraction_of_matmul_peak": flops / t_cached / peak,
+        "meets_333ms": t_cached <= 0.333,
+    }
+    print(
+        f"[{preset}] {params / 1e6:.2f}M params, {tokens}+{N_SENSORS} tokens/frame | "
+        f"N={settings.samples} H={settings.horizon} K={settings.elites} I={settings.iterations}: "
+        f"{row['ms_per_replan']:.1f} ms/replan; reference {row['reference_ms_per_replan']:.1f} ms ({ref_note}); "
+        f"speed-up x{row['speedup_vs_reference']:.1f}; {flops / 1e9:.2f} GFLOP/replan "
+        f"(reference {ref_flops / 1e9:.2f}); {row['achieved_flops'] / 1e9:.1f} GFLOP/s = "
+        f"{100 * row['fraction_of_matmul_peak']:.1f}% of peak; 333 ms target {'met' if row['meets_333ms'] else 'missed'}"
+    )
+    if not args.no_scaling:
+        scale = {}
+        for n in (50, 100, 200, 400):
+            s = PlannerSettings(**{**settings.__dict__, "samples": n, "iterations": 1})
+            replan(s)
+            scale[f"N={n}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
+        for h in (2, 4, 6, 8):
+            s = PlannerSettings(**{**settings.__dict__, "horizon": h, "iterations": 1})
+            replan(s)
+            scale[f"H={h}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
+        row["scaling_ms_per_replan"] = scale
+        print(
+            f"[{preset}] ms/replan (1 iteration x {settings.iterations}): "
+            + ", ".join(f"{k}: {v:.1f}" for k, v in scale.items())
+        )
+    sync(device)
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "small"])
@@ -94,73 +164,7 @@ def main() -> None:
         "presets": {},
     }
     for preset in args.presets:
-        model, ctx, past, goal, params, tokens = build(preset, device, dtype)
-
-        def replan(s=settings, reference=False):
-            return plan(
-                model,
-                ctx,
-                past,
-                *goal,
-                s,
-                generator=torch.Generator(device=device).manual_seed(0),
-                reference=reference,
-            )
-
-        one_iter = PlannerSettings(**{**settings.__dict__, "iterations": 1})
-        replan(one_iter)  # warm-up
-        t_iter = timed(lambda: replan(one_iter), device, repeat=1)
-        repeat = 3 if t_iter * settings.iterations < 20 else 1
-        t_cached = timed(replan, device, repeat=repeat)
-        flops = count_flops(lambda: replan(one_iter)) * settings.iterations
-        # Reference: full recompute of context + imagined frames at every step.
-        t_ref_iter = timed(lambda: replan(one_iter, reference=True), device, repeat=1)
-        if t_ref_iter * settings.iterations <= args.max_reference_seconds:
-            t_ref, ref_note = timed(lambda: replan(reference=True), device, repeat=1), "measured"
-        else:
-            t_ref, ref_note = (
-                t_ref_iter * settings.iterations,
-                f"1 iteration measured x {settings.iterations}",
-            )
-        ref_flops = count_flops(lambda: replan(one_iter, reference=True)) * settings.iterations
-        row = {
-            "params": params,
-            "visual_tokens_per_frame": tokens,
-            "ms_per_replan": t_cached * 1e3,
-            "reference_ms_per_replan": t_ref * 1e3,
-            "reference_timing": ref_note,
-            "speedup_vs_reference": t_ref / t_cached,
-            "flops_per_replan": flops,
-            "reference_flops_per_replan": ref_flops,
-            "achieved_flops": flops / t_cached,
-            "fraction_of_matmul_peak": flops / t_cached / peak,
-            "meets_333ms": t_cached <= 0.333,
-        }
-        print(
-            f"[{preset}] {params / 1e6:.2f}M params, {tokens}+{N_SENSORS} tokens/frame | "
-            f"N={settings.samples} H={settings.horizon} K={settings.elites} I={settings.iterations}: "
-            f"{row['ms_per_replan']:.1f} ms/replan; reference {row['reference_ms_per_replan']:.1f} ms ({ref_note}); "
-            f"speed-up x{row['speedup_vs_reference']:.1f}; {flops / 1e9:.2f} GFLOP/replan "
-            f"(reference {ref_flops / 1e9:.2f}); {row['achieved_flops'] / 1e9:.1f} GFLOP/s = "
-            f"{100 * row['fraction_of_matmul_peak']:.1f}% of peak; 333 ms target {'met' if row['meets_333ms'] else 'missed'}"
-        )
-        if not args.no_scaling:
-            scale = {}
-            for n in (50, 100, 200, 400):
-                s = PlannerSettings(**{**settings.__dict__, "samples": n, "iterations": 1})
-                replan(s)
-                scale[f"N={n}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
-            for h in (2, 4, 6, 8):
-                s = PlannerSettings(**{**settings.__dict__, "horizon": h, "iterations": 1})
-                replan(s)
-                scale[f"H={h}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
-            row["scaling_ms_per_replan"] = scale
-            print(
-                f"[{preset}] ms/replan (1 iteration x {settings.iterations}): "
-                + ", ".join(f"{k}: {v:.1f}" for k, v in scale.items())
-            )
-        results["presets"][preset] = row
-        sync(device)
+        results["presets"][preset] = bench_preset(preset, settings, device, dtype, peak, args)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

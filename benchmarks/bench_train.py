@@ -36,6 +36,44 @@ def batch_for(cfg: FeelWorldConfig, b: int, hw, points: int, device) -> dict:
     return {k: v.to(device) for k, v in out.items()}
 
 
+def bench_preset(preset: str, args, device) -> dict:
+    inputs, outputs = policy_features(tuple(args.image_size), args.points)
+    cfg = FeelWorldConfig(preset=preset, device=args.device, input_features=inputs, output_features=outputs)
+    torch.manual_seed(0)
+    policy = FeelWorldPolicy(cfg).to(device).train()
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+    raw = batch_for(cfg, args.batch_size, args.image_size, args.points, device)
+    with torch.no_grad():
+        latents = policy.encode_observations(raw)
+    cached = {k: v for k, v in raw.items() if not (k.startswith(F.IMAGE_PREFIX) or F.is_tactile_key(k))}
+    cached.update(latents)
+
+    def step(batch):
+        loss, _ = policy.forward(batch)
+        loss.backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    row = {
+        "trainable_params": sum(p.numel() for p in policy.parameters() if p.requires_grad),
+        "total_params": sum(p.numel() for p in policy.parameters()),
+    }
+    for name, batch in (("on_the_fly", raw), ("precomputed_latents", cached)):
+        step(batch)  # warm-up
+        sec = timed(lambda batch=batch: [step(batch) for _ in range(args.steps)], device, repeat=1)
+        row[f"samples_per_s_{name}"] = args.batch_size * args.steps / sec
+        one = {k: v[:1] for k, v in batch.items()}
+        row[f"train_flops_per_sample_{name}"] = count_flops(lambda one=one: step(one))
+    row["latent_speedup"] = row["samples_per_s_precomputed_latents"] / row["samples_per_s_on_the_fly"]
+    print(
+        f"[{preset}] params {row['trainable_params'] / 1e6:.2f}M trainable / {row['total_params'] / 1e6:.2f}M total | "
+        f"on the fly {row['samples_per_s_on_the_fly']:.1f} samples/s ({row['train_flops_per_sample_on_the_fly'] / 1e9:.2f} GFLOP/sample) | "
+        f"precomputed latents {row['samples_per_s_precomputed_latents']:.1f} samples/s "
+        f"({row['train_flops_per_sample_precomputed_latents'] / 1e9:.2f} GFLOP/sample) | x{row['latent_speedup']:.1f}"
+    )
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "small"])
@@ -52,43 +90,7 @@ def main() -> None:
     )
     results = {"device": describe_device(device), "presets": {}}
     for preset in args.presets:
-        inputs, outputs = policy_features(tuple(args.image_size), args.points)
-        cfg = FeelWorldConfig(
-            preset=preset, device=args.device, input_features=inputs, output_features=outputs
-        )
-        torch.manual_seed(0)
-        policy = FeelWorldPolicy(cfg).to(device).train()
-        opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
-        raw = batch_for(cfg, args.batch_size, args.image_size, args.points, device)
-        with torch.no_grad():
-            latents = policy.encode_observations(raw)
-        cached = {k: v for k, v in raw.items() if not (k.startswith(F.IMAGE_PREFIX) or F.is_tactile_key(k))}
-        cached.update(latents)
-
-        def step(batch):
-            loss, _ = policy.forward(batch)
-            loss.backward()
-            opt.step()
-            opt.zero_grad(set_to_none=True)
-
-        row = {
-            "trainable_params": sum(p.numel() for p in policy.parameters() if p.requires_grad),
-            "total_params": sum(p.numel() for p in policy.parameters()),
-        }
-        for name, batch in (("on_the_fly", raw), ("precomputed_latents", cached)):
-            step(batch)  # warm-up
-            sec = timed(lambda batch=batch: [step(batch) for _ in range(args.steps)], device, repeat=1)
-            row[f"samples_per_s_{name}"] = args.batch_size * args.steps / sec
-            one = {k: v[:1] for k, v in batch.items()}
-            row[f"train_flops_per_sample_{name}"] = count_flops(lambda one=one: step(one))
-        row["latent_speedup"] = row["samples_per_s_precomputed_latents"] / row["samples_per_s_on_the_fly"]
-        print(
-            f"[{preset}] params {row['trainable_params'] / 1e6:.2f}M trainable / {row['total_params'] / 1e6:.2f}M total | "
-            f"on the fly {row['samples_per_s_on_the_fly']:.1f} samples/s ({row['train_flops_per_sample_on_the_fly'] / 1e9:.2f} GFLOP/sample) | "
-            f"precomputed latents {row['samples_per_s_precomputed_latents']:.1f} samples/s "
-            f"({row['train_flops_per_sample_precomputed_latents'] / 1e9:.2f} GFLOP/sample) | x{row['latent_speedup']:.1f}"
-        )
-        results["presets"][preset] = row
+        results["presets"][preset] = bench_preset(preset, args, device)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
