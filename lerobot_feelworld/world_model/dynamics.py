@@ -103,24 +103,19 @@ class KVCache:
         )
 
 
-def _grouped_scores(q: Tensor, k: Tensor) -> Tensor:
-    """q (B, P, h, Tq, hd) against k (Bs, P, h, Tk, hd) with B = Bs * r -> (B, P, h, Tq, Tk)."""
-    b, bs = q.shape[0], k.shape[0]
-    if b == bs:
-        return q @ k.transpose(-1, -2)
+def _fold(q: Tensor, bs: int) -> Tensor:
+    """(B, P, h, Tq, hd) with B = Bs * r -> (Bs, P, h, r*Tq, hd): the r rows that share a
+    cache row become extra queries, so one matmul serves them without copying the keys."""
+    b, p, h, tq, hd = q.shape
     r = b // bs
-    qg = q.view(bs, r, *q.shape[1:])
-    return (qg @ k.unsqueeze(1).transpose(-1, -2)).view(b, *q.shape[1:-1], k.shape[3])
+    return q.view(bs, r, p, h, tq, hd).permute(0, 2, 3, 1, 4, 5).reshape(bs, p, h, r * tq, hd)
 
 
-def _grouped_values(p: Tensor, v: Tensor) -> Tensor:
-    """p (B, P, h, Tq, Tk) times v (Bs, P, h, Tk, hd) -> (B, P, h, Tq, hd)."""
-    b, bs = p.shape[0], v.shape[0]
-    if b == bs:
-        return p @ v
+def _unfold(x: Tensor, b: int) -> Tensor:
+    """Inverse of `_fold`: (Bs, P, h, r*Tq, X) -> (B, P, h, Tq, X)."""
+    bs, p, h, rtq, d = x.shape
     r = b // bs
-    pg = p.view(bs, r, *p.shape[1:])
-    return (pg @ v.unsqueeze(1)).view(b, *p.shape[1:-1], v.shape[-1])
+    return x.view(bs, p, h, r, rtq // r, d).permute(0, 3, 1, 2, 4, 5).reshape(b, p, h, rtq // r, d)
 
 
 class TemporalAttention(nn.Module):
@@ -149,11 +144,13 @@ class TemporalAttention(nn.Module):
         scores = scores.masked_fill(~causal, float("-inf"))
         shared = cache is not None and cache.shared_k is not None
         if shared:
-            scores = torch.cat([_grouped_scores(q, cache.shared_k), scores], dim=-1)
+            bs = cache.shared_k.shape[0]
+            shared_scores = _unfold(_fold(q, bs) @ cache.shared_k.transpose(-1, -2), b)
+            scores = torch.cat([shared_scores, scores], dim=-1)
         attn = scores.softmax(dim=-1)
         if shared:
             ts = cache.shared_k.shape[3]
-            y = _grouped_values(attn[..., :ts], cache.shared_v) + attn[..., ts:] @ v_own
+            y = _unfold(_fold(attn[..., :ts], bs) @ cache.shared_v, b) + attn[..., ts:] @ v_own
         else:
             y = attn @ v_own
         if cache is not None:
