@@ -1,11 +1,6 @@
-"""FeelWorld: a visuo-tactile world model with contact-aware CEM planning, for LeRobot."""
+"""FeelWorld: a visuo-tactile world model with contact-aware CEM planning, for LeRobot.
 
-from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
-
-# Registers the processor steps, so that a saved pipeline loads by registry name.
-from lerobot_feelworld.processor_feelworld import FeelWorldBatchStep  # noqa: E402
-from lerobot_feelworld.video import quiet_torchcodec_fallback
-
-quiet_torchcodec_fallback()
-
-__all__ = ["FeelWorldBatchStep", "FeelWorldConfig"]
+Kept free of imports so that light modules (`features`, the dataset tools) load without LeRobot
+and torch. Importing `lerobot_policy_feelworld` (what LeRobot does for installed plugins)
+registers the `feelworld` policy and its processor steps.
+"""

@@ -25,10 +25,15 @@ from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.planning.cem import CEMResult
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
+
+# Registers the processor steps, so that a saved pipeline loads by registry name.
+from lerobot_feelworld.processor_feelworld import FeelWorldBatchStep  # noqa: F401
+from lerobot_feelworld.video import quiet_torchcodec_fallback
 from lerobot_feelworld.world_model.encoders import TactileEncoder, VisionEncoder
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
 logger = logging.getLogger(__name__)
+quiet_torchcodec_fallback()
 
 SAFETENSORS_FILE = "model.safetensors"
 # Written by `feelworld-cache-latents` into `<dataset root>/meta/`: the encoders that made it.
@@ -47,6 +52,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         **kwargs: Any,
     ):
         super().__init__(config)
+        self._check_latent_cameras(config, dataset_meta)
         config.validate_features()
         self.config = config
         self.camera_keys = config.camera_keys
@@ -131,6 +137,22 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if low is not None and high is not None:
             self.action_low.copy_((torch.as_tensor(low, dtype=torch.float32) - a_mean) / a_std)
             self.action_high.copy_((torch.as_tensor(high, dtype=torch.float32) - a_mean) / a_std)
+
+    @staticmethod
+    def _check_latent_cameras(config: FeelWorldConfig, dataset_meta: Any | None) -> None:
+        """A latent-only dataset has no image features: the cameras must be named."""
+        has_images = any(k.startswith(F.IMAGE_PREFIX) for k in config.input_features)
+        if F.VISUAL_LATENT_KEY not in config.input_features or has_images or config.cameras:
+            return
+        recorded = "the cameras recorded in <cache>/meta/" + LATENT_CACHE_INFO
+        if dataset_meta is not None:
+            info = Path(dataset_meta.root) / "meta" / LATENT_CACHE_INFO
+            if info.is_file():
+                recorded = json.dumps(json.loads(info.read_text())["encoders"].get("cameras"))
+        raise ValueError(
+            f"the dataset holds precomputed '{F.VISUAL_LATENT_KEY}' and no images, so the policy cannot "
+            f"tell which cameras it covers: pass --policy.cameras='{recorded}'"
+        )
 
     def encoder_fingerprint(self) -> dict[str, Any]:
         """Which encoders (source and weight hash) this policy reads its latents with."""

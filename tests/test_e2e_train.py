@@ -194,3 +194,39 @@ def test_goal_from_the_dataset_through_config(trained, dataset):
     keys = [*policy.camera_keys, *(F.tactile_key(s) for s in policy.sensors)]
     want = policy.encode_observations({k: last[k].unsqueeze(0) for k in keys})[F.VISUAL_LATENT_KEY][0]
     assert torch.allclose(policy.goal_visual, want, atol=1e-6)
+
+
+def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):
+    """feelworld-cache-latents, then the stock lerobot-train reads the latents (no video, no
+    encoder passes); without the cameras named, the policy says which flag to pass."""
+    cache = tmp_path / "cache"
+    _run(
+        [
+            str(BIN / "feelworld-cache-latents"),
+            "--repo-id=local/tiny_feelworld",
+            f"--root={dataset}",
+            f"--out-root={cache}",
+            "--preset=tiny",
+            "--cameras=cam_high,cam_left_wrist",
+            "--no-progress",
+        ],
+        tmp_path / "cache.log",
+    )
+    args = [
+        str(BIN / "lerobot-train"),
+        *COMMON,
+        f"--dataset.root={cache}",
+        "--dataset.repo_id=local/tiny_feelworld_latents",
+    ]
+    args += ["--steps=2", "--save_freq=2"]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    refused = subprocess.run(
+        [*args, f"--output_dir={tmp_path / 'no_cams'}"], capture_output=True, text=True, env=env
+    )
+    assert refused.returncode != 0 and "--policy.cameras" in refused.stdout + refused.stderr
+    log = _run(
+        [*args, f"--output_dir={tmp_path / 'out'}", '--policy.cameras=["cam_high","cam_left_wrist"]'],
+        tmp_path / "train.log",
+    )
+    assert "tf_vis" in log
+    assert (tmp_path / "out" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
