@@ -260,3 +260,30 @@ def test_select_action_needs_a_goal():
     pol = _policy()
     with pytest.raises(RuntimeError, match="set_goal"):
         pol.select_action(observation(training_batch(pol.config), 0))
+
+
+def test_vision_encoder_from_a_local_checkpoint(tmp_path):
+    """`--policy.vision_encoder=PATH` loads V-JEPA 2 with transformers (a tiny random model
+    saved here stands in for a downloaded one); its weights are not copied into the policy
+    checkpoint and load from the source again."""
+    from transformers import VJEPA2Config, VJEPA2Model
+
+    from lerobot_feelworld.configuration_feelworld import PRESETS
+
+    src = tmp_path / "vjepa2_tiny"
+    torch.manual_seed(7)
+    VJEPA2Model(VJEPA2Config(**{**PRESETS["tiny"]["vision_encoder_arch"], "crop_size": 32})).save_pretrained(
+        src
+    )
+    pol = _policy(vision_encoder=str(src))
+    assert pol.vision_encoder.fingerprint()["source"] == str(src)
+    ref = VJEPA2Model.from_pretrained(src).encoder
+    name, weight = next(iter(ref.state_dict().items()))
+    assert torch.equal(pol.vision_encoder.backbone.state_dict()[name], weight)
+    pol.save_pretrained(tmp_path / "ckpt")
+    keys = load_file(str(tmp_path / "ckpt" / "model.safetensors")).keys()
+    assert not any(k.startswith("vision_encoder.") for k in keys)
+    loaded = FeelWorldPolicy.from_pretrained(tmp_path / "ckpt").eval()
+    batch = training_batch(pol.config)
+    with torch.no_grad():
+        assert torch.equal(pol.forward(batch)[0], loaded.forward(batch)[0])
