@@ -119,6 +119,11 @@ class FeelWorldModel(nn.Module):
         super().__init__()
         if ablation not in ABLATION_MODES:
             raise ValueError(f"ablation must be one of {tuple(ABLATION_MODES)}, got {ablation!r}")
+        if imagined_proprio == "action" and state_dim != action_dim:
+            raise ValueError(
+                f"imagined_proprio='action' takes q_(t+1) = a_t, which needs state_dim == action_dim; "
+                f"got state {state_dim}, action {action_dim} (use imagined_proprio='hold')"
+            )
         self.ablation = ablation
         self.use_tactile = ablation != "visual_only" and n_sensors > 0
         self.use_hierarchical = ablation in ("full", "no_gate") and self.use_tactile
