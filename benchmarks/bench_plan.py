@@ -19,11 +19,12 @@ import json
 import time
 
 import torch
-from common import count_flops, describe_device, matmul_peak, sync, timed
 
 from lerobot_feelworld.configuration_feelworld import PRESETS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
+
+from common import count_flops, describe_device, matmul_peak, sync, timed
 
 ENCODER_DIM = {"tiny": 32, "small": 96, "base": 1024}  # V-JEPA 2 hidden size per preset
 N_VIEWS, N_SENSORS, CONTEXT = 2, 2, 9

@@ -16,11 +16,12 @@ import argparse
 import json
 
 import torch
-from common import count_flops, describe_device, policy_features, timed
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+from common import count_flops, describe_device, policy_features, timed
 
 
 def batch_for(cfg: FeelWorldConfig, b: int, hw, points: int, device) -> dict:

@@ -10,10 +10,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import observation
-from tiny_dataset import write_tiny_dataset
 
 from lerobot_feelworld import features as F
+
+from helpers import observation
+from tiny_dataset import write_tiny_dataset
 
 BIN = Path(sys.executable).parent
 COMMON = [

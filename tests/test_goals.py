@@ -5,10 +5,11 @@ import pytest
 import torch
 from PIL import Image
 
-from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS, tiny_config
 from lerobot_feelworld import features as F
 from lerobot_feelworld.goals import goal_from_files
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS, tiny_config
 
 
 def _files(tmp_path, rng):

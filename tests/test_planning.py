@@ -2,11 +2,12 @@
 
 import pytest
 import torch
-from helpers import observation, tiny_config, training_batch
 
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.planning.cem import cem
 from lerobot_feelworld.planning.costs import planning_cost
+
+from helpers import observation, tiny_config, training_batch
 
 TARGET = torch.tensor([[0.3, -0.7], [0.1, 0.5], [-0.4, 0.2]])  # (H=3, A=2)
 

@@ -4,13 +4,14 @@ import json
 
 import pytest
 import torch
-from helpers import observation, tiny_config, training_batch
 from safetensors.torch import load_file, save_file
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
+
+from helpers import observation, tiny_config, training_batch
 
 
 def test_factory_finds_the_plugin():

@@ -5,12 +5,13 @@ Tiny random-initialised configs (preset `tiny`): these tests check the mechanics
 
 import pytest
 import torch
-from helpers import tiny_config, training_batch
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.world_model.heads import SlipHead
 from lerobot_feelworld.world_model.model import Frames
+
+from helpers import tiny_config, training_batch
 
 
 @pytest.fixture(scope="module")

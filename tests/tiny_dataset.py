@@ -8,10 +8,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_feelworld import features as F
+
+from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS
 
 
 def write_tiny_dataset(
