@@ -13,7 +13,7 @@ mkdir -p "$OUT"
 echo "== 1/4 synthetic raw recordings -> $OUT/raw"
 feelworld-synth --out "$OUT/raw" --episodes 6 --frames 120 --height 96 --width 128
 echo "== 2/4 convert to a LeRobot dataset at 6 fps -> $OUT/dataset"
-feelworld-convert --raw-dir "$OUT/raw" --repo-id local/feelworld_demo --root "$OUT/dataset"
+feelworld-convert --raw-dir "$OUT/raw" --repo-id local/feelworld_demo --root "$OUT/dataset" --cameras cam_high,cam_left_wrist
 echo "== 3/4 lerobot-train --policy.type=feelworld ($STEPS steps, tiny preset) -> $OUT/train"
 lerobot-train \
   --policy.type=feelworld --policy.preset=tiny '--policy.cameras=["cam_high","cam_left_wrist"]' \
