@@ -106,10 +106,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
             imagined_proprio=cfg.imagined_proprio,
             dropout=cfg.dropout,
         )
-        # Action bounds of the planner, in normalised units (set from dataset stats below,
-        # restored from the checkpoint otherwise).
-        self.register_buffer("action_low", torch.full((action_dim,), float("-inf")))
-        self.register_buffer("action_high", torch.full((action_dim,), float("inf")))
+        # The dataset's action statistics (set from dataset stats below, restored from the
+        # checkpoint otherwise): the planner's default bounds, and the map from
+        # `action_low` / `action_high` (dataset units) into normalised units.
+        self.register_buffer("action_mean", torch.zeros(action_dim))
+        self.register_buffer("action_std", torch.ones(action_dim))
+        self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
+        self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
         # The planning goal (set_goal), stored with the checkpoint.
         self.register_buffer("goal_visual", torch.zeros(n_tokens, self.vision_encoder.dim))
         self.register_buffer("goal_tactile", torch.zeros(len(self.sensors), cfg.tactile_latent_dim))
@@ -132,11 +135,27 @@ class FeelWorldPolicy(PreTrainedPolicy):
             # q_{t+1} = a_t in the dataset's units, mapped between the two normalisations.
             self.model.action_to_state_scale.copy_(a_std / q_std)
             self.model.action_to_state_shift.copy_((a_mean - q_mean) / q_std)
-        low = self.config.action_low if self.config.action_low is not None else a.get("min")
-        high = self.config.action_high if self.config.action_high is not None else a.get("max")
-        if low is not None and high is not None:
-            self.action_low.copy_((torch.as_tensor(low, dtype=torch.float32) - a_mean) / a_std)
-            self.action_high.copy_((torch.as_tensor(high, dtype=torch.float32) - a_mean) / a_std)
+        self.action_mean.copy_(a_mean)
+        self.action_std.copy_(a_std)
+        if a.get("min") is not None and a.get("max") is not None:
+            self.dataset_action_min.copy_(torch.as_tensor(a["min"], dtype=torch.float32))
+            self.dataset_action_max.copy_(torch.as_tensor(a["max"], dtype=torch.float32))
+
+    @property
+    def action_bounds(self) -> tuple[Tensor, Tensor]:
+        """Planner bounds in normalised units: `action_low` / `action_high` from the config
+        (dataset units) when given, else the dataset's min / max action."""
+        cfg = self.config
+        low, high = self.dataset_action_min, self.dataset_action_max
+        if cfg.action_low is not None:
+            n = low.shape[0]
+            if len(cfg.action_low) != n or len(cfg.action_high) != n:
+                raise ValueError(
+                    f"action_low / action_high need {n} values, got {len(cfg.action_low)} / {len(cfg.action_high)}"
+                )
+            low = torch.tensor(cfg.action_low, dtype=low.dtype, device=low.device)
+            high = torch.tensor(cfg.action_high, dtype=high.dtype, device=high.device)
+        return (low - self.action_mean) / self.action_std, (high - self.action_mean) / self.action_std
 
     @staticmethod
     def _check_latent_cameras(config: FeelWorldConfig, dataset_meta: Any | None) -> None:
@@ -396,6 +415,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         init_mean = None
         if cfg.cem_warm_start and self._warm_mean is not None and self._warm_mean.shape[0] == b:
             init_mean = self._warm_mean
+        low, high = self.action_bounds
         result = latent_planner.plan(
             self.model,
             context,
@@ -403,8 +423,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
             self.goal_visual,
             self.goal_tactile if self.sensors else None,
             self.planner_settings(),
-            low=self.action_low,
-            high=self.action_high,
+            low=low,
+            high=high,
             generator=generator,
             init_mean=init_mean,
         )
@@ -428,7 +448,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         c = self.config.n_context
         frames = [frames[0]] * (c - len(frames)) + frames
         context = Frames.cat(frames)
-        b, a = context.visual.shape[0], self.action_low.shape[0]
+        b, a = context.visual.shape[0], self.action_mean.shape[0]
         past = list(self._past_actions)[-(c - 1) :] if c > 1 else []
         zeros = context.visual.new_zeros(b, 1, a)
         past = [zeros] * (c - 1 - len(past)) + [p.unsqueeze(1) for p in past]

@@ -252,7 +252,8 @@ def test_select_action_replans_every_n_action_steps():
     assert len(plans) == 3  # calls 0, 2, 4
     for a in actions:
         assert a.shape == (2, 7)
-        assert (a >= pol.action_low - 1e-6).all() and (a <= pol.action_high + 1e-6).all()
+        low, high = pol.action_bounds
+        assert (a >= low - 1e-6).all() and (a <= high + 1e-6).all()
     pol.reset()
     assert len(pol._action_queue) == 0 and len(pol._history) == 0
 
@@ -288,3 +289,24 @@ def test_vision_encoder_from_a_local_checkpoint(tmp_path):
     batch = training_batch(pol.config)
     with torch.no_grad():
         assert torch.equal(pol.forward(batch)[0], loaded.forward(batch)[0])
+
+
+def test_configured_action_limits_apply_after_loading(tmp_path):
+    """Limits given as flags at inference (dataset units) bound the plan, also on a loaded
+    checkpoint whose stored bounds are the dataset's min / max."""
+    from dataclasses import replace
+
+    pol = _policy()
+    pol.save_pretrained(tmp_path)
+    loaded = FeelWorldPolicy.from_pretrained(tmp_path)
+    low, high = loaded.action_bounds  # dataset min / max (-0.5, 0.25), mean 0, std 1
+    assert torch.allclose(low, torch.full((7,), -0.5)) and torch.allclose(high, torch.full((7,), 0.25))
+    loaded.config = replace(loaded.config, action_low=[-0.1] * 7, action_high=[0.05] * 7)
+    batch = training_batch(loaded.config)
+    loaded.set_goal({k: v[:1] for k, v in observation(batch, 4).items()})
+    a = loaded.select_action(observation(batch, 0))
+    assert (a >= -0.1 - 1e-6).all() and (a <= 0.05 + 1e-6).all()
+    assert (a.min() < -0.09) or (a.max() > 0.04)  # the limits bind
+    loaded.config = replace(loaded.config, action_low=[0.0], action_high=[1.0])
+    with pytest.raises(ValueError, match="7 values"):
+        loaded.action_bounds  # noqa: B018
