@@ -39,8 +39,6 @@ PAD_SUFFIX = "_is_pad"
 
 # Imeta-Y1 camera names in the official recorder.
 IMETA_CAMERAS: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
-# The two views the paper feeds the world model (left external + wrist camera).
-DEFAULT_MODEL_CAMERAS: tuple[str, ...] = ("cam_high", "cam_left_wrist")
 DEFAULT_TACTILE_SENSORS: tuple[str, ...] = ("left_finger", "right_finger")
 
 STATE_DIM = 7

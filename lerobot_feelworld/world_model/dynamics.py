@@ -80,12 +80,7 @@ class KVCache:
         for lc in self.layers:
             ks = [t for t in (lc.shared_k, lc.own_k) if t is not None]
             vs = [t for t in (lc.shared_v, lc.own_v) if t is not None]
-            if (
-                ks
-                and lc.shared_k is not None
-                and lc.own_k is not None
-                and lc.shared_k.shape[0] != lc.own_k.shape[0]
-            ):
+            if len({t.shape[0] for t in ks}) > 1:
                 raise ValueError("cannot share a cache whose own frames are per-candidate")
             layers.append(
                 LayerCache(
