@@ -231,3 +231,23 @@ def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):
     )
     assert "tf_vis" in log
     assert (tmp_path / "out" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def test_python_example_runs_on_a_checkpoint(trained, dataset, tmp_path):
+    out, _ = trained
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    example = Path(__file__).parents[1] / "examples" / "plan_from_python.py"
+    log = _run(
+        [
+            sys.executable,
+            str(example),
+            str(ckpt),
+            str(dataset),
+            "--repo-id",
+            "local/tiny_feelworld",
+            "--steps",
+            "3",
+        ],
+        tmp_path / "example.log",
+    )
+    assert log.count("t=") == 3 and "plan cost" in log
