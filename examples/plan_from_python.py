@@ -35,8 +35,7 @@ def main() -> None:
     )
 
     goal = ds[ds.num_frames - 1]
-    keys = [*policy.camera_keys, *(F.tactile_key(s) for s in policy.sensors)]
-    policy.set_goal({k: goal[k] for k in keys})  # encoded once, kept by save_pretrained
+    policy.set_goal({k: goal[k] for k in policy.goal_keys})  # encoded once, kept by save_pretrained
 
     policy.reset()
     for t in range(min(args.steps, ds.num_frames)):

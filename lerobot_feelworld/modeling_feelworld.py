@@ -173,6 +173,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
             f"tell which cameras it covers: pass --policy.cameras='{recorded}'"
         )
 
+    @property
+    def goal_keys(self) -> list[str]:
+        """Observation keys a goal needs: every camera the model reads and every point cloud."""
+        return [*self.camera_keys, *(F.tactile_key(s) for s in self.sensors)]
+
     def encoder_fingerprint(self) -> dict[str, Any]:
         """Which encoders (source and weight hash) this policy reads its latents with."""
         return {
@@ -380,7 +385,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 root=cfg.goal_dataset_root,
                 episode=cfg.goal_episode,
                 frame=cfg.goal_frame,
-                keys=[*self.camera_keys, *(F.tactile_key(s) for s in self.sensors)],
+                keys=self.goal_keys,
             )
         )
 

@@ -76,9 +76,11 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     fps = meta_ds.fps
     n = meta_ds.num_frames
     start = c - 1 if args.frame is None else args.frame
-    goal = args.goal_frame % n
     if not 0 <= start < n:
         raise IndexError(f"--frame {start} is outside episode {args.episode} ({n} frames)")
+    if not -n <= args.goal_frame < n:
+        raise IndexError(f"--goal-frame {args.goal_frame} is outside episode {args.episode} ({n} frames)")
+    goal = args.goal_frame % n
     obs_keys = [k for k in cfg.input_features if k.startswith(F.OBS_PREFIX)]
     delta = {k: [i / fps for i in range(-(c - 1), 1)] for k in obs_keys}
     delta[F.ACTION_KEY] = [i / fps for i in range(-(c - 1), h)]
@@ -92,9 +94,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     pre, _ = make_pre_post_processors(cfg, pretrained_path=str(args.policy_path))
     batch = pre(torch.utils.data.default_collate([ds[start]]))
     goal_item = meta_ds[goal]
-    policy.set_goal(
-        {k: goal_item[k] for k in (*policy.camera_keys, *(F.tactile_key(s) for s in policy.sensors))}
-    )
+    policy.set_goal({k: goal_item[k] for k in policy.goal_keys})
     with torch.no_grad():
         frames = policy._frames(batch)
         actions = batch[F.ACTION_KEY]

@@ -170,6 +170,8 @@ def test_feelworld_plan_reports_curves_gate_and_action_distance(trained, dataset
     assert report["goal_frame"] == 13 and report["demonstrated_steps_compared"] == 6
     assert report["action_l1_planned_vs_demonstrated_normalised"] > 0
     assert (tmp_path / "plan.png").stat().st_size > 10_000
+    with pytest.raises(IndexError, match="--goal-frame 100"):
+        main([*args, "--episode", "1", "--goal-frame", "100", "--out", str(tmp_path / "bad")])
 
 
 def test_goal_from_the_dataset_through_config(trained, dataset):
@@ -192,8 +194,9 @@ def test_goal_from_the_dataset_through_config(trained, dataset):
     }
     policy.select_action(obs)
     last = ds[27]  # episode 1 holds frames 14..27
-    keys = [*policy.camera_keys, *(F.tactile_key(s) for s in policy.sensors)]
-    want = policy.encode_observations({k: last[k].unsqueeze(0) for k in keys})[F.VISUAL_LATENT_KEY][0]
+    want = policy.encode_observations({k: last[k].unsqueeze(0) for k in policy.goal_keys})[
+        F.VISUAL_LATENT_KEY
+    ][0]
     assert torch.allclose(policy.goal_visual, want, atol=1e-6)
 
 

@@ -268,7 +268,8 @@ class FeelWorldModel(nn.Module):
             if pred.z_tactile is not None and self.slip_kernel > 1:
                 window = pred.z_tactile if slip_past is None else torch.cat([slip_past, pred.z_tactile], 1)
                 slip_past = window[:, -(self.slip_kernel - 1) :]
-            frame = self._next_frame(pred, frame, plan[:, k], noise)
+            if k + 1 < plan.shape[1]:  # no frame is fed after the last step
+                frame = self._next_frame(pred, frame, plan[:, k], noise)
         return Prediction.cat(preds)
 
     def rollout(
