@@ -54,6 +54,17 @@ JOINT_NAMES: tuple[str, ...] = (
     "gripper.pos",
 )
 
+# Imeta-Y1 command limits in the state / action layout (joints 1-6 in rad, gripper opening in
+# mm), from the vendor URDF `y1_with_gripper_0912` and the 0-80 mm gripper stroke. The MuJoCo
+# twin, the robot's safety module and the planner's clipping all read these.
+IMETA_Y1_ACTION_LOW: tuple[float, ...] = (-3.0, -3.5, -0.2, -2.5, -2.0, -3.0, 0.0)
+IMETA_Y1_ACTION_HIGH: tuple[float, ...] = (3.0, 0.2, 4.1, 1.7, 2.0, 3.0, 80.0)
+# Largest change of the command per control step at 6 fps (1/6 s), same layout and units:
+# 0.25 rad per step is 1.5 rad/s per joint, 16 mm per step is 96 mm/s of gripper travel. The
+# planner (`FeelWorldConfig.action_max_delta`), the twin and the robot apply the same bound, so
+# that what is executed equals what was planned.
+IMETA_Y1_MAX_STEP_DELTA: tuple[float, ...] = (0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 16.0)
+
 # Label keys: binary flags that must never be mean/std normalised like a state.
 LABEL_KEYS: tuple[str, ...] = (CONTACT_KEY, SLIP_KEY)
 
