@@ -85,6 +85,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
 PLANNER_COSTS = ("contact_aware", "visual_only", "naive")
 IMAGINED_PROPRIO = ("action", "hold")
+CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 
 
 @PreTrainedConfig.register_subclass("feelworld")
@@ -136,44 +137,55 @@ class FeelWorldConfig(PreTrainedConfig):
     heads: int | None = None
     mlp_ratio: float = 4.0
     dropout: float = 0.0
-    # Longest sequence of frames the temporal position table covers.
-    max_frames: int = 64
+    # Frames the causal temporal attention reaches: the frame itself and the window - 1 before
+    # it. Time is encoded by rotary embeddings (RoPE) on the temporal queries and keys, so a
+    # score depends only on the offset between two frames; None = n_context + rollout_steps - 1,
+    # the frames one teacher-forcing pass reads, so that every offset a plan or a rollout of
+    # any length reads has been trained. Larger values are refused for that reason.
+    temporal_window: int | None = None
     # Ablation of Table I: "full", "no_gate" (w/o contact gate: g = 1 always),
     # "no_hierarchical" (naive visuo-tactile fusion, no contact / slip heads),
     # "visual_only" (no tactile input at all, the V-JEPA 2 baseline).
     ablation: str = "full"
-    # Hard gate g_t = 1[c_hat_t >= gate_threshold] in rollouts and at inference (Eq. 7).
+    # Hard gate g_t = 1[c_hat_t >= gate_threshold] in rollouts and at inference (Eq. 12).
     gate_threshold: float = 0.5
 
     # Heads (Eq. 3-8)
-    # Kernel of the causal 1-D convolution of the slip head H_s (Eq. 8).
+    # Kernel of the causal 1-D convolution of the slip head H_s (Eq. 7).
     slip_kernel: int = 3
 
-    # Loss (Eq. 9, 12)
+    # Loss (Eq. 10, 14)
     lambda_tactile: float = 0.3  # lambda_tau
     lambda_contact: float = 0.03  # lambda_c
     lambda_slip: float = 0.03  # lambda_s
     lambda_rollout: float = 0.5  # lambda_roll
-    rollout_steps: int = 4  # R, autoregressive steps of the rollout loss (Eq. 12)
-    context_noise_std: float = 0.007  # sigma of the context noise (Eq. 11), training only
-    focal_alpha: float = 0.95  # alpha of the focal slip loss (Eq. 9), positive class
-    focal_gamma: float = 2.0  # gamma of the focal slip loss (Eq. 9)
+    rollout_steps: int = 4  # R, autoregressive steps of the rollout loss (Eq. 14)
+    context_noise_std: float = 0.007  # sigma of the context noise (Eq. 13), training only
+    focal_alpha: float = 0.95  # alpha of the focal slip loss (Eq. 8), positive class
+    focal_gamma: float = 2.0  # gamma of the focal slip loss (Eq. 8)
     # Proprioception of imagined frames, which the model does not predict: "action" takes
     # q_{t+1} = a_t (the Imeta-Y1 action is an absolute joint / gripper target in the state's
     # layout), "hold" keeps the last observed q. Used in rollout training and planning alike.
     imagined_proprio: str = "action"
 
-    # Planning: contact-aware CEM (Sec. III-E, Algorithm 1, Eq. 14)
+    # Planning: contact-aware CEM (Sec. III-E, Algorithm 1, Eq. 15)
     cem_samples: int = 400  # N
     cem_horizon: int = 6  # H_p
     cem_elites: int = 8  # K
     cem_iterations: int = 8  # I
     n_action_steps: int = 2  # actions executed before replanning
     cem_init_std: float = 1.0  # sigma_0, in normalised action units
+    # mu_0 of Algorithm 1, the same at every step of the horizon (the Imeta-Y1 action is an
+    # absolute joint / gripper target, so "stay where you are" is the neutral plan):
+    # "auto" = "state" when the state and the action have the same layout, else "last_action";
+    # "state" = the robot's current state q_t; "last_action" = the last executed action (the
+    # current state before the first one, if sizes match; else the dataset's mean action);
+    # "dataset_mean" = the normalised zero, i.e. the dataset's mean action.
+    cem_init_mean: str = "auto"
     cem_min_std: float = 0.05  # floor of the refitted std, normalised units
     planner_cost: str = "contact_aware"  # Table III: "contact_aware", "visual_only", "naive"
-    w_tactile: float = 1.0  # w_tau of Eq. 14
-    w_slip: float = 1.0  # w_s of Eq. 14
+    w_tactile: float = 1.0  # w_tau of Eq. 15
+    w_slip: float = 1.0  # w_s of Eq. 15
     # Departure from Algorithm 1 (off by default): start each replan from the previous mean,
     # shifted by the executed steps, instead of mu_0 = 0.
     cem_warm_start: bool = False
@@ -181,6 +193,12 @@ class FeelWorldConfig(PreTrainedConfig):
     # Action bounds in the dataset's units; None = the dataset's min / max action.
     action_low: list[float] | None = None
     action_high: list[float] | None = None
+    # Largest change of each action dimension from one control step to the next, in the
+    # dataset's units (None = unbounded). Candidates are clipped step by step, from the last
+    # executed action (the current state before the first). Use the value the robot / twin
+    # enforces (`features.IMETA_Y1_MAX_STEP_DELTA` for the Imeta-Y1), so that what is executed
+    # equals what was planned.
+    action_max_delta: list[float] | None = None
     # Goal of planning, stored with the checkpoint by `set_goal` (see `planning/goals.py`).
     goal_dataset_root: str | None = None
     goal_dataset_repo_id: str | None = None
@@ -233,11 +251,16 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(
                 f"n_action_steps must be in [1, cem_horizon={self.cem_horizon}], got {self.n_action_steps}"
             )
-        if self.n_context + max(self.rollout_steps, self.cem_horizon) > self.max_frames:
+        trained = self.trained_window
+        if self.temporal_window is not None and not 1 <= self.temporal_window <= trained:
             raise ValueError(
-                f"n_context + max(rollout_steps, cem_horizon) = "
-                f"{self.n_context + max(self.rollout_steps, self.cem_horizon)} exceeds max_frames={self.max_frames}"
+                f"temporal_window must be in [1, n_context + rollout_steps - 1 = {trained}] (the frame "
+                f"offsets teacher forcing trains), got {self.temporal_window}"
             )
+        if self.cem_init_mean not in CEM_INIT_MEANS:
+            raise ValueError(f"cem_init_mean must be one of {CEM_INIT_MEANS}, got {self.cem_init_mean!r}")
+        if self.action_max_delta is not None and any(not d > 0 for d in self.action_max_delta):
+            raise ValueError(f"action_max_delta must be positive, got {self.action_max_delta}")
         if self.model_dim % self.model_heads != 0:
             raise ValueError(f"dim={self.model_dim} must be divisible by heads={self.model_heads}")
         if self.planner_cost == "contact_aware" and not self.use_hierarchical:
@@ -332,6 +355,15 @@ class FeelWorldConfig(PreTrainedConfig):
         if not names:
             names = [F.sensor_of(k) for k in self.input_features if k.startswith(F.TACTILE_LATENT_PREFIX)]
         return names
+
+    @property
+    def trained_window(self) -> int:
+        """Frames one teacher-forcing pass reads: every offset 0 .. this - 1 is trained."""
+        return max(1, self.n_context + self.rollout_steps - 1)
+
+    @property
+    def attention_window(self) -> int:
+        return self.trained_window if self.temporal_window is None else self.temporal_window
 
     @property
     def window(self) -> int:

@@ -99,7 +99,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             depth=cfg.model_depth,
             heads=cfg.model_heads,
             mlp_ratio=cfg.mlp_ratio,
-            max_frames=cfg.max_frames,
+            temporal_window=cfg.attention_window,
             ablation=cfg.ablation,
             gate_threshold=cfg.gate_threshold,
             slip_kernel=cfg.slip_kernel,

@@ -1,1 +1,1 @@
-"""Planning: a pure CEM optimiser and the planning costs of Eq. 14. Knows nothing of LeRobot."""
+"""Planning: a pure CEM optimiser and the planning costs of Eq. 15. Knows nothing of LeRobot."""

@@ -1,4 +1,4 @@
-"""Planning costs (Eq. 14 and the baselines of Table III).
+"""Planning costs (Eq. 15 and the baselines of Table III).
 
 J(A) = sum_k D_v(o_hat_k, o_goal) + g_k (w_tau D_tau(h_hat_k, h_goal) + w_s s_hat_k)
 

@@ -1,4 +1,4 @@
-"""Contact-aware CEM through the world model (Algorithm 1): objective = rollout + Eq. 14 cost.
+"""Contact-aware CEM through the world model (Algorithm 1): objective = rollout + Eq. 15 cost.
 
 The context is processed once per replan (`FeelWorldModel.prepare_context`) and shared by all
 candidates and iterations; each iteration imagines all N candidates in one batched call per

@@ -4,8 +4,8 @@ Each frame holds S visual tokens z^o (all views' pooled encoder tokens) and M ta
 z^tau (one per tactile sensor). A block does, in order:
 
 1. spatial self-attention among the visual tokens of a frame;
-2. tactile tokens cross-attend the visual tokens (Eq. 6): z^tau += CrossAttn(z^tau, z^o, z^o);
-3. visual tokens cross-attend the updated tactile tokens, scaled by the gate (Eq. 7):
+2. tactile tokens cross-attend the visual tokens (Eq. 11): z^tau += CrossAttn(z^tau, z^o, z^o);
+3. visual tokens cross-attend the updated tactile tokens, scaled by the gate (Eq. 12):
    z^o += g_t * CrossAttn(z^o, z^tau, z^tau);
 4. causal temporal self-attention of every token position over the frames (a visual position
    only ever attends the same visual position, a tactile one the same tactile one);
@@ -15,8 +15,23 @@ With g_t = 0 no information flows from touch into the visual stream. The `joint`
 "w/o hierarchical" ablation) replaces 1-3 by plain self-attention over the concatenated
 tokens, the `visual` mode drops the tactile tokens.
 
+Time. The temporal attention encodes time with rotary position embeddings (RoPE) on its
+queries and keys, applied where the scores are formed, and attends a sliding window of the
+last `window` frames. Why:
+
+- with RoPE a score depends only on the offset between the query's and the key's frame, and
+  the window bounds that offset to 0 .. window-1. Teacher forcing over the training window
+  reads every such offset, so every time relation a plan or a rollout of any length reads has
+  been trained. An absolute position table would leave the positions past the training window
+  untrained (random, weight-decayed rows), as a plan with C + H > C + R frames reads;
+- a key is rotated once, by its own absolute frame index, when it is computed: cached keys stay
+  valid forever, and nothing is re-based as the window slides (re-basing absolute positions
+  would invalidate the cache);
+- the window bounds the cache, so an open-loop rollout costs the same per step at step 80 as at
+  step 1.
+
 Temporal attention keeps a key/value cache, so that the context frames of a plan are processed
-once and shared by every candidate (`KVCache.share`).
+once and shared by every candidate (`KVCache.share`); frames that leave the window are dropped.
 """
 
 from __future__ import annotations
@@ -55,8 +70,10 @@ class Attention(nn.Module):
 class LayerCache:
     """Keys / values of past frames for one layer, shaped (B, P, heads, T, head_dim).
 
-    `shared` holds frames common to a group of rows (batch Bs); `own` holds each row's frames.
-    A query batch B must be a multiple of Bs, rows grouped as [row0 x r, row1 x r, ...].
+    `shared` holds frames common to a group of rows (batch Bs); `own` holds each row's frames,
+    which follow the shared ones in time. A query batch B must be a multiple of Bs, rows
+    grouped as [row0 x r, row1 x r, ...]. Keys are stored already rotated (RoPE) by their
+    absolute frame index.
     """
 
     shared_k: Tensor | None = None
@@ -64,15 +81,25 @@ class LayerCache:
     own_k: Tensor | None = None
     own_v: Tensor | None = None
 
+    def held(self) -> tuple[int, int]:
+        """Number of (shared, own) frames held."""
+        ns = 0 if self.shared_k is None else self.shared_k.shape[3]
+        no = 0 if self.own_k is None else self.own_k.shape[3]
+        return ns, no
+
 
 @dataclass
 class KVCache:
     layers: list[LayerCache] = field(default_factory=list)
-    length: int = 0  # number of frames held
+    length: int = 0  # frames processed so far: the absolute index of the next frame
 
     @classmethod
     def empty(cls, depth: int) -> KVCache:
         return cls(layers=[LayerCache() for _ in range(depth)], length=0)
+
+    def held(self) -> int:
+        """Frames held (at most window - 1): the last `held()` of the `length` processed."""
+        return sum(self.layers[0].held()) if self.layers else 0
 
     def share(self) -> KVCache:
         """A cache whose frames are all shared: its rows can be broadcast to many candidates."""
@@ -113,8 +140,32 @@ def _unfold(x: Tensor, b: int) -> Tensor:
     return x.view(bs, p, h, r, rtq // r, d).permute(0, 3, 1, 2, 4, 5).reshape(b, p, h, rtq // r, d)
 
 
+ROPE_BASE = 10000.0
+
+
+def rotate(x: Tensor, positions: Tensor) -> Tensor:
+    """RoPE: x (..., T, hd) with feature pairs (i, i + hd/2) rotated by positions (T,) * theta_i,
+    theta_i = ROPE_BASE^(-2i/hd). The dot product of a rotated query and key then depends on
+    their positions only through the difference."""
+    hd = x.shape[-1]
+    half = hd // 2
+    inv_freq = ROPE_BASE ** (-torch.arange(half, dtype=torch.float64, device=x.device) / half)
+    angles = positions.to(torch.float64)[:, None] * inv_freq[None]  # (T, hd/2), exact for long rollouts
+    cos, sin = angles.cos().to(x.dtype), angles.sin().to(x.dtype)
+    x1, x2 = x[..., :half], x[..., half : 2 * half]
+    rotated = torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
+    return rotated if 2 * half == hd else torch.cat([rotated, x[..., 2 * half :]], dim=-1)
+
+
+def _window_mask(q_pos: Tensor, k_pos: Tensor, window: int) -> Tensor:
+    """(Tq, Tk) True where the query frame may attend the key frame: causal, offset < window."""
+    offset = q_pos[:, None] - k_pos[None, :]
+    return (offset >= 0) & (offset < window)
+
+
 class TemporalAttention(nn.Module):
-    """Causal self-attention of each token position over frames, with a key/value cache."""
+    """Causal self-attention of each token position over the last `window` frames, with RoPE
+    time and a key/value cache."""
 
     def __init__(self, dim: int, heads: int):
         super().__init__()
@@ -122,34 +173,47 @@ class TemporalAttention(nn.Module):
         self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
 
-    def forward(self, x: Tensor, cache: LayerCache | None) -> Tensor:
-        """x (B, T, P, D) -> (B, T, P, D); appends this call's keys / values to `cache`."""
+    def forward(self, x: Tensor, cache: LayerCache | None, start: int, window: int) -> Tensor:
+        """x (B, T, P, D), frames start .. start+T-1 -> (B, T, P, D).
+
+        With a cache, the frames it holds are the ones just before `start`; this call's keys and
+        values are appended and frames that no later query can reach (offset >= window) dropped.
+        """
         b, t, p, d = x.shape
         hd = d // self.heads
         q, k, v = self.qkv(x).view(b, t, p, 3, self.heads, hd).permute(3, 0, 2, 4, 1, 5)  # (B, P, h, T, hd)
-        q = q * (1.0 / math.sqrt(hd))
-        if cache is not None and cache.own_k is not None:
+        pos = torch.arange(start, start + t, device=x.device)
+        q = rotate(q, pos) * (1.0 / math.sqrt(hd))
+        k = rotate(k, pos)
+        n_shared, n_own = cache.held() if cache is not None else (0, 0)
+        if n_own:
             k_own, v_own = torch.cat([cache.own_k, k], dim=3), torch.cat([cache.own_v, v], dim=3)
         else:
             k_own, v_own = k, v
+        own_pos = torch.arange(start - n_own, start + t, device=x.device)
         scores = q @ k_own.transpose(-1, -2)  # (B, P, h, T, T_own)
-        t_own = k_own.shape[3]
-        # Frame i of this call may attend own frames up to (t_own - t + i).
-        causal = torch.ones(t, t_own, dtype=torch.bool, device=x.device).tril(diagonal=t_own - t)
-        scores = scores.masked_fill(~causal, float("-inf"))
-        shared = cache is not None and cache.shared_k is not None
-        if shared:
+        scores = scores.masked_fill(~_window_mask(pos, own_pos, window), float("-inf"))
+        if n_shared:
             bs = cache.shared_k.shape[0]
+            shared_pos = torch.arange(start - n_own - n_shared, start - n_own, device=x.device)
             shared_scores = _unfold(_fold(q, bs) @ cache.shared_k.transpose(-1, -2), b)
+            shared_scores = shared_scores.masked_fill(~_window_mask(pos, shared_pos, window), float("-inf"))
             scores = torch.cat([shared_scores, scores], dim=-1)
         attn = scores.softmax(dim=-1)
-        if shared:
-            ts = cache.shared_k.shape[3]
-            y = _unfold(_fold(attn[..., :ts], bs) @ cache.shared_v, b) + attn[..., ts:] @ v_own
+        if n_shared:
+            y = _unfold(_fold(attn[..., :n_shared], bs) @ cache.shared_v, b) + attn[..., n_shared:] @ v_own
         else:
             y = attn @ v_own
         if cache is not None:
-            cache.own_k, cache.own_v = k_own, v_own
+            # Keep the last window - 1 frames: the next query (frame start + t) reaches no further.
+            keep = window - 1
+            own_keep = min(keep, k_own.shape[3])
+            cache.own_k = k_own[:, :, :, k_own.shape[3] - own_keep :] if own_keep else None
+            cache.own_v = v_own[:, :, :, v_own.shape[3] - own_keep :] if own_keep else None
+            shared_keep = min(keep - own_keep, n_shared)
+            if shared_keep < n_shared:
+                cache.shared_k = cache.shared_k[:, :, :, n_shared - shared_keep :] if shared_keep else None
+                cache.shared_v = cache.shared_v[:, :, :, n_shared - shared_keep :] if shared_keep else None
         y = y.permute(0, 3, 1, 2, 4).reshape(b, t, p, d)
         return self.out(y)
 
@@ -164,9 +228,9 @@ class Block(nn.Module):
         self.spatial = Attention(dim, heads, dropout)
         if mode == "gated":
             self.norm_tq, self.norm_tkv = nn.LayerNorm(dim), nn.LayerNorm(dim)
-            self.tactile_from_visual = Attention(dim, heads, dropout)  # Eq. 6
+            self.tactile_from_visual = Attention(dim, heads, dropout)  # Eq. 11
             self.norm_vq, self.norm_vkv = nn.LayerNorm(dim), nn.LayerNorm(dim)
-            self.visual_from_tactile = Attention(dim, heads, dropout)  # Eq. 7
+            self.visual_from_tactile = Attention(dim, heads, dropout)  # Eq. 12
         self.norm_time = nn.LayerNorm(dim)
         self.temporal = TemporalAttention(dim, heads)
         self.norm_mlp = nn.LayerNorm(dim)
@@ -176,9 +240,15 @@ class Block(nn.Module):
         )
 
     def forward(
-        self, zo: Tensor, zt: Tensor | None, gate: Tensor | None, cache: LayerCache | None
+        self,
+        zo: Tensor,
+        zt: Tensor | None,
+        gate: Tensor | None,
+        cache: LayerCache | None,
+        start: int,
+        window: int,
     ) -> tuple[Tensor, Tensor | None]:
-        """zo (B, T, S, D), zt (B, T, M, D) or None, gate (B, T) or None."""
+        """zo (B, T, S, D), zt (B, T, M, D) or None, gate (B, T) or None; frames start ..."""
         b, t, s, d = zo.shape
         m = 0 if zt is None else zt.shape[2]
         if self.mode == "joint":
@@ -198,13 +268,17 @@ class Block(nn.Module):
                 x = torch.cat([o.view(b, t, s, d), tac.view(b, t, m, d)], dim=2)
             else:
                 x = o.view(b, t, s, d)
-        x = x + self.temporal(self.norm_time(x), cache)
+        x = x + self.temporal(self.norm_time(x), cache, start, window)
         x = x + self.mlp(self.norm_mlp(x))
         return x[:, :, :s], (x[:, :, s:] if m else None)
 
 
 class Dynamics(nn.Module):
-    """W_theta (Eq. 1): frames (z_t, g_t, q_t, a_t) -> predicted next-frame tokens."""
+    """W_theta (Eq. 1): frames (z_t, g_t, q_t, a_t) -> predicted next-frame tokens.
+
+    `window` is the number of frames the temporal attention reaches (the frame itself and the
+    window - 1 before it); see the module docstring for the choice of time encoding.
+    """
 
     def __init__(
         self,
@@ -219,21 +293,22 @@ class Dynamics(nn.Module):
         depth: int,
         heads: int,
         mlp_ratio: float,
-        max_frames: int,
+        window: int,
         mode: str,
         dropout: float = 0.0,
     ):
         super().__init__()
         self.mode = mode
         self.depth = depth
-        self.max_frames = max_frames
+        if window < 1:
+            raise ValueError(f"window must be >= 1 frame, got {window}")
+        self.window = window
         self.visual_in = nn.Linear(visual_dim, dim)
         self.visual_pos = nn.Parameter(torch.randn(1, 1, n_visual_tokens, dim) * 0.02)
         self.n_sensors = 0 if mode == "visual" else n_sensors
         if self.n_sensors:
             self.tactile_in = nn.Linear(tactile_dim, dim)
             self.tactile_pos = nn.Parameter(torch.randn(1, 1, n_sensors, dim) * 0.02)
-        self.time_pos = nn.Parameter(torch.randn(max_frames, dim) * 0.02)
         # Conditioning on proprioception q_t and the 7-D action a_t, added to every token.
         self.condition = nn.Sequential(nn.Linear(state_dim + action_dim, dim), nn.GELU(), nn.Linear(dim, dim))
         self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, mode, dropout) for _ in range(depth))
@@ -252,19 +327,18 @@ class Dynamics(nn.Module):
 
         Returns the predicted next-frame components z^o (B, T, S, D) and z^tau (B, T, M, D).
         With a cache, the T frames follow the cached ones in time and the cache is extended.
+        Time enters only in the temporal attention (RoPE), so any number of frames is accepted.
         """
-        b, t = visual.shape[:2]
+        t = visual.shape[1]
         t0 = cache.length if cache is not None else 0
-        if t0 + t > self.max_frames:
-            raise ValueError(f"sequence of {t0 + t} frames exceeds max_frames={self.max_frames}")
-        time = self.time_pos[t0 : t0 + t].view(1, t, 1, -1)
         cond = self.condition(torch.cat([state, action], dim=-1)).unsqueeze(2)  # (B, T, 1, D)
-        zo = self.visual_in(visual) + self.visual_pos + time + cond
+        zo = self.visual_in(visual) + self.visual_pos + cond
         zt = None
         if self.n_sensors:
-            zt = self.tactile_in(tactile) + self.tactile_pos + time + cond
+            zt = self.tactile_in(tactile) + self.tactile_pos + cond
         for i, block in enumerate(self.blocks):
-            zo, zt = block(zo, zt, gate, cache.layers[i] if cache is not None else None)
+            layer = cache.layers[i] if cache is not None else None
+            zo, zt = block(zo, zt, gate, layer, t0, self.window)
         if cache is not None:
             cache.length = t0 + t
         zo = self.norm_out(zo)

@@ -8,7 +8,7 @@ from torch import Tensor, nn
 
 
 class ContactHead(nn.Module):
-    """H_c (Eq. 3): two-layer MLP, predicted tactile component -> contact logit."""
+    """H_c (Eq. 4): two-layer MLP, predicted tactile component -> contact logit."""
 
     def __init__(self, dim: int):
         super().__init__()
@@ -20,7 +20,7 @@ class ContactHead(nn.Module):
 
 
 class SlipHead(nn.Module):
-    """H_s (Eq. 8): causal 1-D convolution (kernel K) over the predicted tactile components.
+    """H_s (Eq. 7): causal 1-D convolution (kernel K) over the predicted tactile components.
 
     The output at step t sees the components t-K+1 .. t only. `past` carries the K-1 components
     before the first input, so that a rollout step by step gives what one pass over the whole

@@ -1,4 +1,4 @@
-"""Loss terms of FeelWorld (Eq. 4, 5, 7, 9, 10, 12), one pure function each.
+"""Loss terms of FeelWorld (Eq. 5, 6, 8, 9, 10, 14), one pure function each.
 
 Every term takes a frame mask (B, T) of valid targets (LeRobot pads frames past the episode
 ends) and averages over the valid frames only; a term with no valid frame is 0.
@@ -18,7 +18,7 @@ def _masked_mean(per_frame: Tensor, mask: Tensor) -> Tensor:
 
 
 def l1_latent_loss(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """||pred - sg(target)||_1, averaged over features and valid frames (Eq. 5 and 10).
+    """||pred - sg(target)||_1, averaged over features and valid frames (Eq. 6 and 9).
 
     pred, target (B, T, ...) ; mask (B, T).
     """
@@ -27,13 +27,13 @@ def l1_latent_loss(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
 
 
 def contact_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """BCE(c_hat, c) (Eq. 4); logits, target (B, T)."""
+    """BCE(c_hat, c) (Eq. 5); logits, target (B, T)."""
     bce = F.binary_cross_entropy_with_logits(logits, target.to(logits.dtype), reduction="none")
     return _masked_mean(bce, mask)
 
 
 def focal_loss(logits: Tensor, target: Tensor, alpha: float, gamma: float) -> Tensor:
-    """Binary focal loss per element (Eq. 9): -alpha_t (1 - p_t)^gamma log p_t.
+    """Binary focal loss per element (Eq. 8): -alpha_t (1 - p_t)^gamma log p_t.
 
     alpha weights the positive class, 1 - alpha the negative one.
     """
@@ -49,13 +49,13 @@ def focal_loss(logits: Tensor, target: Tensor, alpha: float, gamma: float) -> Te
 def slip_loss(
     logits: Tensor, slip: Tensor, contact: Tensor, mask: Tensor, alpha: float, gamma: float
 ) -> Tensor:
-    """Focal slip loss over the valid frames with contact c_{t+1} = 1 only (Eq. 9)."""
+    """Focal slip loss over the valid frames with contact c_{t+1} = 1 only (Eq. 8)."""
     in_contact = mask & (contact > 0.5)
     return _masked_mean(focal_loss(logits, slip, alpha, gamma), in_contact)
 
 
 def combine(terms: dict[str, Tensor], weights: dict[str, float]) -> Tensor:
-    """Weighted sum of the terms present in `terms` (Eq. 9: L_vis + l_tau L_tis + ...)."""
+    """Weighted sum of the terms present in `terms` (Eq. 10: L_vis + l_tau L_tis + ...)."""
     total = torch.zeros((), device=next(iter(terms.values())).device)
     for name, value in terms.items():
         total = total + weights.get(name, 1.0) * value

@@ -2,7 +2,8 @@
 
 - `step(frames, actions, gate, cache)` -> the next-frame `Prediction` for each input frame;
 - `teacher_forcing(frames, actions)` -> predictions of frames 1..T-1 from ground truth, g_t = c_t;
-- `rollout(context, past_actions, plan)` -> H imagined steps fed with the model's own outputs;
+- `rollout(context, past_actions, plan)` -> H imagined steps fed with the model's own outputs,
+  for any H (open loop, KV cache, constant cost per step; the evaluation's 80-step rollouts);
 - `rollout_reference(...)` -> the same, recomputing the whole sequence at every step (the way
   DINO-WM and V-JEPA 2-AC plan); used to check the cached rollout and as a speed baseline;
 - `losses(frames, actions, valid)` -> every term of L_total = L_tf + lambda_roll L_rollout.
@@ -109,7 +110,7 @@ class FeelWorldModel(nn.Module):
         depth: int,
         heads: int,
         mlp_ratio: float = 4.0,
-        max_frames: int = 64,
+        temporal_window: int = 12,
         ablation: str = "full",
         gate_threshold: float = 0.5,
         slip_kernel: int = 3,
@@ -141,7 +142,7 @@ class FeelWorldModel(nn.Module):
             depth=depth,
             heads=heads,
             mlp_ratio=mlp_ratio,
-            max_frames=max_frames,
+            window=temporal_window,
             mode=ABLATION_MODES[ablation] if self.use_tactile else "visual",
             dropout=dropout,
         )
@@ -149,8 +150,8 @@ class FeelWorldModel(nn.Module):
         if self.use_tactile:
             self.tactile_head = nn.Linear(dim, tactile_dim)  # H_tau (Eq. 3)
         if self.use_hierarchical:
-            self.contact_head = ContactHead(dim)  # H_c (Eq. 3)
-            self.slip_head = SlipHead(dim, slip_kernel)  # H_s (Eq. 8)
+            self.contact_head = ContactHead(dim)  # H_c (Eq. 4)
+            self.slip_head = SlipHead(dim, slip_kernel)  # H_s (Eq. 7)
         # q_{t+1} = a_t in normalised units: q = a * scale + shift (set from dataset stats).
         self.register_buffer("action_to_state_scale", torch.ones(state_dim))
         self.register_buffer("action_to_state_shift", torch.zeros(state_dim))
@@ -161,7 +162,7 @@ class FeelWorldModel(nn.Module):
 
     # Gates
     def gate_from_logits(self, contact_logit: Tensor) -> Tensor:
-        """Hard gate g = 1[c_hat >= threshold] (Eq. 7, rollout and inference)."""
+        """Hard gate g = 1[c_hat >= threshold] (Eq. 12, rollout and inference)."""
         return (torch.sigmoid(contact_logit) >= self.gate_threshold).to(contact_logit.dtype)
 
     def _gate(self, contact: Tensor | None, like: Tensor) -> Tensor | None:
@@ -211,7 +212,7 @@ class FeelWorldModel(nn.Module):
         return action * self.action_to_state_scale + self.action_to_state_shift
 
     def _next_frame(self, pred: Prediction, prev: Frames, action: Tensor, noise: _Noise) -> Frames:
-        """Imagined frame from the model's own prediction (Eq. 11: plus context noise)."""
+        """Imagined frame from the model's own prediction (Eq. 13: plus context noise)."""
         contact = None
         if pred.contact_logit is not None:
             contact = self.gate_from_logits(pred.contact_logit)
@@ -282,9 +283,13 @@ class FeelWorldModel(nn.Module):
         generator: torch.Generator | None = None,
         inputs: list[Frames] | None = None,
     ) -> Prediction:
-        """Imagine H = plan.shape[1] steps from C observed frames (Sec. III-D).
+        """Imagine H = plan.shape[1] steps from C observed frames (Sec. III-D), open loop.
 
-        Context noise (std `noise_std`, Eq. 11) is added to every latent the dynamics reads,
+        H may be any length (the evaluation's 80-step rollouts): the temporal attention reads a
+        window of at most `temporal_window` frames from its cache, so a step costs the same
+        whatever its index.
+
+        Context noise (std `noise_std`, Eq. 13) is added to every latent the dynamics reads,
         observed or imagined; pass 0 outside training. Returns predictions of frames
         C..C+H-1, (B*r, H); the frames fed in at each step are appended to `inputs`.
         """
@@ -329,7 +334,7 @@ class FeelWorldModel(nn.Module):
         focal_gamma: float = 2.0,
         generator: torch.Generator | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """L_total = L_tf + lambda_roll * L_rollout (Eq. 9, 12).
+        """L_total = L_tf + lambda_roll * L_rollout (Eq. 10, 14).
 
         frames (B, W) with W = n_context + R; actions (B, W-1, A); valid (B, W) frames that
         are real (not padding); slip (B, W) labels. Returns the total and every term.
@@ -338,7 +343,13 @@ class FeelWorldModel(nn.Module):
         tf = self.teacher_forcing(frames, actions)
         tf_valid = valid[:, 1:] & valid[:, :-1]
         tf_slip = slip[:, 1:] if slip is not None else None
-        tf_terms = self._terms(tf, frames.slice(slice(1, None)), tf_slip, tf_valid, focal_alpha, focal_gamma)
+        # The slip head's window at teacher-forcing output t covers outputs t-K+1 .. t: the first
+        # K-1 outputs of a window would see zero padding, which planning and rollouts never do
+        # (they carry the context's real components). They are left out of the slip loss.
+        full_window = torch.arange(w - 1, device=valid.device) >= self.slip_kernel - 1
+        tf_terms = self._terms(
+            tf, frames.slice(slice(1, None)), tf_slip, tf_valid, focal_alpha, focal_gamma, full_window
+        )
         total = L.combine(tf_terms, weights)  # L_tf (Eq. 10)
         terms = {f"tf_{name}": value for name, value in tf_terms.items()}
         terms["tf"] = total
@@ -356,7 +367,7 @@ class FeelWorldModel(nn.Module):
             target = frames.slice(slice(n_context, None))
             roll_terms = self._terms(roll, target, roll_slip, roll_valid, focal_alpha, focal_gamma)
             terms.update({f"roll_{name}": value for name, value in roll_terms.items()})
-            # Eq. 12: the average over the R steps is the masked mean over the rollout frames.
+            # Eq. 14: the average over the R steps is the masked mean over the rollout frames.
             terms["rollout"] = L.combine(roll_terms, weights)
             total = total + weights["rollout"] * terms["rollout"]
         return total, terms
@@ -369,18 +380,22 @@ class FeelWorldModel(nn.Module):
         valid: Tensor,
         alpha: float,
         gamma: float,
+        slip_window: Tensor | None = None,
     ) -> dict[str, Tensor]:
+        """Loss terms of predictions against targets (B, T); `slip_window` (T,) marks the
+        outputs whose slip head saw a full window (default: all)."""
         terms = {"vis": L.l1_latent_loss(pred.visual, target.visual, valid)}
         if pred.tactile is not None:
             terms["tis"] = L.l1_latent_loss(pred.tactile, target.tactile, valid)
         if pred.contact_logit is not None:
             terms["contact"] = L.contact_loss(pred.contact_logit, target.contact, valid)
-            terms["slip"] = L.slip_loss(pred.slip_logit, slip, target.contact, valid, alpha, gamma)
+            slip_valid = valid if slip_window is None else valid & slip_window
+            terms["slip"] = L.slip_loss(pred.slip_logit, slip, target.contact, slip_valid, alpha, gamma)
         return terms
 
 
 class _Noise:
-    """Gaussian context noise eps ~ N(0, sigma^2 I) (Eq. 11); identity when sigma = 0."""
+    """Gaussian context noise eps ~ N(0, sigma^2 I) (Eq. 13); identity when sigma = 0."""
 
     def __init__(self, std: float, generator: torch.Generator | None = None):
         self.std = std
