@@ -88,6 +88,17 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 )
         state_dim = cfg.input_features[F.STATE_KEY].shape[0]
         action_dim = cfg.output_features[F.ACTION_KEY].shape[0]
+        if cfg.cem_init_mean == "state" and state_dim != action_dim:
+            raise ValueError(
+                f"cem_init_mean='state' centres the plan on the current state, which needs the state "
+                f"and the action in one layout; got state {state_dim}, action {action_dim} "
+                "(use cem_init_mean='last_action' or 'auto')"
+            )
+        if cfg.action_max_delta is not None and len(cfg.action_max_delta) != action_dim:
+            raise ValueError(
+                f"action_max_delta needs {action_dim} values (one per action dimension), "
+                f"got {len(cfg.action_max_delta)}"
+            )
         self.model = FeelWorldModel(
             visual_dim=self.vision_encoder.dim,
             n_visual_tokens=n_tokens,
@@ -238,9 +249,15 @@ class FeelWorldPolicy(PreTrainedPolicy):
 
     @classmethod
     def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
-        """Load weights, refusing a checkpoint with missing or unexpected ones."""
-        with safe_open(model_file, framework="pt") as f:
-            found = set(f.keys())
+        """Load weights, refusing a checkpoint that cannot be read, has missing or unexpected
+        weights, or holds NaN / inf weights."""
+        try:
+            with safe_open(model_file, framework="pt") as f:
+                found = set(f.keys())
+        except Exception as err:  # safetensors raises its own error types, without the file name
+            raise ValueError(
+                f"cannot read checkpoint {model_file}: {err} (a truncated or corrupt safetensors file?)"
+            ) from err
         expected = set(model.checkpoint_state_dict())
         missing, unexpected = sorted(expected - found), sorted(found - expected)
         if missing or unexpected:
@@ -249,10 +266,33 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 f"missing weights {missing[:20]}{' ...' if len(missing) > 20 else ''} ({len(missing)}), "
                 f"unexpected weights {unexpected[:20]}{' ...' if len(unexpected) > 20 else ''} ({len(unexpected)})"
             )
-        load_model_as_safetensor(
-            model, model_file, strict=False, device=resolve_safetensors_device(map_location)
-        )
+        try:
+            load_model_as_safetensor(
+                model, model_file, strict=False, device=resolve_safetensors_device(map_location)
+            )
+        except Exception as err:
+            raise ValueError(f"cannot load checkpoint {model_file}: {err}") from err
+        bad = model.non_finite_weights()
+        if bad:
+            raise ValueError(
+                f"checkpoint {model_file} holds NaN or inf in {len(bad)} tensors: {bad[:20]}"
+                f"{' ...' if len(bad) > 20 else ''}; refusing to plan with it"
+            )
         return model
+
+    # The dataset's action range may be unbounded (inf) where no statistics were given.
+    _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")
+
+    def non_finite_weights(self) -> list[str]:
+        """Names of the floating-point weights and buffers holding NaN or inf."""
+        bad = []
+        for name, t in self.state_dict().items():
+            if not t.is_floating_point():
+                continue
+            ok = ~t.isnan().any() if name in self._MAY_BE_INFINITE else torch.isfinite(t).all()
+            if not ok:
+                bad.append(name)
+        return bad
 
     # Encoding
     def encode_observations(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -348,8 +388,16 @@ class FeelWorldPolicy(PreTrainedPolicy):
     def set_goal(self, observation: dict[str, Tensor]) -> None:
         """Goal of planning from one observation (images and point clouds, no batch axis or
         a batch of one). The goal latents are computed once and kept in the checkpoint."""
-        obs = {k: (v if isinstance(v, Tensor) else torch.as_tensor(v)) for k, v in observation.items()}
-        obs = {k: v.to(self.goal_visual.device) for k, v in obs.items()}
+        # Only the keys a goal needs: LeRobot's pre-processor also returns `action: None`,
+        # `next.*` entries and other observations, which the goal does not use.
+        wanted = [*self.goal_keys, F.VISUAL_LATENT_KEY, *(F.tactile_latent_key(s) for s in self.sensors)]
+        obs = {
+            k: (v if isinstance(v, Tensor) else torch.as_tensor(v)).to(self.goal_visual.device)
+            for k, v in observation.items()
+            if k in wanted and v is not None
+        }
+        for key, value in obs.items():
+            _check_finite(key, value)
         for key in self.camera_keys:
             if key in obs and obs[key].ndim == 3:
                 obs[key] = obs[key].unsqueeze(0)
@@ -405,21 +453,67 @@ class FeelWorldPolicy(PreTrainedPolicy):
             threshold=cfg.gate_threshold,
         )
 
+    def state_as_action(self, state: Tensor) -> Tensor | None:
+        """The normalised state (B, state_dim) as the action that holds it (B, A), normalised;
+        None when the state and the action have different layouts."""
+        scale, shift = self.model.action_to_state_scale, self.model.action_to_state_shift
+        if state.shape[-1] != self.action_mean.shape[0]:
+            return None
+        return (state - shift) / scale
+
+    @property
+    def max_delta(self) -> Tensor | None:
+        """`action_max_delta` (dataset units) in normalised units, (A,), or None."""
+        if self.config.action_max_delta is None:
+            return None
+        d = torch.tensor(
+            self.config.action_max_delta, dtype=self.action_std.dtype, device=self.action_std.device
+        )
+        return d / self.action_std
+
+    def initial_mean(self, pose: Tensor | None, last_action: Tensor | None, b: int) -> Tensor:
+        """mu_0 (B, A) of Algorithm 1 for `cem_init_mean` (see the config)."""
+        mode = self.config.cem_init_mean
+        if mode == "auto":
+            mode = "state" if pose is not None else "last_action"
+        zeros = self.action_mean.new_zeros(b, self.action_mean.shape[0])
+        if mode == "state":
+            return pose
+        if mode == "last_action":
+            return last_action if last_action is not None else (pose if pose is not None else zeros)
+        return zeros
+
     @torch.no_grad()
     def plan(
-        self, context: Frames, past_actions: Tensor, generator: torch.Generator | None = None
+        self,
+        context: Frames,
+        past_actions: Tensor,
+        generator: torch.Generator | None = None,
+        last_action: Tensor | None = None,
     ) -> CEMResult:
         """Contact-aware CEM from observed frames (B, C) and past actions (B, C-1, A).
 
-        Returns the CEM result in normalised action units.
+        `last_action` (B, A) is the last executed action (None before the first): with the
+        current state it sets the first Gaussian's mean (`cem_init_mean`) and the start of the
+        per-step change limit (`action_max_delta`). Returns the CEM result in normalised units.
         """
         cfg = self.config
         b = context.visual.shape[0]
         if generator is None:
             generator = torch.Generator(device=context.visual.device).manual_seed(cfg.cem_seed)
-        init_mean = None
+        pose = self.state_as_action(context.state[:, -1])
+        start = last_action if last_action is not None else pose
+        mu0 = self.initial_mean(pose, last_action, b)
+        init_mean = mu0.unsqueeze(1).expand(b, cfg.cem_horizon, -1)
         if cfg.cem_warm_start and self._warm_mean is not None and self._warm_mean.shape[0] == b:
             init_mean = self._warm_mean
+        max_delta = self.max_delta
+        if max_delta is not None and start is None:
+            logger.warning(
+                "action_max_delta is set but neither a last action nor a state in the action's layout "
+                "is known: the first plan's first step is not change-limited"
+            )
+            max_delta = None
         low, high = self.action_bounds
         result = latent_planner.plan(
             self.model,
@@ -430,16 +524,17 @@ class FeelWorldPolicy(PreTrainedPolicy):
             self.planner_settings(),
             low=low,
             high=high,
+            start=start,
+            max_delta=max_delta,
             generator=generator,
             init_mean=init_mean,
         )
         if cfg.cem_warm_start:
             # Departure from Algorithm 1 (option): next replan starts from this mean shifted by
-            # the executed steps, the tail padded with zeros (the dataset's mean action).
+            # the executed steps, the tail holding the mean's last action.
             shifted = result.mean[:, cfg.n_action_steps :]
-            self._warm_mean = torch.cat(
-                [shifted, torch.zeros_like(result.mean[:, : cfg.n_action_steps])], dim=1
-            )
+            tail = result.mean[:, -1:].expand(-1, cfg.n_action_steps, -1)
+            self._warm_mean = torch.cat([shifted, tail], dim=1)
         self.last_plan = result
         return result
 
@@ -447,7 +542,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
         """The observed history as (B, C) frames and (B, C-1, A) actions.
 
         Until C frames have been seen, the first frame is repeated (as LeRobot pads the start
-        of an episode) and missing past actions are zeros (the dataset's mean action).
+        of an episode) and missing past actions are the action that holds the first frame's
+        state (zeros, the dataset's mean action, when the layouts differ).
         """
         frames = list(self._history)
         c = self.config.n_context
@@ -455,25 +551,70 @@ class FeelWorldPolicy(PreTrainedPolicy):
         context = Frames.cat(frames)
         b, a = context.visual.shape[0], self.action_mean.shape[0]
         past = list(self._past_actions)[-(c - 1) :] if c > 1 else []
-        zeros = context.visual.new_zeros(b, 1, a)
-        past = [zeros] * (c - 1 - len(past)) + [p.unsqueeze(1) for p in past]
+        hold = self.state_as_action(frames[0].state[:, -1])
+        fill = (hold if hold is not None else context.visual.new_zeros(b, a)).unsqueeze(1)
+        past = [fill] * (c - 1 - len(past)) + [p.unsqueeze(1) for p in past]
         past_actions = torch.cat(past, dim=1) if past else context.visual.new_zeros(b, 0, a)
         return context, past_actions
 
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
-        """Plan from the current history: the first n_action_steps actions (B, n, A), normalised."""
-        self._ensure_goal()
-        context, past_actions = self._context()
-        result = self.plan(context, past_actions)
-        return result.best[:, : self.config.n_action_steps]
+    def check_observation(self, obs: dict[str, Tensor]) -> None:
+        """Refuse an observation this checkpoint cannot plan on, naming the key: non-finite
+        values, another state size or point count, images outside [0, 1] or of another aspect
+        ratio (other sizes of the same aspect ratio are resized by the encoder, as every
+        training image is), contact / slip other than 0 or 1."""
+        cfg = self.config
+        if F.STATE_KEY not in obs:
+            raise KeyError(f"observation is missing '{F.STATE_KEY}' (have {sorted(obs)})")
+        for key, value in obs.items():
+            _check_finite(key, value)
+        b = obs[F.STATE_KEY].shape[0]
+        expected = {F.STATE_KEY: tuple(cfg.input_features[F.STATE_KEY].shape)}
+        for sensor in self.sensors:
+            key = F.tactile_key(sensor)
+            if key in cfg.input_features:
+                expected[key] = tuple(cfg.input_features[key].shape)
+        for key, shape in expected.items():
+            if key in obs and tuple(obs[key].shape[1:]) != shape:
+                raise ValueError(
+                    f"observation '{key}' has shape {tuple(obs[key].shape[1:])} per sample; this checkpoint "
+                    f"was trained on {shape}"
+                )
+        for key in self.camera_keys:
+            if key not in obs:
+                continue
+            img = obs[key]
+            if img.dtype == torch.uint8 or img.ndim != 4 or img.shape[1] != 3:
+                raise ValueError(
+                    f"observation '{key}' must be float (B, 3, H, W) in [0, 1] (LeRobot's convention), "
+                    f"found {img.dtype} {tuple(img.shape)}"
+                )
+            lo, hi = float(img.min()), float(img.max())
+            if lo < -1e-3 or hi > 1.0 + 1e-3:
+                raise ValueError(
+                    f"observation '{key}' must hold values in [0, 1] (LeRobot's convention), found "
+                    f"[{lo:g}, {hi:g}] (0..255 images must be divided by 255)"
+                )
+            if key in cfg.input_features:
+                th, tw = cfg.input_features[key].shape[-2:]
+                h, w = img.shape[-2:]
+                if abs(h * tw - w * th) > 0.01 * th * w:
+                    raise ValueError(
+                        f"observation '{key}' is {h}x{w}; this checkpoint was trained on {th}x{tw} images "
+                        "and resizes only images of the same aspect ratio"
+                    )
+        for key in F.LABEL_KEYS:
+            if key in obs:
+                flags = obs[key].reshape(b, -1)
+                if not ((flags == 0) | (flags == 1)).all():
+                    raise ValueError(
+                        f"observation '{key}' must be 0 or 1 (the sensor API's flag), found "
+                        f"{sorted(set(flags.flatten().tolist()))[:8]}"
+                    )
 
-    @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
-        """One observation (B, ...) -> one action (B, A) in normalised units; replans every
-        n_action_steps calls (receding horizon). The sensor's contact gives g_0."""
-        self.eval()
+    def observe(self, batch: dict[str, Tensor]) -> None:
+        """Add one observation (B, ...) to the history, after `check_observation`."""
         obs = {k: v for k, v in batch.items() if k.startswith(F.OBS_PREFIX) and isinstance(v, Tensor)}
+        self.check_observation(obs)
         b = obs[F.STATE_KEY].shape[0]
         for key in F.LABEL_KEYS:
             if key in obs:
@@ -481,13 +622,51 @@ class FeelWorldPolicy(PreTrainedPolicy):
         frame = self._frames({k: v.unsqueeze(1) for k, v in obs.items()})
         if frame.contact is None and self.model.dynamics.mode == "gated":
             raise KeyError(f"observation is missing '{F.CONTACT_KEY}', which gives the gate g_0")
+        if self._history and self._history[-1].visual.shape[0] != b:
+            raise ValueError(
+                f"observation batch {b} differs from the history's {self._history[-1].visual.shape[0]}: "
+                "call reset() between episodes"
+            )
         self._history.append(frame)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """Add the observation `batch` (B, ...) to the history and plan from it: the first
+        n_action_steps actions (B, n_action_steps, A), normalised."""
+        self.eval()
+        self._ensure_goal()
+        self.observe(batch)
+        return self._plan_chunk()
+
+    def _plan_chunk(self) -> Tensor:
+        context, past_actions = self._context()
+        last = self._past_actions[-1] if self._past_actions else None
+        result = self.plan(context, past_actions, last_action=last)
+        return result.best[:, : self.config.n_action_steps]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """One observation (B, ...) -> one action (B, A) in normalised units; replans every
+        n_action_steps calls (receding horizon). The sensor's contact gives g_0."""
+        self.eval()
         if not self._action_queue:
             chunk = self.predict_action_chunk(batch)
             self._action_queue.extend(chunk.transpose(0, 1))
+        else:
+            self.observe(batch)
         action = self._action_queue.popleft()
         self._past_actions.append(action)
         return action
+
+
+def _check_finite(key: str, value: Tensor) -> None:
+    """Refuse NaN / inf in an observation, naming the key and the first bad index."""
+    if value.is_floating_point() and not torch.isfinite(value).all():
+        idx = tuple((~torch.isfinite(value)).nonzero()[0].tolist())
+        raise ValueError(
+            f"observation '{key}' holds {value[idx].item()} at index {idx}: FeelWorld plans only on "
+            "finite inputs (no action is returned; the arm must hold)"
+        )
 
 
 def _label(batch: dict[str, Tensor], key: str) -> Tensor | None:

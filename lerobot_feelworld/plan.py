@@ -75,6 +75,20 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     )
     fps = meta_ds.fps
     n = meta_ds.num_frames
+    has = set(meta_ds.meta.features)
+    missing = [k for k in policy.camera_keys if k not in has]
+    if missing and F.VISUAL_LATENT_KEY not in has:
+        cams = sorted(F.camera_of(k) for k in has if k.startswith(F.IMAGE_PREFIX))
+        raise ValueError(
+            f"dataset {args.dataset_root or repo_id} has no camera {[F.camera_of(k) for k in missing]}, "
+            f"which the checkpoint reads; the dataset has cameras {cams}"
+        )
+    missing = [k for k in policy.goal_keys if k.startswith(F.TACTILE_PREFIX) and k not in has]
+    if missing:
+        raise ValueError(
+            f"dataset {args.dataset_root or repo_id} has no tactile feature {missing}, which the checkpoint "
+            f"reads; the dataset has {sorted(k for k in has if k.startswith(F.TACTILE_PREFIX))}"
+        )
     start = c - 1 if args.frame is None else args.frame
     if not 0 <= start < n:
         raise IndexError(f"--frame {start} is outside episode {args.episode} ({n} frames)")
@@ -101,7 +115,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         past, demo = actions[:, : c - 1], actions[:, c - 1 : c - 1 + h]
         demo_pad = batch.get(F.ACTION_KEY + F.PAD_SUFFIX)
         gen = torch.Generator(device=args.device).manual_seed(args.seed)
-        result = policy.plan(frames, past, generator=gen)
+        last = past[:, -1] if past.shape[1] else None  # the demonstrated action before the frame
+        result = policy.plan(frames, past, generator=gen, last_action=last)
         state = policy.model.prepare_context(frames, past)
         pred = policy.model.imagine(state, result.best)
     contact = torch.sigmoid(pred.contact_logit)[0].tolist() if pred.contact_logit is not None else None
@@ -179,7 +194,11 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    report = evaluate(args)
+    try:
+        report = evaluate(args)
+    except (ValueError, KeyError, IndexError, FileNotFoundError) as err:
+        # Bad input: one line on the command line, not a traceback.
+        raise SystemExit(f"feelworld-plan: error: {err}") from None
     (args.out / "plan.json").write_text(json.dumps(report, indent=2))
     plot(report, args.out / "plan.png")
     logger.info("Wrote %s and %s", args.out / "plan.json", args.out / "plan.png")

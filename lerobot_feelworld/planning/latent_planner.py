@@ -69,9 +69,14 @@ def plan(
     high: Tensor | None = None,
     generator: torch.Generator | None = None,
     init_mean: Tensor | None = None,
+    start: Tensor | None = None,
+    max_delta: Tensor | None = None,
     reference: bool = False,
 ) -> CEMResult:
-    """Plan H actions for each of the B context rows (B, C) toward the goal latents."""
+    """Plan H actions for each of the B context rows (B, C) toward the goal latents.
+
+    low / high (A,), start (B, A), max_delta (A,) and init_mean (B, H, A) are in normalised
+    action units (see `cem.cem`)."""
     b = context.visual.shape[0]
     action_dim = past_actions.shape[-1]
     if reference:
@@ -101,6 +106,8 @@ def plan(
         init_mean=init_mean,
         low=low,
         high=high,
+        start=start,
+        max_delta=max_delta,
         generator=generator,
         device=context.visual.device,
         dtype=context.visual.dtype,
