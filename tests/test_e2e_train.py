@@ -16,6 +16,8 @@ from lerobot_feelworld import features as F
 from helpers import observation
 from tiny_dataset import write_tiny_dataset
 
+pytestmark = pytest.mark.e2e
+
 BIN = Path(sys.executable).parent
 COMMON = [
     "--policy.type=feelworld",
@@ -170,7 +172,7 @@ def test_feelworld_plan_reports_curves_gate_and_action_distance(trained, dataset
     assert report["goal_frame"] == 13 and report["demonstrated_steps_compared"] == 6
     assert report["action_l1_planned_vs_demonstrated_normalised"] > 0
     assert (tmp_path / "plan.png").stat().st_size > 10_000
-    with pytest.raises(IndexError, match="--goal-frame 100"):
+    with pytest.raises(SystemExit, match="feelworld-plan: error: --goal-frame 100 is outside"):
         main([*args, "--episode", "1", "--goal-frame", "100", "--out", str(tmp_path / "bad")])
 
 

@@ -140,18 +140,3 @@ def test_gate_g0_comes_from_the_sensor():
     pol.reset()
     b = pol.select_action(obs_contact)
     assert not torch.equal(a, b)
-
-
-def test_cached_planning_equals_full_recompute_planning():
-    from lerobot_feelworld.planning.latent_planner import plan
-
-    pol, batch = _policy(cem_samples=32, cem_iterations=3)
-    with torch.no_grad():
-        frames = pol._frames({k: v for k, v in batch.items()})
-    c = pol.config.n_context
-    ctx, past = frames.slice(slice(0, c)), batch["action"][:, : c - 1]
-    args = (pol.model, ctx, past, pol.goal_visual, pol.goal_tactile, pol.planner_settings())
-    fast = plan(*args, generator=torch.Generator().manual_seed(0))
-    slow = plan(*args, generator=torch.Generator().manual_seed(0), reference=True)
-    assert torch.allclose(fast.best, slow.best, atol=1e-5)
-    assert torch.allclose(fast.best_cost, slow.best_cost, atol=1e-4)

@@ -95,9 +95,7 @@ class VisionEncoder(nn.Module):
         return self.pool_grid * self.pool_grid
 
     def train(self, mode: bool = True) -> VisionEncoder:  # frozen: always in eval mode
-        super().train(mode)
-        self.backbone.eval()
-        return self
+        return super().train(False)
 
     @torch.no_grad()
     def forward(self, images: Tensor) -> Tensor:
