@@ -20,7 +20,7 @@ import time
 
 import torch
 
-from lerobot_feelworld.configuration_feelworld import PRESETS
+from lerobot_feelworld.configuration_feelworld import PRESETS, FeelWorldConfig
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
@@ -155,9 +155,12 @@ def main() -> None:
     )
     peak = matmul_peak(device, dtype)
     print(f"device: {describe_device(device)}, dtype {dtype}, measured matmul peak {peak / 1e9:.1f} GFLOP/s")
-    settings = PlannerSettings(
-        samples=args.samples, horizon=args.horizon, elites=args.elites, iterations=args.iterations
-    )
+    settings = FeelWorldConfig(
+        cem_samples=args.samples,
+        cem_horizon=args.horizon,
+        cem_elites=args.elites,
+        cem_iterations=args.iterations,
+    ).planner_settings()
     results = {
         "device": describe_device(device),
         "dtype": str(dtype),

@@ -15,6 +15,8 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.planning.costs import COSTS
+from lerobot_feelworld.planning.latent_planner import PlannerSettings
 
 # Size presets. `tiny` and `small` use random-initialised encoders (no download, no pretrained
 # features): they exercise the code, they do not reproduce the paper. `base` is the paper's
@@ -83,7 +85,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
-PLANNER_COSTS = ("contact_aware", "visual_only", "naive")
 IMAGINED_PROPRIO = ("action", "hold")
 CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 
@@ -227,8 +228,8 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.ablation not in ABLATIONS:
             raise ValueError(f"ablation must be one of {ABLATIONS}, got {self.ablation!r}")
-        if self.planner_cost not in PLANNER_COSTS:
-            raise ValueError(f"planner_cost must be one of {PLANNER_COSTS}, got {self.planner_cost!r}")
+        if self.planner_cost not in COSTS:
+            raise ValueError(f"planner_cost must be one of {COSTS}, got {self.planner_cost!r}")
         if self.imagined_proprio not in IMAGINED_PROPRIO:
             raise ValueError(
                 f"imagined_proprio must be one of {IMAGINED_PROPRIO}, got {self.imagined_proprio!r}"
@@ -332,6 +333,13 @@ class FeelWorldConfig(PreTrainedConfig):
     def use_gate(self) -> bool:
         return self.ablation == "full"
 
+    @property
+    def attention_mode(self) -> str:
+        """Attention of the dynamics blocks: "gated" (Eq. 11-12), "joint" or "visual"."""
+        return {"full": "gated", "no_gate": "gated", "no_hierarchical": "joint", "visual_only": "visual"}[
+            self.ablation
+        ]
+
     # Features
     @property
     def camera_keys(self) -> list[str]:
@@ -339,12 +347,6 @@ class FeelWorldConfig(PreTrainedConfig):
         if self.cameras is None:
             return available
         return [F.image_key(c) for c in self.cameras]
-
-    @property
-    def tactile_keys(self) -> list[str]:
-        if not self.use_tactile:
-            return []
-        return [k for k in self.input_features if F.is_tactile_key(k)]
 
     @property
     def tactile_sensors(self) -> list[str]:
@@ -383,6 +385,21 @@ class FeelWorldConfig(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+    def planner_settings(self) -> PlannerSettings:
+        """The CEM and cost settings of this config (Algorithm 1, Eq. 15)."""
+        return PlannerSettings(
+            samples=self.cem_samples,
+            horizon=self.cem_horizon,
+            elites=self.cem_elites,
+            iterations=self.cem_iterations,
+            init_std=self.cem_init_std,
+            min_std=self.cem_min_std,
+            cost=self.planner_cost,
+            w_tactile=self.w_tactile,
+            w_slip=self.w_slip,
+            threshold=self.gate_threshold,
+        )
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

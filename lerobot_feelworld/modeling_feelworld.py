@@ -57,10 +57,20 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.config = config
         self.camera_keys = config.camera_keys
         self.sensors = config.tactile_sensors
-        cfg = config
+        self._build_encoders()
+        self._build_model()
+        self._register_buffers()
+        if dataset_stats is not None:
+            self._set_stats(dataset_stats)
+        if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
+            self.check_latent_cache(Path(dataset_meta.root))
+        self.reset()
 
-        # Frozen encoders. The visual one is needed whenever images come in (always at
-        # inference); a latent-only dataset still builds it so the policy can act.
+    # Construction
+    def _build_encoders(self) -> None:
+        """Frozen encoders. The visual one is needed whenever images come in (always at
+        inference); a latent-only dataset still builds it so the policy can act."""
+        cfg = self.config
         self.vision_encoder = VisionEncoder(
             source=cfg.vision_encoder_source,
             image_size=cfg.encoder_image_size,
@@ -77,15 +87,19 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 seed=cfg.encoder_seed + 1,
             )
         n_views = len(self.camera_keys)
-        n_tokens = n_views * self.vision_encoder.tokens_per_view
+        self.n_visual_tokens = n_views * self.vision_encoder.tokens_per_view
         if F.VISUAL_LATENT_KEY in cfg.input_features:
             shape = tuple(cfg.input_features[F.VISUAL_LATENT_KEY].shape)
-            expected = (n_tokens, self.vision_encoder.dim)
+            expected = (self.n_visual_tokens, self.vision_encoder.dim)
             if shape != expected:
                 raise ValueError(
                     f"'{F.VISUAL_LATENT_KEY}' has shape {shape}; the visual encoder gives {expected} "
                     f"({n_views} views x {self.vision_encoder.tokens_per_view} tokens, dim {self.vision_encoder.dim})"
                 )
+
+    def _build_model(self) -> None:
+        """The dynamics and heads, sized by the config and the dataset's features."""
+        cfg = self.config
         state_dim = cfg.input_features[F.STATE_KEY].shape[0]
         action_dim = cfg.output_features[F.ACTION_KEY].shape[0]
         if cfg.cem_init_mean == "state" and state_dim != action_dim:
@@ -101,7 +115,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             )
         self.model = FeelWorldModel(
             visual_dim=self.vision_encoder.dim,
-            n_visual_tokens=n_tokens,
+            n_visual_tokens=self.n_visual_tokens,
             tactile_dim=cfg.tactile_latent_dim,
             n_sensors=len(self.sensors),
             state_dim=state_dim,
@@ -111,28 +125,30 @@ class FeelWorldPolicy(PreTrainedPolicy):
             heads=cfg.model_heads,
             mlp_ratio=cfg.mlp_ratio,
             temporal_window=cfg.attention_window,
-            ablation=cfg.ablation,
+            attention=cfg.attention_mode,
+            use_gate=cfg.use_gate,
+            hierarchical=cfg.use_hierarchical,
             gate_threshold=cfg.gate_threshold,
             slip_kernel=cfg.slip_kernel,
             imagined_proprio=cfg.imagined_proprio,
             dropout=cfg.dropout,
         )
-        # The dataset's action statistics (set from dataset stats below, restored from the
-        # checkpoint otherwise): the planner's default bounds, and the map from
-        # `action_low` / `action_high` (dataset units) into normalised units.
+
+    def _register_buffers(self) -> None:
+        """State kept with the checkpoint besides the weights.
+
+        The dataset's action statistics (set from dataset stats, restored from the checkpoint
+        otherwise): the planner's default bounds, and the map from `action_low` / `action_high`
+        / `action_max_delta` (dataset units) into normalised units. The planning goal
+        (`set_goal`)."""
+        action_dim = self.config.output_features[F.ACTION_KEY].shape[0]
         self.register_buffer("action_mean", torch.zeros(action_dim))
         self.register_buffer("action_std", torch.ones(action_dim))
         self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
-        # The planning goal (set_goal), stored with the checkpoint.
-        self.register_buffer("goal_visual", torch.zeros(n_tokens, self.vision_encoder.dim))
-        self.register_buffer("goal_tactile", torch.zeros(len(self.sensors), cfg.tactile_latent_dim))
+        self.register_buffer("goal_visual", torch.zeros(self.n_visual_tokens, self.vision_encoder.dim))
+        self.register_buffer("goal_tactile", torch.zeros(len(self.sensors), self.config.tactile_latent_dim))
         self.register_buffer("goal_is_set", torch.zeros((), dtype=torch.bool))
-        if dataset_stats is not None:
-            self._set_stats(dataset_stats)
-        if dataset_meta is not None and F.VISUAL_LATENT_KEY in cfg.input_features:
-            self.check_latent_cache(Path(dataset_meta.root))
-        self.reset()
 
     # Set-up helpers
     def _set_stats(self, stats: dict[str, dict[str, Tensor]]) -> None:
@@ -439,19 +455,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
 
     # Planning
     def planner_settings(self) -> PlannerSettings:
-        cfg = self.config
-        return PlannerSettings(
-            samples=cfg.cem_samples,
-            horizon=cfg.cem_horizon,
-            elites=cfg.cem_elites,
-            iterations=cfg.cem_iterations,
-            init_std=cfg.cem_init_std,
-            min_std=cfg.cem_min_std,
-            cost=cfg.planner_cost,
-            w_tactile=cfg.w_tactile,
-            w_slip=cfg.w_slip,
-            threshold=cfg.gate_threshold,
-        )
+        return self.config.planner_settings()
 
     def state_as_action(self, state: Tensor) -> Tensor | None:
         """The normalised state (B, state_dim) as the action that holds it (B, A), normalised;

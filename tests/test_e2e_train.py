@@ -144,7 +144,7 @@ def test_two_process_data_parallel_training(dataset, tmp_path):
 
 
 def test_feelworld_plan_reports_curves_gate_and_action_distance(trained, dataset, tmp_path):
-    from lerobot_feelworld.plan import main
+    from lerobot_feelworld.plan_cli import main
 
     out, _ = trained
     ckpt = out / "checkpoints" / "last" / "pretrained_model"

@@ -297,7 +297,7 @@ def test_truncated_checkpoint_names_the_file(tmp_path):
 def test_feelworld_plan_names_a_missing_camera(tmp_path):
     from lerobot.configs.types import FeatureType, PolicyFeature
 
-    from lerobot_feelworld import plan as plan_cli
+    from lerobot_feelworld import plan_cli
 
     from tiny_dataset import write_tiny_dataset
 

@@ -20,16 +20,19 @@ from lerobot_feelworld.world_model.model import FeelWorldModel, Frames, Predicti
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    samples: int = 400
-    horizon: int = 6
-    elites: int = 8
-    iterations: int = 8
-    init_std: float = 1.0
-    min_std: float = 0.05
-    cost: str = "contact_aware"
-    w_tactile: float = 1.0
-    w_slip: float = 1.0
-    threshold: float = 0.5
+    """CEM and cost settings; `FeelWorldConfig.planner_settings()` builds them from the config,
+    which holds the defaults (the paper's values)."""
+
+    samples: int
+    horizon: int
+    elites: int
+    iterations: int
+    init_std: float
+    min_std: float
+    cost: str
+    w_tactile: float
+    w_slip: float
+    threshold: float
 
 
 def candidate_cost(

@@ -19,10 +19,8 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_feelworld.world_model import losses as L
-from lerobot_feelworld.world_model.dynamics import Dynamics, KVCache
+from lerobot_feelworld.world_model.dynamics import MODES, Dynamics, KVCache
 from lerobot_feelworld.world_model.heads import ContactHead, SlipHead
-
-ABLATION_MODES = {"full": "gated", "no_gate": "gated", "no_hierarchical": "joint", "visual_only": "visual"}
 
 
 @dataclass
@@ -111,23 +109,29 @@ class FeelWorldModel(nn.Module):
         heads: int,
         mlp_ratio: float = 4.0,
         temporal_window: int = 12,
-        ablation: str = "full",
+        attention: str = "gated",
+        use_gate: bool = True,
+        hierarchical: bool = True,
         gate_threshold: float = 0.5,
         slip_kernel: int = 3,
         imagined_proprio: str = "action",
         dropout: float = 0.0,
     ):
         super().__init__()
-        if ablation not in ABLATION_MODES:
-            raise ValueError(f"ablation must be one of {tuple(ABLATION_MODES)}, got {ablation!r}")
+        if attention not in MODES:
+            raise ValueError(f"attention must be one of {MODES}, got {attention!r}")
         if imagined_proprio == "action" and state_dim != action_dim:
             raise ValueError(
                 f"imagined_proprio='action' takes q_(t+1) = a_t, which needs state_dim == action_dim; "
                 f"got state {state_dim}, action {action_dim} (use imagined_proprio='hold')"
             )
-        self.ablation = ablation
-        self.use_tactile = ablation != "visual_only" and n_sensors > 0
-        self.use_hierarchical = ablation in ("full", "no_gate") and self.use_tactile
+        # Switches (the policy maps the config's Table I ablation onto them):
+        # attention "gated" (Eq. 11-12), "joint" (plain self-attention over all tokens) or
+        # "visual" (no tactile tokens); use_gate False holds g = 1; hierarchical adds the
+        # contact and slip heads and their losses.
+        self.use_tactile = attention != "visual" and n_sensors > 0
+        self.use_gate = use_gate
+        self.use_hierarchical = hierarchical and self.use_tactile
         self.gate_threshold = gate_threshold
         self.imagined_proprio = imagined_proprio
         self.slip_kernel = slip_kernel
@@ -143,7 +147,7 @@ class FeelWorldModel(nn.Module):
             heads=heads,
             mlp_ratio=mlp_ratio,
             window=temporal_window,
-            mode=ABLATION_MODES[ablation] if self.use_tactile else "visual",
+            mode=attention if self.use_tactile else "visual",
             dropout=dropout,
         )
         self.visual_head = nn.Linear(dim, visual_dim)  # H_v
@@ -169,7 +173,7 @@ class FeelWorldModel(nn.Module):
         """The gate the dynamics sees for frames with contact labels / gates `contact`."""
         if self.dynamics.mode != "gated":
             return None
-        if self.ablation == "no_gate":
+        if not self.use_gate:
             return torch.ones(like.shape[:2], dtype=like.dtype, device=like.device)
         if contact is None:
             raise ValueError("the contact-gated model needs contact labels for its observed frames")
@@ -245,12 +249,11 @@ class FeelWorldModel(nn.Module):
         plan: Tensor,
         *,
         noise: _Noise | None = None,
-        inputs: list[Frames] | None = None,
     ) -> Prediction:
         """plan (B*r, H, A): r candidates per context row (rows grouped) -> predictions (B*r, H).
 
         Step k feeds the dynamics the frame predicted at step k-1 (the last context frame at
-        k = 0), with its hard contact gate; the frames fed in are appended to `inputs`.
+        k = 0), with its hard contact gate.
         """
         noise = noise or _Noise(0.0)
         b = state.last.visual.shape[0]
@@ -262,8 +265,6 @@ class FeelWorldModel(nn.Module):
         frame = state.last.repeat(r)
         preds = []
         for k in range(plan.shape[1]):
-            if inputs is not None:
-                inputs.append(frame)
             pred = self.step(frame, plan[:, k : k + 1], cache, slip_past)
             preds.append(pred)
             if pred.z_tactile is not None and self.slip_kernel > 1:
@@ -281,7 +282,6 @@ class FeelWorldModel(nn.Module):
         *,
         noise_std: float = 0.0,
         generator: torch.Generator | None = None,
-        inputs: list[Frames] | None = None,
     ) -> Prediction:
         """Imagine H = plan.shape[1] steps from C observed frames (Sec. III-D), open loop.
 
@@ -291,11 +291,11 @@ class FeelWorldModel(nn.Module):
 
         Context noise (std `noise_std`, Eq. 13) is added to every latent the dynamics reads,
         observed or imagined; pass 0 outside training. Returns predictions of frames
-        C..C+H-1, (B*r, H); the frames fed in at each step are appended to `inputs`.
+        C..C+H-1, (B*r, H).
         """
         noise = _Noise(noise_std, generator)
         context = replace(context, visual=noise(context.visual), tactile=noise(context.tactile))
-        return self.imagine(self.prepare_context(context, past_actions), plan, noise=noise, inputs=inputs)
+        return self.imagine(self.prepare_context(context, past_actions), plan, noise=noise)
 
     def rollout_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> Prediction:
         """`rollout` without any cache: the whole sequence is recomputed at every step."""
@@ -329,9 +329,9 @@ class FeelWorldModel(nn.Module):
         n_context: int,
         weights: dict[str, float],
         slip: Tensor | None = None,
-        noise_std: float = 0.0,
-        focal_alpha: float = 0.95,
-        focal_gamma: float = 2.0,
+        noise_std: float,
+        focal_alpha: float,
+        focal_gamma: float,
         generator: torch.Generator | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """L_total = L_tf + lambda_roll * L_rollout (Eq. 10, 14).

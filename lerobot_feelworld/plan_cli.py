@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.planning.costs import COSTS
 
 logger = logging.getLogger(__name__)
 
@@ -33,9 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--samples", type=int, help="override cem_samples")
     p.add_argument("--iterations", type=int, help="override cem_iterations")
-    p.add_argument(
-        "--planner-cost", choices=["contact_aware", "visual_only", "naive"], help="override planner_cost"
-    )
+    p.add_argument("--planner-cost", choices=COSTS, help="override planner_cost")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="output folder for plan.json and plan.png")
