@@ -2,7 +2,7 @@
 
 Equation numbers refer to `paper/feelworld.tex` (FeelWorld: Visuo-Tactile World Model for
 Hierarchical Contact Prediction and Planning). Size fields left at `None` take the value of the
-chosen `preset`; the resolved values are read through properties (`model_dim`, ...), so the
+chosen `preset`; the resolved values are read through `sizes` (`config.sizes.dim`, ...), so the
 config is never rewritten at run time.
 """
 
@@ -83,6 +83,22 @@ PRESETS: dict[str, dict[str, Any]] = {
         "heads": 8,
     },
 }
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Resolved sizes of a config (`FeelWorldConfig.sizes`), named as the config's fields."""
+
+    vision_encoder: str | None  # Hub id or local path of V-JEPA 2; None = random initialised
+    vision_encoder_arch: dict[str, Any] | None  # architecture of the random-initialised encoder
+    image_size: int
+    visual_pool_grid: int
+    tactile_dim: int
+    tactile_hidden: int
+    dim: int
+    depth: int
+    heads: int
+
 
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
 IMAGINED_PROPRIO = ("action", "hold")
@@ -262,8 +278,9 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(f"cem_init_mean must be one of {CEM_INIT_MEANS}, got {self.cem_init_mean!r}")
         if self.action_max_delta is not None and any(not d > 0 for d in self.action_max_delta):
             raise ValueError(f"action_max_delta must be positive, got {self.action_max_delta}")
-        if self.model_dim % self.model_heads != 0:
-            raise ValueError(f"dim={self.model_dim} must be divisible by heads={self.model_heads}")
+        sizes = self.sizes
+        if sizes.dim % sizes.heads != 0:
+            raise ValueError(f"dim={sizes.dim} must be divisible by heads={sizes.heads}")
         if self.planner_cost == "contact_aware" and not self.use_hierarchical:
             raise ValueError(
                 f"planner_cost='contact_aware' needs the contact head, which ablation={self.ablation!r} "
@@ -276,48 +293,25 @@ class FeelWorldConfig(PreTrainedConfig):
         if (self.action_low is None) != (self.action_high is None):
             raise ValueError("action_low and action_high must be given together")
 
-    # Resolved sizes (preset values unless overridden)
-    def _preset(self, name: str, override: Any) -> Any:
-        return PRESETS[self.preset][name] if override is None else override
-
+    # Resolved sizes (preset values unless overridden), one name each: the config field's.
     @property
-    def model_dim(self) -> int:
-        return int(self._preset("dim", self.dim))
-
-    @property
-    def model_depth(self) -> int:
-        return int(self._preset("depth", self.depth))
-
-    @property
-    def model_heads(self) -> int:
-        return int(self._preset("heads", self.heads))
-
-    @property
-    def encoder_image_size(self) -> int:
-        return int(self._preset("image_size", self.image_size))
-
-    @property
-    def pool_grid(self) -> int:
-        return int(self._preset("visual_pool_grid", self.visual_pool_grid))
-
-    @property
-    def tactile_latent_dim(self) -> int:
-        return int(self._preset("tactile_dim", self.tactile_dim))
-
-    @property
-    def tactile_hidden_dim(self) -> int:
-        return int(self._preset("tactile_hidden", self.tactile_hidden))
-
-    @property
-    def vision_encoder_source(self) -> str | None:
-        """Hub id or local path of the V-JEPA 2 checkpoint; None = random initialised."""
-        return (
-            self.vision_encoder if self.vision_encoder is not None else PRESETS[self.preset]["vision_encoder"]
+    def sizes(self) -> Sizes:
+        """The preset's sizes with every field set here taking precedence."""
+        preset = PRESETS[self.preset]
+        return Sizes(
+            **{
+                name: preset[name] if getattr(self, name) is None else getattr(self, name)
+                for name in (
+                    "vision_encoder",
+                    "image_size",
+                    "visual_pool_grid",
+                    "tactile_dim",
+                    "tactile_hidden",
+                )
+                + ("dim", "depth", "heads")
+            },
+            vision_encoder_arch=preset["vision_encoder_arch"],
         )
-
-    @property
-    def vision_encoder_arch(self) -> dict[str, Any] | None:
-        return PRESETS[self.preset]["vision_encoder_arch"]
 
     # Ablation switches (Table I)
     @property

@@ -70,19 +70,19 @@ class FeelWorldPolicy(PreTrainedPolicy):
     def _build_encoders(self) -> None:
         """Frozen encoders. The visual one is needed whenever images come in (always at
         inference); a latent-only dataset still builds it so the policy can act."""
-        cfg = self.config
+        cfg, sizes = self.config, self.config.sizes
         self.vision_encoder = VisionEncoder(
-            source=cfg.vision_encoder_source,
-            image_size=cfg.encoder_image_size,
-            pool_grid=cfg.pool_grid,
-            arch=cfg.vision_encoder_arch,
+            source=sizes.vision_encoder,
+            image_size=sizes.image_size,
+            pool_grid=sizes.visual_pool_grid,
+            arch=sizes.vision_encoder_arch,
             seed=cfg.encoder_seed,
         )
         self.tactile_encoder = None
         if self.sensors:
             self.tactile_encoder = TactileEncoder(
-                latent_dim=cfg.tactile_latent_dim,
-                hidden=cfg.tactile_hidden_dim,
+                latent_dim=sizes.tactile_dim,
+                hidden=sizes.tactile_hidden,
                 weights=cfg.tactile_encoder,
                 seed=cfg.encoder_seed + 1,
             )
@@ -99,7 +99,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
 
     def _build_model(self) -> None:
         """The dynamics and heads, sized by the config and the dataset's features."""
-        cfg = self.config
+        cfg, sizes = self.config, self.config.sizes
         state_dim = cfg.input_features[F.STATE_KEY].shape[0]
         action_dim = cfg.output_features[F.ACTION_KEY].shape[0]
         if cfg.cem_init_mean == "state" and state_dim != action_dim:
@@ -116,13 +116,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.model = FeelWorldModel(
             visual_dim=self.vision_encoder.dim,
             n_visual_tokens=self.n_visual_tokens,
-            tactile_dim=cfg.tactile_latent_dim,
+            tactile_dim=sizes.tactile_dim,
             n_sensors=len(self.sensors),
             state_dim=state_dim,
             action_dim=action_dim,
-            dim=cfg.model_dim,
-            depth=cfg.model_depth,
-            heads=cfg.model_heads,
+            dim=sizes.dim,
+            depth=sizes.depth,
+            heads=sizes.heads,
             mlp_ratio=cfg.mlp_ratio,
             temporal_window=cfg.attention_window,
             attention=cfg.attention_mode,
@@ -147,7 +147,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
         self.register_buffer("goal_visual", torch.zeros(self.n_visual_tokens, self.vision_encoder.dim))
-        self.register_buffer("goal_tactile", torch.zeros(len(self.sensors), self.config.tactile_latent_dim))
+        self.register_buffer("goal_tactile", torch.zeros(len(self.sensors), self.config.sizes.tactile_dim))
         self.register_buffer("goal_is_set", torch.zeros((), dtype=torch.bool))
 
     # Set-up helpers
@@ -343,7 +343,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 raise KeyError(f"observation is missing tactile '{pkey}' (or its latent '{lkey}')")
         return out
 
-    def _frames(self, batch: dict[str, Tensor]) -> Frames:
+    def frames_from_batch(self, batch: dict[str, Tensor]) -> Frames:
         """A batch with a time axis (B, T, ...) -> Frames."""
         latents = self.encode_observations(batch)
         tactile = None
@@ -374,7 +374,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 f"FeelWorld computes a batch-mean loss only, got reduction={reduction!r}"
             )
         cfg = self.config
-        frames = self._frames(batch)
+        frames = self.frames_from_batch(batch)
         b, w = frames.visual.shape[:2]
         if w != cfg.window:
             raise ValueError(
@@ -623,7 +623,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         for key in F.LABEL_KEYS:
             if key in obs:
                 obs[key] = obs[key].reshape(b)  # () / (B,) / (B, 1) -> (B,)
-        frame = self._frames({k: v.unsqueeze(1) for k, v in obs.items()})
+        frame = self.frames_from_batch({k: v.unsqueeze(1) for k, v in obs.items()})
         if frame.contact is None and self.model.dynamics.mode == "gated":
             raise KeyError(f"observation is missing '{F.CONTACT_KEY}', which gives the gate g_0")
         if self._history and self._history[-1].visual.shape[0] != b:

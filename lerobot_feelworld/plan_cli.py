@@ -109,7 +109,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     goal_item = meta_ds[goal]
     policy.set_goal({k: goal_item[k] for k in policy.goal_keys})
     with torch.no_grad():
-        frames = policy._frames(batch)
+        frames = policy.frames_from_batch(batch)
         actions = batch[F.ACTION_KEY]
         past, demo = actions[:, : c - 1], actions[:, c - 1 : c - 1 + h]
         demo_pad = batch.get(F.ACTION_KEY + F.PAD_SUFFIX)

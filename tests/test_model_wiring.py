@@ -67,7 +67,7 @@ def test_touch_reads_vision_through_eq11():
     pol = _policy()
     batch = training_batch(pol.config, contact=0.0)
     with torch.no_grad():
-        frames = pol._frames(batch).slice(slice(0, 1))
+        frames = pol.frames_from_batch(batch).slice(slice(0, 1))
         other = Frames(frames.visual + 1.0, frames.tactile, frames.state, frames.contact)
         a = pol.model.step(frames, batch[F.ACTION_KEY][:, :1])
         b = pol.model.step(other, batch[F.ACTION_KEY][:, :1])
@@ -86,7 +86,7 @@ def test_eq12_reads_the_touch_tokens_after_eq11():
     try:
         batch = training_batch(pol.config, contact=1.0)
         with torch.no_grad():
-            pol.model.teacher_forcing(pol._frames(batch), batch[F.ACTION_KEY])
+            pol.model.teacher_forcing(pol.frames_from_batch(batch), batch[F.ACTION_KEY])
             expected = block.norm_vkv(seen["tac_raw"] + seen["tac_update"])
     finally:
         for h in (h1, h2, h3):
@@ -119,7 +119,7 @@ def test_loss_terms_and_weights_from_the_config_by_hand():
     finally:
         del pol.model.step
     with torch.no_grad():
-        frames = pol._frames(batch)
+        frames = pol.frames_from_batch(batch)
     tf = calls[0][1]
     roll = [out for _, out in calls[2:]]
     assert len(roll) == cfg.rollout_steps
@@ -195,7 +195,7 @@ def test_context_noise_has_the_configured_sigma_on_observed_and_imagined_frames(
     try:
         with torch.no_grad():
             pol.forward(batch)
-            clean = pol._frames(batch)
+            clean = pol.frames_from_batch(batch)
     finally:
         del pol.model.step
         pol.eval()
@@ -247,7 +247,7 @@ def test_every_weight_a_plan_or_long_rollout_reads_is_trained(horizon):
     trained = _grad_mask(params, torch.autograd.grad(total, [p for _, p in params], allow_unused=True))
     pol.eval()
     with torch.no_grad():
-        frames = pol._frames(batch)
+        frames = pol.frames_from_batch(batch)
     c = pol.config.n_context
     plan = torch.randn(4, horizon, 7, generator=torch.Generator().manual_seed(2))
     pred = pol.model.rollout(frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1], plan)
@@ -263,7 +263,7 @@ def test_long_rollout_keeps_a_bounded_cache_and_equals_full_recompute():
     window = pol.model.dynamics.window
     batch = training_batch(pol.config)
     with torch.no_grad():
-        frames = pol._frames(batch)
+        frames = pol.frames_from_batch(batch)
     c = pol.config.n_context
     ctx, past = frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
     held = []

@@ -48,10 +48,10 @@ def test_paper_defaults():
 
 
 def test_presets_and_ablations():
-    assert FeelWorldConfig(preset="base").vision_encoder_source == "facebook/vjepa2-vitl-fpc64-256"
-    assert FeelWorldConfig(preset="tiny").vision_encoder_source is None
-    assert FeelWorldConfig(preset="small").model_dim > FeelWorldConfig(preset="tiny").model_dim
-    assert FeelWorldConfig(preset="tiny", dim=48, heads=4).model_dim == 48
+    assert FeelWorldConfig(preset="base").sizes.vision_encoder == "facebook/vjepa2-vitl-fpc64-256"
+    assert FeelWorldConfig(preset="tiny").sizes.vision_encoder is None
+    assert FeelWorldConfig(preset="small").sizes.dim > FeelWorldConfig(preset="tiny").sizes.dim
+    assert FeelWorldConfig(preset="tiny", dim=48, heads=4).sizes.dim == 48
     switches = {
         a: (c.use_tactile, c.use_hierarchical, c.use_gate)
         for a in ("full", "no_gate", "no_hierarchical", "visual_only")

@@ -149,7 +149,7 @@ def test_best_cost_equals_a_hand_computed_eq15_on_the_full_recompute(mode):
     pol, batch = make(planner_cost=mode, w_tactile=0.7, w_slip=2.5, cem_samples=24, cem_iterations=2)
     # Centre the contact head so that the gate is open on some steps and shut on others.
     with torch.no_grad():
-        frames = pol._frames(batch)
+        frames = pol.frames_from_batch(batch)
         c = pol.config.n_context
         ctx, past = frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
         probe = pol.model.rollout(

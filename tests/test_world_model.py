@@ -22,7 +22,7 @@ def policy():
 
 def _frames(policy, batch):
     with torch.no_grad():
-        return policy._frames(batch)
+        return policy.frames_from_batch(batch)
 
 
 def _with_tactile(frames: Frames, tactile: torch.Tensor) -> Frames:
