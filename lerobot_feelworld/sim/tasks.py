@@ -126,7 +126,7 @@ class ChipTask(Task):
         z = 2 * self.PEDESTAL_HALF[2] + self.CHIP_HALF[2]
         data.qpos[self.qadr : self.qadr + 7] = (x, y, z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
         self.start_z = z
-        self.events = {BROKEN: False, "lifted": False, "peak_grip_n": 0.0}
+        self.events = {BROKEN: False, "lifted": False, "grasped": False, "peak_grip_n": 0.0}
 
     def monitor(self, model, data):
         f = self.grip_force(model, data)
@@ -136,6 +136,7 @@ class ChipTask(Task):
             model.geom_rgba[self.chip_geom] = (0.5, 0.25, 0.1, 1)  # a broken chip shows it
         if data.xpos[self.chip_body][2] > self.start_z + LIFT_HEIGHT:
             self.events["lifted"] = True
+        self.events["grasped"] |= f > 0.2
 
     def object_pos(self, data) -> np.ndarray:
         return data.xpos[self.chip_body].copy()
@@ -145,8 +146,8 @@ class ChipTask(Task):
             return BROKEN
         if data.xpos[self.chip_body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
             return SUCCESS
-        if self.events["lifted"] or data.xpos[self.chip_body][2] < self.start_z - 0.01:
-            return DROPPED
+        if self.events["grasped"] or data.xpos[self.chip_body][2] < self.start_z - 0.01:
+            return DROPPED  # slipped out of the grasp, or knocked off the pedestal
         return MISSED
 
 
@@ -188,7 +189,7 @@ class FruitTask(Task):
         x, y = 0.35 + rng.uniform(-0.03, 0.03), rng.uniform(-0.04, 0.04)
         data.qpos[self.qadr : self.qadr + 7] = (x, y, r, 1, 0, 0, 0)
         self.start_z = r
-        self.events = {BRUISED: False, "lifted": False, "peak_grip_n": 0.0}
+        self.events = {BRUISED: False, "lifted": False, "grasped": False, "peak_grip_n": 0.0}
 
     def monitor(self, model, data):
         f = self.grip_force(model, data)
@@ -198,6 +199,7 @@ class FruitTask(Task):
             model.geom_rgba[self.geom] = (0.4, 0.2, 0.1, 1)
         if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT:
             self.events["lifted"] = True
+        self.events["grasped"] |= f > 0.2
 
     def object_pos(self, data):
         return data.xpos[self.body].copy()
@@ -207,8 +209,8 @@ class FruitTask(Task):
             return BRUISED
         if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
             return SUCCESS
-        if self.events["lifted"]:
-            return DROPPED
+        if self.events["grasped"]:
+            return DROPPED  # slipped out of the grasp
         return MISSED
 
 
@@ -271,7 +273,7 @@ class UsbTask(Task):
             # not see it well, the pads do.
             "grasp_offset_x_m": float(rng.uniform(-0.002, 0.002)),
             "grasp_offset_z_m": float(rng.uniform(-0.002, 0.002)),
-            "jam_force_n": float(rng.uniform(8.0, 14.0)),
+            "jam_force_n": float(rng.uniform(3.0, 5.0)),
             "friction": float(rng.uniform(0.3, 0.6)),
         }
         sx, sy = 0.38 + rng.uniform(-0.03, 0.03), 0.05 + rng.uniform(-0.03, 0.03)
@@ -293,9 +295,11 @@ class UsbTask(Task):
         f = self.socket_force(model, data)
         lateral = float(np.hypot(f[0], f[1]))
         total = float(np.linalg.norm(f))
+        if self.inserted(data):
+            return  # pressing on the socket floor is not a jam
         self.events["peak_socket_n"] = max(self.events["peak_socket_n"], total)
         self.events["peak_lateral_n"] = max(self.events["peak_lateral_n"], lateral)
-        if not self.events[JAMMED] and not self.inserted(data) and total > self.hidden["jam_force_n"]:
+        if not self.events[JAMMED] and total > self.hidden["jam_force_n"]:
             self.events[JAMMED] = True
 
     def socket_xy(self, data) -> np.ndarray:

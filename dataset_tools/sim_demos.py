@@ -1,0 +1,265 @@
+"""feelworld-sim-demos: scripted demonstrations on the MuJoCo twin, as raw Imeta-Y1 recordings.
+
+Each episode is one `episode_<i>.hdf5` in exactly the layout `feelworld-convert` reads: the
+official recorder's datasets at 30 Hz (state, velocity, effort, action, one JPEG per frame per
+camera, encoded as the recorder does: the RGB array passed straight to `cv2.imencode`) plus the
+tactile extension (point clouds, contact and slip per finger), with every path from
+`imeta_layout`. Each file also carries what happened:
+
+    attrs["outcome"]        "success", or the failure: broken, bruised, dropped, jammed, missed
+    attrs["perturbation"]   "none", or the perturbed attempt: weak, strong, off_centre, misaligned
+    attrs["sim_seed"]       the twin's seed of the episode (same seed, same episode)
+    attrs["sim_hidden"]     JSON of the hidden properties drawn from it (forces in N, m, s)
+
+Sample i of every stream is at i / 30 s: the observation before tick i and the command sent at
+tick i (the control step's target, bounded per tick by the safety module).
+
+    feelworld-sim-demos --task chip --episodes 20 --out raw/chip --seed 0 [--steps 96]
+        [--failure-share 0.3] [--height 224 --width 224] [--cameras cam_high,cam_right_wrist]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+
+from lerobot_feelworld.features import IMETA_CAMERAS
+
+from . import imeta_layout as L
+
+logger = logging.getLogger(__name__)
+
+ATTR_OUTCOME = "outcome"
+ATTR_PERTURBATION = "perturbation"
+ATTR_SIM_SEED = "sim_seed"
+ATTR_SIM_HIDDEN = "sim_hidden"
+TICKS_PER_STEP = 5
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    task: str = "chip"
+    steps: int = 96  # control steps at 6 fps per episode (96 -> 480 raw frames, 16 s)
+    failure_share: float = 0.3
+    height: int = 224
+    width: int = 224
+    cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist")
+    taxels: tuple[int, int] = (16, 16)
+    jpeg_quality: int = 90
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.steps < 2:
+            raise ValueError(f"steps must be >= 2 control steps, got {self.steps}")
+        if not 0.0 <= self.failure_share <= 1.0:
+            raise ValueError(f"failure_share must be in [0, 1], got {self.failure_share}")
+        bad = [c for c in self.cameras if c not in IMETA_CAMERAS]
+        if bad or not self.cameras:
+            raise ValueError(f"cameras must be among {', '.join(IMETA_CAMERAS)}, got {list(self.cameras)}")
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The twin's seed of episode `index` of a run with `seed` (distinct across runs)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def perturbations(task: str, episodes: int, share: float, seed: int) -> list[str | None]:
+    """Which episodes are perturbed attempts: round(share * episodes) of them, chosen and given
+    a kind from `seed`."""
+    from lerobot_feelworld.sim.expert import PERTURBATIONS
+
+    rng = np.random.default_rng([seed, 7])
+    n = int(round(share * episodes))
+    chosen = set(rng.permutation(episodes)[:n].tolist())
+    kinds = PERTURBATIONS[task]
+    return [str(kinds[rng.integers(len(kinds))]) if i in chosen else None for i in range(episodes)]
+
+
+def record_episode(sim, cfg: DemoConfig, perturbation: str | None, sim_seed: int) -> dict:
+    """Run the expert for `cfg.steps` control steps; the raw streams at 30 Hz and the outcome."""
+    from lerobot_feelworld.sim.expert import Expert
+
+    sim.reset(sim_seed)
+    expert = Expert(sim, perturbation, np.random.default_rng(sim_seed))
+    T = cfg.steps * TICKS_PER_STEP
+    state = np.zeros((T, 7), np.float32)
+    velocity = np.zeros((T, 7), np.float32)
+    effort = np.zeros((T, 7), np.float32)
+    action = np.zeros((T, 7), np.float32)
+    jpegs = {cam: [] for cam in cfg.cameras}
+    points = {s: np.zeros((T, cfg.taxels[0] * cfg.taxels[1], 3), np.float32) for s in sim.sensors}
+    contact = {s: np.zeros(T, np.uint8) for s in sim.sensors}
+    slip = {s: np.zeros(T, np.uint8) for s in sim.sensors}
+    t = 0
+    for _ in range(cfg.steps):
+        for cmd in sim.control_ticks(expert.act()):
+            state[t] = sim.state()
+            velocity[t] = sim.velocity()
+            effort[t, 6] = sim.task.grip_force(sim.model, sim.data)  # N, grip force
+            for cam in cfg.cameras:
+                rgb = sim.render(cam)
+                # As the official recorder: the RGB array goes straight to imencode (which
+                # assumes BGR), so cv2.imdecode gives RGB back.
+                ok, buf = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+                if not ok:
+                    raise RuntimeError(f"JPEG encoding failed for camera {cam} at frame {t}")
+                jpegs[cam].append(buf.reshape(-1))
+            for s, r in sim.tactile().items():
+                points[s][t] = r.points
+                contact[s][t] = r.contact
+                slip[s][t] = r.slip
+            action[t] = cmd
+            sim.tick(cmd)
+            t += 1
+    return {
+        "state": state,
+        "velocity": velocity,
+        "effort": effort,
+        "action": action,
+        "jpegs": jpegs,
+        "points": points,
+        "contact": contact,
+        "slip": slip,
+        "outcome": sim.outcome(),
+        "hidden": dict(sim.task.hidden),
+        "description": sim.task.description,
+    }
+
+
+def write_episode(path: Path, ep: dict, perturbation: str | None, sim_seed: int) -> None:
+    """Write one episode atomically (a `.partial` file renamed when complete)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".hdf5.partial")
+    with h5py.File(tmp, "w") as f:
+        f.attrs[L.ATTR_TASK] = ep["description"]
+        f.attrs[L.ATTR_TACTILE_VERSION] = L.TACTILE_VERSION
+        f.attrs[ATTR_OUTCOME] = ep["outcome"]
+        f.attrs[ATTR_PERTURBATION] = perturbation or "none"
+        f.attrs[ATTR_SIM_SEED] = sim_seed
+        f.attrs[ATTR_SIM_HIDDEN] = json.dumps(ep["hidden"], sort_keys=True)
+        f.create_dataset(L.STATE, data=ep["state"])
+        f.create_dataset(L.VELOCITY, data=ep["velocity"])
+        f.create_dataset(L.EFFORT, data=ep["effort"])
+        f.create_dataset(L.ACTION, data=ep["action"])
+        vlen = h5py.vlen_dtype(np.uint8)
+        for cam, frames in ep["jpegs"].items():
+            ds = f.create_dataset(L.image_path(cam), (len(frames),), dtype=vlen)
+            for i, buf in enumerate(frames):
+                ds[i] = buf
+        for s in ep["points"]:
+            f.create_dataset(L.tactile_path(s, L.POINTS), data=ep["points"][s])
+            f.create_dataset(L.tactile_path(s, L.CONTACT), data=ep["contact"][s])
+            f.create_dataset(L.tactile_path(s, L.SLIP), data=ep["slip"][s])
+    tmp.replace(path)
+
+
+def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -> list[dict]:
+    """Write `episodes` demonstrations into `out`; returns one summary per episode."""
+    from tqdm import tqdm
+
+    from lerobot_feelworld.sim.core import TwinSim
+    from lerobot_feelworld.sim.model import RenderSize
+
+    sim = TwinSim(cfg.task, image_size=RenderSize(cfg.height, cfg.width), taxels=cfg.taxels)
+    kinds = perturbations(cfg.task, episodes, cfg.failure_share, cfg.seed)
+    summaries = []
+    try:
+        for i in tqdm(range(episodes), desc=f"sim demos ({cfg.task})", disable=not progress):
+            seed = episode_seed(cfg.seed, i)
+            t0 = time.perf_counter()
+            ep = record_episode(sim, cfg, kinds[i], seed)
+            write_episode(out / f"episode_{i}.hdf5", ep, kinds[i], seed)
+            frames = len(ep["state"])
+            any_contact = np.any(np.stack(list(ep["contact"].values())), axis=0)
+            any_slip = np.any(np.stack(list(ep["slip"].values())), axis=0)
+            summaries.append(
+                {
+                    "episode": i,
+                    "sim_seed": seed,
+                    "perturbation": kinds[i] or "none",
+                    "outcome": ep["outcome"],
+                    "frames": frames,
+                    "contact_frames": int(any_contact.sum()),
+                    "slip_frames": int(any_slip.sum()),
+                    "seconds": time.perf_counter() - t0,
+                }
+            )
+    finally:
+        sim.close()
+    return summaries
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        a, b = text.lower().split("x")
+        return int(a), int(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ROWSxCOLS, e.g. 16x16, got {text!r}") from None
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot_feelworld.sim.tasks import TASKS
+
+    ap = argparse.ArgumentParser(prog="feelworld-sim-demos", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")
+    ap.add_argument("--episodes", type=int, required=True)
+    ap.add_argument("--out", type=Path, required=True, help="folder of episode_<i>.hdf5 files")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=96, help="control steps at 6 fps per episode (x5 raw frames)")
+    ap.add_argument("--failure-share", type=float, default=0.3, help="share of perturbed (failed) attempts")
+    ap.add_argument("--height", type=int, default=224)
+    ap.add_argument("--width", type=int, default=224)
+    ap.add_argument("--cameras", default="cam_high,cam_right_wrist", help="comma-separated")
+    ap.add_argument("--taxels", type=_size, default=(16, 16), help="taxel grid per pad, ROWSxCOLS")
+    ap.add_argument("--jpeg-quality", type=int, default=90)
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if args.task not in TASKS:
+            raise ValueError(f"unknown task {args.task!r}; known tasks: {', '.join(sorted(TASKS))}")
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        cfg = DemoConfig(
+            task=args.task,
+            steps=args.steps,
+            failure_share=args.failure_share,
+            height=args.height,
+            width=args.width,
+            cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
+            taxels=args.taxels,
+            jpeg_quality=args.jpeg_quality,
+            seed=args.seed,
+        )
+        existing = sorted(args.out.glob(L.EPISODE_GLOB)) if args.out.exists() else []
+        if existing:
+            raise ValueError(f"{args.out} already holds {len(existing)} episode files; choose an empty folder")
+    except ValueError as e:
+        print(f"feelworld-sim-demos: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    summaries = generate(args.out, args.episodes, cfg, progress=not args.no_progress)
+    frames = sum(s["frames"] for s in summaries)
+    outcomes: dict[str, int] = {}
+    for s in summaries:
+        outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
+    contact = sum(s["contact_frames"] for s in summaries) / max(frames, 1)
+    slip = sum(s["slip_frames"] for s in summaries) / max(frames, 1)
+    (args.out / "sim_demos.json").write_text(json.dumps({"config": vars(args) | {"out": str(args.out)},
+                                                          "episodes": summaries}, indent=1, default=str))
+    print(
+        f"{len(summaries)} episodes, {frames} frames at 30 Hz -> {args.out}; outcomes {outcomes}; "
+        f"contact frames {100 * contact:.1f}%, slip frames {100 * slip:.2f}%"
+    )
+
+
+if __name__ == "__main__":
+    main()
