@@ -19,7 +19,7 @@ BROKEN = "broken"
 BRUISED = "bruised"
 DROPPED = "dropped"
 JAMMED = "jammed"
-MISSED = "missed"  # never lifted / never inserted, no other failure
+MISSED = "missed"  # neither success nor a failure (yet): not lifted / not inserted
 OUTCOMES = (SUCCESS, BROKEN, BRUISED, DROPPED, JAMMED, MISSED)
 
 LIFT_HEIGHT = 0.03  # m above the start that counts as lifted
@@ -146,8 +146,10 @@ class ChipTask(Task):
             return BROKEN
         if data.xpos[self.chip_body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
             return SUCCESS
-        if self.events["grasped"] or data.xpos[self.chip_body][2] < self.start_z - 0.01:
-            return DROPPED  # slipped out of the grasp, or knocked off the pedestal
+        if data.xpos[self.chip_body][2] < self.start_z - 0.01:
+            return DROPPED  # knocked off the pedestal
+        if self.events["grasped"] and not self.held(model, data):
+            return DROPPED  # slipped out of the grasp
         return MISSED
 
 
@@ -209,7 +211,7 @@ class FruitTask(Task):
             return BRUISED
         if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
             return SUCCESS
-        if self.events["grasped"]:
+        if self.events["grasped"] and not self.held(model, data):
             return DROPPED  # slipped out of the grasp
         return MISSED
 

@@ -1,0 +1,108 @@
+"""The gymnasium environment of the Imeta-Y1 twin (`imeta_y1_sim` in LeRobot).
+
+One `step` is one control step at 6 fps (1/6 s): five 30 Hz ticks toward the action, which
+the safety module checks (a NaN, inf or wrongly shaped action raises `UnsafeActionError` and
+the arm holds), clips to the joint limits and the gripper stroke, and bounds per tick.
+
+Observation (what LeRobot's `preprocess_observation` turns into the data contract's keys):
+
+    pixels/<camera>        uint8 (H, W, 3)   -> observation.images.<camera>
+    agent_pos              float32 (7,)      -> observation.state
+    tactile.<sensor>       float32 (N, 3)    -> observation.tactile.<sensor> (mm, pad frame)
+    contact, slip          float32 (1,)      -> observation.contact, observation.slip (OR of the pads)
+
+`info` holds `outcome` (success, broken, bruised, dropped, jammed, missed), `is_success`, the
+grip force in N. The episode terminates on success and on broken, bruised or jammed.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from lerobot_feelworld.features import DEFAULT_TACTILE_SENSORS, IMETA_Y1_ACTION_HIGH, IMETA_Y1_ACTION_LOW
+
+from .core import TwinSim
+from .model import RenderSize
+from .safety import SafetyLimits
+from .tasks import BROKEN, BRUISED, JAMMED, SUCCESS
+
+TERMINAL = (SUCCESS, BROKEN, BRUISED, JAMMED)
+
+
+class ImetaY1SimEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 6}
+
+    def __init__(
+        self,
+        task: str = "chip",
+        image_height: int = 480,
+        image_width: int = 640,
+        cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist"),
+        taxels: tuple[int, int] = (16, 16),
+        render_camera: str = "cam_high",
+        action_low: tuple[float, ...] = IMETA_Y1_ACTION_LOW,
+        action_high: tuple[float, ...] = IMETA_Y1_ACTION_HIGH,
+        max_step_delta: tuple[float, ...] | None = None,
+        render_mode: str = "rgb_array",
+    ):
+        limits = SafetyLimits(tuple(action_low), tuple(action_high), None if max_step_delta is None else tuple(max_step_delta))
+        self.sim = TwinSim(task, image_size=RenderSize(image_height, image_width), taxels=tuple(taxels), limits=limits)
+        self.cameras = tuple(cameras)
+        self.render_camera = render_camera
+        self.render_mode = render_mode
+        self.task = task
+        self.task_description = self.sim.task.description
+        n = int(taxels[0]) * int(taxels[1])
+        img = spaces.Box(0, 255, (image_height, image_width, 3), np.uint8)
+        obs = {
+            "pixels": spaces.Dict({cam: img for cam in self.cameras}),
+            "agent_pos": spaces.Box(-np.inf, np.inf, (7,), np.float32),
+            "contact": spaces.Box(0.0, 1.0, (1,), np.float32),
+            "slip": spaces.Box(0.0, 1.0, (1,), np.float32),
+        }
+        for sensor in DEFAULT_TACTILE_SENSORS:
+            obs[f"tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Box(
+            np.asarray(action_low, np.float32), np.asarray(action_high, np.float32), dtype=np.float32
+        )
+
+    def _observation(self) -> dict:
+        sim = self.sim
+        obs = {
+            "pixels": {cam: sim.render(cam) for cam in self.cameras},
+            "agent_pos": sim.state(),
+            "contact": np.array([float(sim.contact())], np.float32),
+            "slip": np.array([float(sim.slip())], np.float32),
+        }
+        for sensor, r in sim.tactile().items():
+            obs[f"tactile.{sensor}"] = r.points
+        return obs
+
+    def _info(self) -> dict:
+        outcome = self.sim.outcome()
+        return {
+            "outcome": outcome,
+            "is_success": outcome == SUCCESS,
+            "grip_force_n": self.sim.task.grip_force(self.sim.model, self.sim.data),
+        }
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        # The twin's own seed: from `seed` when given, else drawn from the env's generator.
+        self.sim.reset(int(seed) if seed is not None else int(self.np_random.integers(2**31)))
+        return self._observation(), self._info()
+
+    def step(self, action):
+        self.sim.step(action)  # raises UnsafeActionError before any tick: the arm holds
+        info = self._info()
+        terminated = info["outcome"] in TERMINAL
+        return self._observation(), float(info["is_success"]), terminated, False, info
+
+    def render(self):
+        return self.sim.render(self.render_camera)
+
+    def close(self):
+        self.sim.close()
