@@ -4,6 +4,8 @@ space, slip when dragged along the box in contact."""
 import numpy as np
 import pytest
 
+import lerobot_feelworld.sim  # noqa: E402,F401  (chooses the GL backend before mujoco loads)
+
 pytest.importorskip("mujoco")
 
 from lerobot_feelworld.sim import tactile as T  # noqa: E402
