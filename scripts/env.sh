@@ -33,3 +33,5 @@ fi
 export PATH="$ROOT/.venv/bin:$PATH"
 export HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
 export WANDB_MODE="${WANDB_MODE:-disabled}"
+# The MuJoCo twin renders offscreen with EGL (Debian: apt-get install libegl1 libgl1; .ci/run does).
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
