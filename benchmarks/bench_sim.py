@@ -128,7 +128,9 @@ def bench_demos(task: str, episodes: int, work: Path) -> dict:
 
 
 def bench_eval(work: Path) -> dict:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    root = str(Path(__file__).resolve().parents[1])  # this checkout first, as the tests do
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled",
+           "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
     bin_ = Path(sys.executable).parent
 
     def run(args, log):
