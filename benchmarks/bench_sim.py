@@ -55,8 +55,12 @@ def bench_physics(sim: TwinSim, seconds: float = 2.0) -> dict:
         sim.tick(sim.command)
         sim.tactile()
     tick_rate = ticks / (time.perf_counter() - t)
-    return {"physics_steps_per_s": raw, "x_real_time_physics": raw / 600, "ticks_per_s": tick_rate,
-            "x_real_time_ticks": tick_rate / 30}
+    return {
+        "physics_steps_per_s": raw,
+        "x_real_time_physics": raw / 600,
+        "ticks_per_s": tick_rate,
+        "x_real_time_ticks": tick_rate / 30,
+    }
 
 
 def bench_render(task: str, size: RenderSize, frames: int = 30) -> dict:
@@ -129,31 +133,96 @@ def bench_demos(task: str, episodes: int, work: Path) -> dict:
 
 def bench_eval(work: Path) -> dict:
     root = str(Path(__file__).resolve().parents[1])  # this checkout first, as the tests do
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled",
-           "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "WANDB_MODE": "disabled",
+        "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
+    }
     bin_ = Path(sys.executable).parent
 
     def run(args, log):
         with open(work / log, "w") as f:
             subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=work, check=True)
 
-    run([sys.executable, "-m", "dataset_tools.sim_demos", "--task", "chip", "--episodes", "2", "--out", "eval_raw",
-         "--steps", "60", "--failure-share", "0", "--no-progress"], "demos.log")
-    run([sys.executable, "-m", "dataset_tools.convert", "--raw-dir", "eval_raw", "--repo-id", "local/bench_sim",
-         "--root", "eval_ds", "--vcodec", "h264", "--no-progress"], "convert.log")
-    run([str(bin_ / "lerobot-train"), "--policy.type=feelworld", "--policy.preset=tiny", "--policy.device=cpu",
-         "--policy.push_to_hub=false", "--dataset.repo_id=local/bench_sim", "--dataset.root=eval_ds",
-         "--output_dir=eval_train", "--steps=2", "--save_freq=2", "--batch_size=2", "--num_workers=0",
-         "--wandb.enable=false"], "train.log")
+    run(
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.sim_demos",
+            "--task",
+            "chip",
+            "--episodes",
+            "2",
+            "--out",
+            "eval_raw",
+            "--steps",
+            "60",
+            "--failure-share",
+            "0",
+            "--no-progress",
+        ],
+        "demos.log",
+    )
+    run(
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.convert",
+            "--raw-dir",
+            "eval_raw",
+            "--repo-id",
+            "local/bench_sim",
+            "--root",
+            "eval_ds",
+            "--vcodec",
+            "h264",
+            "--no-progress",
+        ],
+        "convert.log",
+    )
+    run(
+        [
+            str(bin_ / "lerobot-train"),
+            "--policy.type=feelworld",
+            "--policy.preset=tiny",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--dataset.repo_id=local/bench_sim",
+            "--dataset.root=eval_ds",
+            "--output_dir=eval_train",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--wandb.enable=false",
+        ],
+        "train.log",
+    )
     out = {}
-    for name, cem in (("default_cem_N400_I8", []), ("cem_N32_I2", ["--policy.cem_samples=32",
-                                                                    "--policy.cem_iterations=2"])):
+    for name, cem in (
+        ("default_cem_N400_I8", []),
+        ("cem_N32_I2", ["--policy.cem_samples=32", "--policy.cem_iterations=2"]),
+    ):
         d = work / f"eval_{name}"
-        run([str(bin_ / "lerobot-eval"), "--policy.path=eval_train/checkpoints/last/pretrained_model",
-             "--policy.goal_dataset_root=eval_ds", "--policy.goal_dataset_repo_id=local/bench_sim", *cem,
-             "--policy.device=cpu", "--env.type=imeta_y1_sim", "--env.task=chip", "--env.image_height=224",
-             "--env.image_width=224", "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={d.name}"],
-            f"{d.name}.log")
+        run(
+            [
+                str(bin_ / "lerobot-eval"),
+                "--policy.path=eval_train/checkpoints/last/pretrained_model",
+                "--policy.goal_dataset_root=eval_ds",
+                "--policy.goal_dataset_repo_id=local/bench_sim",
+                *cem,
+                "--policy.device=cpu",
+                "--env.type=imeta_y1_sim",
+                "--env.task=chip",
+                "--env.image_height=224",
+                "--env.image_width=224",
+                "--eval.n_episodes=1",
+                "--eval.batch_size=1",
+                f"--output_dir={d.name}",
+            ],
+            f"{d.name}.log",
+        )
         info = json.loads((d / "eval_info.json").read_text())["overall"]
         out[name] = {"eval_ep_s": info["eval_ep_s"], "pc_success": info["pc_success"]}
     return out

@@ -214,7 +214,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, required=True)
     ap.add_argument("--out", type=Path, required=True, help="folder of episode_<i>.hdf5 files")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=96, help="control steps at 6 fps per episode (x5 raw frames)")
+    ap.add_argument(
+        "--steps", type=int, default=96, help="control steps at 6 fps per episode (x5 raw frames)"
+    )
     ap.add_argument("--failure-share", type=float, default=0.3, help="share of perturbed (failed) attempts")
     ap.add_argument("--height", type=int, default=224)
     ap.add_argument("--width", type=int, default=224)
@@ -242,7 +244,9 @@ def main(argv: list[str] | None = None) -> None:
         )
         existing = sorted(args.out.glob(L.EPISODE_GLOB)) if args.out.exists() else []
         if existing:
-            raise ValueError(f"{args.out} already holds {len(existing)} episode files; choose an empty folder")
+            raise ValueError(
+                f"{args.out} already holds {len(existing)} episode files; choose an empty folder"
+            )
     except ValueError as e:
         print(f"feelworld-sim-demos: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -253,8 +257,11 @@ def main(argv: list[str] | None = None) -> None:
         outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
     contact = sum(s["contact_frames"] for s in summaries) / max(frames, 1)
     slip = sum(s["slip_frames"] for s in summaries) / max(frames, 1)
-    (args.out / "sim_demos.json").write_text(json.dumps({"config": vars(args) | {"out": str(args.out)},
-                                                          "episodes": summaries}, indent=1, default=str))
+    (args.out / "sim_demos.json").write_text(
+        json.dumps(
+            {"config": vars(args) | {"out": str(args.out)}, "episodes": summaries}, indent=1, default=str
+        )
+    )
     print(
         f"{len(summaries)} episodes, {frames} frames at 30 Hz -> {args.out}; outcomes {outcomes}; "
         f"contact frames {100 * contact:.1f}%, slip frames {100 * slip:.2f}%"

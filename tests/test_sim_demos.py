@@ -25,8 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _demos(out, task, episodes=2, steps=40, share=0.0, seed=0, size=48):
-    cfg = sim_demos.DemoConfig(task=task, steps=steps, failure_share=share, height=size, width=size, seed=seed,
-                               taxels=(8, 8))
+    cfg = sim_demos.DemoConfig(
+        task=task, steps=steps, failure_share=share, height=size, width=size, seed=seed, taxels=(8, 8)
+    )
     return sim_demos.generate(out, episodes, cfg, progress=False)
 
 
@@ -91,8 +92,20 @@ def test_failure_share_and_outcomes(tmp_path):
 
 def test_cli_errors_are_one_line(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "dataset_tools.sim_demos", "--task", "peg", "--episodes", "1", "--out", str(tmp_path)],
-        capture_output=True, text=True, cwd=ROOT,
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.sim_demos",
+            "--task",
+            "peg",
+            "--episodes",
+            "1",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert r.returncode == 2
     assert r.stderr.strip() == "feelworld-sim-demos: error: unknown task 'peg'; known tasks: chip, fruit, usb"
@@ -108,17 +121,52 @@ def test_entry_point_declared():
 def test_two_demos_convert_and_contact_rises_at_the_grasp(tmp_path, task):
     raw = tmp_path / "raw"
     r = subprocess.run(
-        [sys.executable, "-m", "dataset_tools.sim_demos", "--task", task, "--episodes", "2", "--out", str(raw),
-         "--steps", "40", "--failure-share", "0", "--height", "48", "--width", "48", "--taxels", "8x8",
-         "--no-progress"],
-        capture_output=True, text=True, cwd=ROOT,
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.sim_demos",
+            "--task",
+            task,
+            "--episodes",
+            "2",
+            "--out",
+            str(raw),
+            "--steps",
+            "40",
+            "--failure-share",
+            "0",
+            "--height",
+            "48",
+            "--width",
+            "48",
+            "--taxels",
+            "8x8",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert r.returncode == 0, r.stderr[-2000:]
     root = tmp_path / "ds"
     r = subprocess.run(
-        [sys.executable, "-m", "dataset_tools.convert", "--raw-dir", str(raw), "--repo-id", f"local/sim_{task}",
-         "--root", str(root), "--vcodec", "h264", "--no-progress"],
-        capture_output=True, text=True, cwd=ROOT,
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.convert",
+            "--raw-dir",
+            str(raw),
+            "--repo-id",
+            f"local/sim_{task}",
+            "--root",
+            str(root),
+            "--vcodec",
+            "h264",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

@@ -15,9 +15,9 @@ import lerobot_feelworld.sim  # noqa: F401  (chooses the GL backend before mujoc
 
 pytest.importorskip("mujoco")
 
-import lerobot_policy_feelworld  # noqa: E402,F401  (registers the env, as LeRobot's plugin import does)
 from lerobot.envs.configs import EnvConfig  # noqa: E402
 
+import lerobot_policy_feelworld  # noqa: E402,F401  (registers the env, as LeRobot's plugin import does)
 from lerobot_feelworld import features as F  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,9 +38,14 @@ def test_config_fps_gym_id_and_features():
     assert feats[F.image_key("cam_high")].shape == (3, 40, 56)
     assert feats[F.tactile_key("left_finger")].shape == (32, 3)
     assert set(feats) == {
-        F.ACTION_KEY, F.STATE_KEY, F.CONTACT_KEY, F.SLIP_KEY,
-        F.image_key("cam_high"), F.image_key("cam_right_wrist"),
-        F.tactile_key("left_finger"), F.tactile_key("right_finger"),
+        F.ACTION_KEY,
+        F.STATE_KEY,
+        F.CONTACT_KEY,
+        F.SLIP_KEY,
+        F.image_key("cam_high"),
+        F.image_key("cam_right_wrist"),
+        F.tactile_key("left_finger"),
+        F.tactile_key("right_finger"),
     }
 
 
@@ -113,22 +118,95 @@ def _run(args, log: Path, cwd: Path, timeout=900):
 @pytest.mark.e2e
 def test_lerobot_eval_runs_a_tiny_policy_trained_on_twin_demos(tmp_path):
     """Twin demos -> feelworld-convert -> lerobot-train (tiny) -> stock lerobot-eval, closed loop."""
-    _run([sys.executable, "-m", "dataset_tools.sim_demos", "--task", "chip", "--episodes", "2", "--out", "raw",
-          "--steps", "30", "--failure-share", "0", "--height", "48", "--width", "48", "--taxels", "8x8",
-          "--no-progress"], tmp_path / "demos.log", tmp_path)
-    _run([sys.executable, "-m", "dataset_tools.convert", "--raw-dir", "raw", "--repo-id", "local/sim_chip",
-          "--root", "ds", "--vcodec", "h264", "--no-progress"], tmp_path / "convert.log", tmp_path)
-    _run([str(BIN / "lerobot-train"), "--policy.type=feelworld", "--policy.preset=tiny", "--policy.n_context=3",
-          "--policy.rollout_steps=2", "--policy.device=cpu", "--policy.push_to_hub=false",
-          "--dataset.repo_id=local/sim_chip", "--dataset.root=ds", "--output_dir=train", "--steps=2",
-          "--save_freq=2", "--batch_size=2", "--num_workers=0", "--wandb.enable=false", "--log_freq=1"],
-         tmp_path / "train.log", tmp_path)
-    log = _run([str(BIN / "lerobot-eval"), "--policy.path=train/checkpoints/last/pretrained_model",
-                "--policy.goal_dataset_root=ds", "--policy.goal_dataset_repo_id=local/sim_chip",
-                "--policy.cem_samples=8", "--policy.cem_elites=2", "--policy.cem_iterations=1",
-                "--policy.device=cpu", "--env.type=imeta_y1_sim", "--env.task=chip", "--env.image_height=48",
-                "--env.image_width=48", "--env.taxels=[8,8]", "--env.episode_length=6", "--eval.n_episodes=1",
-                "--eval.batch_size=1", "--output_dir=eval"], tmp_path / "eval.log", tmp_path)
+    _run(
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.sim_demos",
+            "--task",
+            "chip",
+            "--episodes",
+            "2",
+            "--out",
+            "raw",
+            "--steps",
+            "30",
+            "--failure-share",
+            "0",
+            "--height",
+            "48",
+            "--width",
+            "48",
+            "--taxels",
+            "8x8",
+            "--no-progress",
+        ],
+        tmp_path / "demos.log",
+        tmp_path,
+    )
+    _run(
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.convert",
+            "--raw-dir",
+            "raw",
+            "--repo-id",
+            "local/sim_chip",
+            "--root",
+            "ds",
+            "--vcodec",
+            "h264",
+            "--no-progress",
+        ],
+        tmp_path / "convert.log",
+        tmp_path,
+    )
+    _run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=feelworld",
+            "--policy.preset=tiny",
+            "--policy.n_context=3",
+            "--policy.rollout_steps=2",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--dataset.repo_id=local/sim_chip",
+            "--dataset.root=ds",
+            "--output_dir=train",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            "--log_freq=1",
+        ],
+        tmp_path / "train.log",
+        tmp_path,
+    )
+    log = _run(
+        [
+            str(BIN / "lerobot-eval"),
+            "--policy.path=train/checkpoints/last/pretrained_model",
+            "--policy.goal_dataset_root=ds",
+            "--policy.goal_dataset_repo_id=local/sim_chip",
+            "--policy.cem_samples=8",
+            "--policy.cem_elites=2",
+            "--policy.cem_iterations=1",
+            "--policy.device=cpu",
+            "--env.type=imeta_y1_sim",
+            "--env.task=chip",
+            "--env.image_height=48",
+            "--env.image_width=48",
+            "--env.taxels=[8,8]",
+            "--env.episode_length=6",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            "--output_dir=eval",
+        ],
+        tmp_path / "eval.log",
+        tmp_path,
+    )
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     overall = info["overall"]
     assert overall["n_episodes"] == 1 and 0.0 <= overall["pc_success"] <= 100.0

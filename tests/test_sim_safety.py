@@ -84,15 +84,22 @@ def test_env_refuses_nan_and_the_arm_holds():
 
 def test_config_bound_reaches_the_env_through_lerobot():
     """`--env.max_step_delta` and `--env.action_high` reach the twin's safety module."""
-    import lerobot_policy_feelworld  # noqa: F401  (registers the env)
     from lerobot.envs.configs import EnvConfig
     from lerobot.envs.factory import make_env
+
+    import lerobot_policy_feelworld  # noqa: F401  (registers the env)
 
     cls = EnvConfig.get_choice_class("imeta_y1_sim")
     high = list(F.IMETA_Y1_ACTION_HIGH)
     high[6] = 50.0
-    cfg = cls(task="chip", image_height=32, image_width=32, cameras=["cam_high"],
-              max_step_delta=[0.01] * 6 + [1.0], action_high=high)
+    cfg = cls(
+        task="chip",
+        image_height=32,
+        image_width=32,
+        cameras=["cam_high"],
+        max_step_delta=[0.01] * 6 + [1.0],
+        action_high=high,
+    )
     vec = make_env(cfg, n_envs=1)["imeta_y1_sim"][0]
     try:
         obs, _ = vec.reset(seed=[0])
@@ -111,9 +118,9 @@ def test_config_bound_reaches_the_env_through_lerobot():
 
 
 def test_unknown_task_lists_the_known_ones():
-    import lerobot_policy_feelworld  # noqa: F401
     from lerobot.envs.configs import EnvConfig
 
+    import lerobot_policy_feelworld  # noqa: F401
     from lerobot_feelworld.sim.tasks import make_task
 
     with pytest.raises(ValueError, match="known tasks: chip, fruit, usb"):

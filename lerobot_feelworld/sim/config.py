@@ -63,7 +63,9 @@ class ImetaY1SimEnvConfig(EnvConfig):
 
     def __post_init__(self):
         if self.task not in TASKS:
-            raise ValueError(f"unknown task {self.task!r} for env {ENV_TYPE}; known tasks: {', '.join(sorted(TASKS))}")
+            raise ValueError(
+                f"unknown task {self.task!r} for env {ENV_TYPE}; known tasks: {', '.join(sorted(TASKS))}"
+            )
         if len(self.taxels) != 2 or min(self.taxels) < 1:
             raise ValueError(f"taxels must be [rows, cols] >= 1, got {self.taxels}")
         bad = [c for c in self.cameras if c not in F.IMETA_CAMERAS]

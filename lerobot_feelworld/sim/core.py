@@ -40,10 +40,12 @@ class TwinSim:
         self,
         task: str | Task,
         *,
-        image_size: RenderSize = RenderSize(),
+        image_size: RenderSize | None = None,
         taxels: tuple[int, int] = (16, 16),
-        limits: SafetyLimits = SafetyLimits(),
+        limits: SafetyLimits | None = None,
     ):
+        image_size = RenderSize() if image_size is None else image_size
+        limits = SafetyLimits() if limits is None else limits
         self._mj = mujoco
         self.task = make_task(task) if isinstance(task, str) else task
         self.image_size = image_size
@@ -95,7 +97,9 @@ class TwinSim:
         mujoco.mj_kinematics(self.model, self._ik_data)
         reached = self._ik_data.site_xpos[self.tcp_site]
         if np.linalg.norm(reached - tcp_pos) > 1e-3:
-            raise RuntimeError(f"twin: no arm pose reaches the tool point {tcp_pos.tolist()} (got {reached.tolist()})")
+            raise RuntimeError(
+                f"twin: no arm pose reaches the tool point {tcp_pos.tolist()} (got {reached.tolist()})"
+            )
         self.data.qpos[self.arm_qadr] = q
         self.data.qpos[self.finger_qadr] = opening_mm / 2000.0
         held = opening_mm - 2000.0 * grip_force_n / FINGER_KP

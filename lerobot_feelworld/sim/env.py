@@ -47,8 +47,12 @@ class ImetaY1SimEnv(gym.Env):
         max_step_delta: tuple[float, ...] | None = None,
         render_mode: str = "rgb_array",
     ):
-        limits = SafetyLimits(tuple(action_low), tuple(action_high), None if max_step_delta is None else tuple(max_step_delta))
-        self.sim = TwinSim(task, image_size=RenderSize(image_height, image_width), taxels=tuple(taxels), limits=limits)
+        limits = SafetyLimits(
+            tuple(action_low), tuple(action_high), None if max_step_delta is None else tuple(max_step_delta)
+        )
+        self.sim = TwinSim(
+            task, image_size=RenderSize(image_height, image_width), taxels=tuple(taxels), limits=limits
+        )
         self.cameras = tuple(cameras)
         self.render_camera = render_camera
         self.render_mode = render_mode

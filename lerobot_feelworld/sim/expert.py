@@ -16,8 +16,11 @@ from .core import TOOL_DOWN, TwinSim
 from .model import FINGER_KP
 
 SPEED = 0.012  # m of tool travel per control step (72 mm/s)
-PERTURBATIONS = {"chip": ("weak", "strong", "off_centre"), "fruit": ("weak", "strong", "off_centre"),
-                 "usb": ("misaligned",)}
+PERTURBATIONS = {
+    "chip": ("weak", "strong", "off_centre"),
+    "fruit": ("weak", "strong", "off_centre"),
+    "usb": ("misaligned",),
+}
 GRIP_TARGET_N = {"chip": 3.0, "fruit": 4.0}
 WEAK_GRIP_N = {"chip": 0.12, "fruit": 0.25}
 STRONG_GRIP_N = 16.0

@@ -94,7 +94,9 @@ def _arm_xml() -> str:
                 f'material="arm" contype="0" conaffinity="0"/>'
             )
         else:
-            out.append(f'<geom type="sphere" size="0.03" mass="{mass}" material="arm" contype="0" conaffinity="0"/>')
+            out.append(
+                f'<geom type="sphere" size="0.03" mass="{mass}" material="arm" contype="0" conaffinity="0"/>'
+            )
     # Gripper at Link6's frame, pointing along +z.
     b, f = GRIPPER_BASE_LEN, FINGER_LEN
     pz = b + f - PAD_CENTRE_FROM_TIP
@@ -103,9 +105,7 @@ def _arm_xml() -> str:
         'material="grip" contype="0" conaffinity="0"/>'
     )
     out.append(f'<site name="tcp" pos="0 0 {pz}" size="0.003" rgba="1 0 0 0"/>')
-    out.append(
-        '<camera name="cam_right_wrist" pos="0.0 -0.055 0.02" xyaxes="1 0 0 0 -0.95 0.3" fovy="70"/>'
-    )
+    out.append('<camera name="cam_right_wrist" pos="0.0 -0.055 0.02" xyaxes="1 0 0 0 -0.95 0.3" fovy="70"/>')
     for side, sgn in (("left", 1), ("right", -1)):
         # Finger slides along Link6's x axis; its pad faces the other finger. At q = 0 the pad face
         # sits on the tool axis; q = opening / 2.
@@ -132,14 +132,17 @@ def _arm_xml() -> str:
             f'pos="{_v(pad_pos)}" mass="0.002" material="pad" friction="1 0.01 0.001" condim="4" '
             'solref="0.01 1" solimp="0.6 0.95 0.003"/>'
         )
-        out.append(f'<site name="{side}_pad" pos="{_v((0, 0, pad_pos[2]))}" xyaxes="{pad_axes}" size="0.001"/>')
+        out.append(
+            f'<site name="{side}_pad" pos="{_v((0, 0, pad_pos[2]))}" xyaxes="{pad_axes}" size="0.001"/>'
+        )
         out.append("</body>")
     out.extend("</body>" for _ in ARM_JOINTS)
     return "\n".join(out)
 
 
-def build_mjcf(objects_xml: str, size: RenderSize = RenderSize(), timestep: float = 1.0 / 600.0) -> str:
+def build_mjcf(objects_xml: str, size: RenderSize | None = None, timestep: float = 1.0 / 600.0) -> str:
     """The scene: table, arm, cameras, and `objects_xml` (worldbody elements of one task)."""
+    size = RenderSize() if size is None else size
     return f"""
 <mujoco model="imeta_y1_twin">
   <compiler angle="radian" autolimits="true"/>

@@ -58,7 +58,9 @@ class TactilePad:
         self._jp2 = np.zeros((3, model.nv))
         self._f = np.zeros(6)
 
-    def _point_velocity(self, data: mujoco.MjData, body: int, point: np.ndarray, out: np.ndarray) -> np.ndarray:
+    def _point_velocity(
+        self, data: mujoco.MjData, body: int, point: np.ndarray, out: np.ndarray
+    ) -> np.ndarray:
         mujoco.mj_jac(self.model, data, out, None, point, body)
         return out @ data.qvel
 
@@ -94,7 +96,9 @@ class TactilePad:
             fn_total += fn
             ft_total += ft
             speed_weighted += fn * speed
-            radius_mm = m.geom_size[other, 0] * 1000.0 if m.geom_type[other] == mujoco.mjtGeom.mjGEOM_SPHERE else 0.0
+            radius_mm = (
+                m.geom_size[other, 0] * 1000.0 if m.geom_type[other] == mujoco.mjtGeom.mjGEOM_SPHERE else 0.0
+            )
             per_geom.setdefault(int(other), []).append((p_pad, depth, ft, radius_mm))
         points = self.grid.copy()
         if per_geom:

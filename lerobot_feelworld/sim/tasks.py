@@ -262,7 +262,9 @@ class UsbTask(Task):
         super().bind(model)
         self.obj_geoms = {model.geom("plug_housing").id}
         self.plug_geoms = {model.geom("plug_tip").id, model.geom("plug_housing").id}
-        self.socket_geoms = {model.geom(n).id for n in ("sock_xp", "sock_xn", "sock_yp", "sock_yn", "sock_base")}
+        self.socket_geoms = {
+            model.geom(n).id for n in ("sock_xp", "sock_xn", "sock_yp", "sock_yn", "sock_base")
+        }
         self.housing_geom = model.geom("plug_housing").id
         self.plug_body = model.body("plug").id
         self.socket_body = model.body("socket").id
