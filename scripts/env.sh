@@ -16,6 +16,12 @@ find_python312() {
   return 1
 }
 
+# System packages. Offscreen rendering of the MuJoCo twin (MUJOCO_GL=egl): Debian's libegl1 and libgl1 (with their
+# recommended Mesa drivers). MUJOCO_GL=osmesa with libosmesa6 works too.
+if command -v apt-get >/dev/null 2>&1 && ! ldconfig -p | grep -q 'libEGL.so.1 '; then
+  SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq libegl1 libgl1
+fi
 if [ ! -x .venv/bin/python ]; then
   PY="$(find_python312)" || { echo "error: LeRobot 0.6 needs Python 3.12; no python3.12 found (tried PATH and pyenv)" >&2; exit 1; }
   echo "Creating .venv with $PY"
@@ -33,5 +39,5 @@ fi
 export PATH="$ROOT/.venv/bin:$PATH"
 export HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
 export WANDB_MODE="${WANDB_MODE:-disabled}"
-# The MuJoCo twin renders offscreen with EGL (Debian: apt-get install libegl1 libgl1; .ci/run does).
+# The MuJoCo twin renders offscreen with EGL (Debian's libegl1 libgl1, installed above).
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
