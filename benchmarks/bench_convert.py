@@ -23,8 +23,9 @@ from pathlib import Path
 import torch
 
 from dataset_tools.cache_latents import build_policy, cache_latents
-from dataset_tools.convert import ConvertConfig, convert, decoding_backend
+from dataset_tools.convert import ConvertConfig, convert
 from dataset_tools.synth import SynthConfig, generate
+from lerobot_feelworld.video import video_backend
 
 
 def machine() -> str:
@@ -63,7 +64,7 @@ def _loader(repo_id, root, policy, batch_size):
         repo_id,
         root=root,
         delta_timestamps=resolve_delta_timestamps(policy.config, meta),
-        video_backend=decoding_backend(),
+        video_backend=video_backend(),
     )
     g = torch.Generator().manual_seed(0)
     return meta, torch.utils.data.DataLoader(

@@ -24,6 +24,7 @@ encoders into the same folder is refused.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import logging
 import time
@@ -40,8 +41,9 @@ from lerobot_feelworld.features import (
     VISUAL_LATENT_KEY,
     is_tactile_key,
 )
+from lerobot_feelworld.video import video_backend
 
-from .journal import Journal
+from .journal import Journal, WriterSession
 
 logger = logging.getLogger(__name__)
 
@@ -75,6 +77,54 @@ def _frames_batch(items: list[dict], keys: list[str]) -> dict[str, torch.Tensor]
     return {k: torch.stack([it[k] for it in items]) for k in keys}
 
 
+def episode_identities(src) -> dict[str, str]:
+    """Identity of each source episode: a hash of its length, task, state and action.
+
+    A resumed cache must cache the dataset it started on: a source root converted anew (other
+    recordings, same episode count) gives other identities and is refused.
+    """
+    cols = [k for k in (STATE_KEY, ACTION_KEY) if k in src.meta.features]
+    data = src.hf_dataset.with_format("numpy", columns=cols)[:]
+    eps = src.meta.episodes
+    out = {}
+    for ep in range(src.num_episodes):
+        lo, hi = int(eps[ep]["dataset_from_index"]), int(eps[ep]["dataset_to_index"])
+        h = hashlib.sha256(f"{hi - lo}:{list(eps[ep]['tasks'])}".encode())
+        for k in cols:
+            h.update(np.ascontiguousarray(np.asarray(data[k][lo:hi], np.float32)).tobytes())
+        out[f"episode_{ep}"] = h.hexdigest()[:32]
+    return out
+
+
+def _encode_episode(src, policy, lo: int, hi: int, in_keys: list[str], batch_size: int):
+    """Items of source frames [lo, hi) and their latents, encoded `batch_size` frames at a time."""
+    device = next(policy.parameters()).device
+    items_all, latents_all = [], []
+    for start in range(lo, hi, batch_size):
+        items = [src[i] for i in range(start, min(start + batch_size, hi))]
+        batch = {k: v.to(device) for k, v in _frames_batch(items, in_keys).items()}
+        with torch.no_grad():
+            lat = policy.encode_observations(batch)
+        items_all += items
+        latents_all.append({k: v.float().cpu().numpy() for k, v in lat.items()})
+    return items_all, {k: np.concatenate([d[k] for d in latents_all]) for k in latents_all[0]}
+
+
+def _cache_features(src, copied: list[str], lat: dict[str, np.ndarray]) -> dict:
+    features = {k: dict(src.meta.features[k]) for k in copied}
+    for k, v in lat.items():
+        features[k] = {"dtype": "float32", "shape": tuple(v.shape[1:]), "names": None}
+    return features
+
+
+def _cache_frames(src, items: list[dict], lat: dict[str, np.ndarray], copied: list[str]):
+    for j, it in enumerate(items):
+        frame = {k: np.asarray(it[k], np.float32).reshape(src.meta.features[k]["shape"]) for k in copied}
+        frame.update({k: v[j] for k, v in lat.items()})
+        frame["task"] = it["task"]
+        yield frame
+
+
 def cache_latents(
     repo_id: str,
     root: Path,
@@ -84,18 +134,17 @@ def cache_latents(
     out_repo_id: str | None = None,
     batch_size: int = 32,
     commit_every: int = 10,
+    commit_seconds: float = 60.0,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> dict:
     """Write (or resume) the latent cache of the dataset at `root` into `out_root`."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from .convert import decoding_backend
-
     root, out_root = Path(root), Path(out_root)
     out_repo_id = out_repo_id or f"{repo_id}_latents"
-    src = LeRobotDataset(repo_id, root=root, video_backend=decoding_backend())
+    src = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     fingerprint = policy.encoder_fingerprint()
-    device = next(policy.parameters()).device
     in_keys = list(policy.camera_keys) + [k for k in src.meta.features if is_tactile_key(k)]
     copied = [k for k in COPIED_KEYS if k in src.meta.features]
     info = {
@@ -112,9 +161,7 @@ def cache_latents(
         "policy_config": {"type": policy.config.type, "preset": getattr(policy.config, "preset", None)},
     }
 
-    journal = Journal.load(out_root)
-    if journal is not None:
-        journal.rollback()
+    def check_existing(journal: Journal) -> None:
         made = json.loads((out_root / "meta" / LATENT_CACHE_INFO).read_text())
         if made["encoders"] != fingerprint:
             raise ValueError(
@@ -123,86 +170,54 @@ def cache_latents(
             )
         if made["source"]["root"] != str(root) or made["source"]["repo_id"] != repo_id:
             raise ValueError(f"{out_root} caches {made['source']['root']}, not {root}")
-    elif out_root.exists():
-        raise FileExistsError(
-            f"{out_root} exists and is not a latent cache written by feelworld-cache-latents"
+
+    def create(features: dict):
+        dst = LeRobotDataset.create(
+            out_repo_id, src.fps, features, root=out_root, robot_type=src.meta.robot_type, use_videos=False
         )
-    done = {e["name"] for e in journal.episodes} if journal else set()
-    todo = [i for i in range(src.num_episodes) if f"episode_{i}" not in done]
+        (out_root / "meta" / LATENT_CACHE_INFO).write_text(json.dumps(info, indent=1))
+        return dst
 
-    dst = None
+    session = WriterSession(
+        out_root,
+        tool="feelworld-cache-latents",
+        settings={"source": str(root)},
+        create=create,
+        resume=lambda: LeRobotDataset.resume(out_repo_id, root=out_root),
+        sources=episode_identities(src),
+        overwrite=overwrite,
+        commit_every=commit_every,
+        commit_seconds=commit_seconds,
+        check_existing=check_existing,
+    )
     t0 = time.perf_counter()
-    frames_done = 0
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(todo), unit="ep", desc="caching latents")
+    frames_done = cached_now = 0
     eps = src.meta.episodes
-    pending: list[dict] = []
-    phase = "idle"
-    cached_now = 0
-    try:
-        if journal is not None and todo:
-            dst = LeRobotDataset.resume(out_repo_id, root=out_root)
-        for ep in todo:
-            lo, hi = int(eps[ep]["dataset_from_index"]), int(eps[ep]["dataset_to_index"])
-            items_all, latents_all = [], []
-            for start in range(lo, hi, batch_size):
-                items = [src[i] for i in range(start, min(start + batch_size, hi))]
-                batch = {k: v.to(device) for k, v in _frames_batch(items, in_keys).items()}
-                with torch.no_grad():
-                    lat = policy.encode_observations(batch)
-                items_all += items
-                latents_all.append({k: v.float().cpu().numpy() for k, v in lat.items()})
-            lat = {k: np.concatenate([d[k] for d in latents_all]) for k in latents_all[0]}
-            if dst is None:
-                features = {k: dict(src.meta.features[k]) for k in copied}
-                for k, v in lat.items():
-                    features[k] = {"dtype": "float32", "shape": tuple(v.shape[1:]), "names": None}
-                dst = LeRobotDataset.create(
-                    out_repo_id,
-                    src.fps,
-                    features,
-                    root=out_root,
-                    robot_type=src.meta.robot_type,
-                    use_videos=False,
+    with session:
+        todo = [i for i in range(src.num_episodes) if f"episode_{i}" not in session.done]
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(todo), unit="ep", desc="caching latents")
+        try:
+            for ep in todo:
+                lo, hi = int(eps[ep]["dataset_from_index"]), int(eps[ep]["dataset_to_index"])
+                items, lat = _encode_episode(src, policy, lo, hi, in_keys, batch_size)
+                session.add_episode(
+                    _cache_frames(src, items, lat, copied),
+                    {"name": f"episode_{ep}", "source_episode": ep, "frames": hi - lo},
+                    features=_cache_features(src, copied, lat),
                 )
-                (out_root / "meta" / LATENT_CACHE_INFO).write_text(json.dumps(info, indent=1))
-                journal = Journal.start(out_root, {"source": str(root)}, features)
-            phase = "adding"
-            for j, it in enumerate(items_all):
-                frame = {
-                    k: np.asarray(it[k], np.float32).reshape(src.meta.features[k]["shape"]) for k in copied
-                }
-                frame.update({k: v[j] for k, v in lat.items()})
-                frame["task"] = it["task"]
-                dst.add_frame(frame)
-            phase = "saving"
-            dst.save_episode()
-            phase = "idle"
-            pending.append({"name": f"episode_{ep}", "source_episode": ep, "frames": hi - lo})
-            cached_now += 1
-            frames_done += hi - lo
-            if len(pending) >= commit_every:
-                dst.finalize()
-                journal.commit(pending, [])
-                pending = []
-                dst = LeRobotDataset.resume(out_repo_id, root=out_root)
+                cached_now += 1
+                frames_done += hi - lo
+                if bar is not None:
+                    bar.set_postfix_str(f"{frames_done / max(time.perf_counter() - t0, 1e-9):.1f} frames/s")
+                    bar.update(1)
+        finally:
             if bar is not None:
-                bar.set_postfix_str(f"{frames_done / max(time.perf_counter() - t0, 1e-9):.1f} frames/s")
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-        if dst is not None:
-            if phase == "adding":
-                dst.clear_episode_buffer()
-            dst.finalize()
-            if phase == "saving":
-                journal.rollback()
-            else:
-                journal.commit(pending, [])
+                bar.close()
+    journal = session.journal
     return {
         "root": str(out_root),
         "episodes": len(journal.episodes) if journal else 0,
@@ -233,6 +248,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--commit-every", type=int, default=10, help="episodes between commits")
+    ap.add_argument("--commit-seconds", type=float, default=60.0, help="also commit after this many seconds")
+    ap.add_argument(
+        "--overwrite", action="store_true", help="discard an existing cache whose source changed, write anew"
+    )
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -256,6 +275,8 @@ def main(argv: list[str] | None = None) -> None:
         out_repo_id=args.out_repo_id,
         batch_size=args.batch_size,
         commit_every=args.commit_every,
+        commit_seconds=args.commit_seconds,
+        overwrite=args.overwrite,
         progress=not args.no_progress,
     )
     print(

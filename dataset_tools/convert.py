@@ -16,8 +16,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
-import functools
-import importlib
 import logging
 import multiprocessing as mp
 import time
@@ -35,11 +33,13 @@ from lerobot_feelworld.features import (
     sensor_of,
     split_keys,
 )
+from lerobot_feelworld.video import video_backend
 
-from .episode import EpisodeSpec, LabelStats, PreparedEpisode, check_schema, prepare_episode
+from .episode import EpisodeSpec, PreparedEpisode, check_schema, label_totals, prepare_episode
 from .errors import RawDataError
-from .journal import Journal
-from .raw import READER_NAMES, get_reader
+from .imeta_hdf5 import COLOUR_ORDERS
+from .journal import Journal, RootLockedError, SourcesChangedError, WriterSession, file_identity
+from .readers import READER_NAMES, get_reader
 from .resample import ACTION_MODES
 
 logger = logging.getLogger(__name__)
@@ -71,6 +71,11 @@ class ConvertConfig:
     workers: int = 1
     skip_bad: bool = False
     commit_every: int = 10
+    commit_seconds: float = 60.0  # also commit when this long has passed since the last commit
+    overwrite: bool = False  # discard an existing conversion at root (changed sources) and start anew
+    raw_fps: float = 30.0  # rate of recordings that do not state theirs (the official recorder's)
+    colour_order: str = "recorder"  # see imeta_hdf5.COLOUR_ORDERS
+    refuse_frame_skipping: bool = False  # refuse files that look recorded with skip_static_data
     format: str = "v3.0"
     push_to_hub: bool = False
     private: bool = False
@@ -83,6 +88,8 @@ class ConvertConfig:
         self.raw_dir, self.root = Path(self.raw_dir), Path(self.root)
         if self.format not in FORMATS:
             raise ValueError(f"format must be one of {FORMATS}, got '{self.format}'")
+        if self.colour_order not in COLOUR_ORDERS:
+            raise ValueError(f"colour_order must be one of {tuple(COLOUR_ORDERS)}, got '{self.colour_order}'")
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got '{self.action_mode}'")
         if self.fps <= 0 or self.workers < 1 or self.commit_every < 1:
@@ -103,6 +110,7 @@ class ConvertConfig:
             resize=self.resize,
             action_mode=self.action_mode,
             time_tolerance_s=self.time_tolerance_ms / 1e3,
+            refuse_frame_skipping=self.refuse_frame_skipping,
         )
 
     def settings(self) -> dict:
@@ -115,6 +123,10 @@ class ConvertConfig:
             "action_mode": self.action_mode,
             "use_videos": self.use_videos,
             "reader": self.reader,
+            "raw_fps": self.raw_fps,
+            # Datasets converted before the reader followed the recorder's colour order have no
+            # such setting: resuming them is refused rather than mixing two colour orders.
+            "colour_order": self.colour_order,
         }
 
 
@@ -131,6 +143,7 @@ class ConversionReport:
     verification: dict = field(default_factory=dict)
     seconds: float = 0.0
     raw_frames_converted: int = 0
+    ignored: list[str] = field(default_factory=list)  # entries of the raw folder that are no episode
 
     def summary(self) -> str:
         lines = [
@@ -154,30 +167,17 @@ class ConversionReport:
             )
         for s in self.skipped:
             lines.append(f"skipped {s['source']}: {s['error']}")
+        for name in self.ignored:
+            lines.append(f"ignored {name}: not named episode_<i>.hdf5")
         return "\n".join(lines)
 
 
-@functools.cache
-def decoding_backend() -> str:
-    """torchcodec when it loads (it needs FFmpeg's shared libraries on the system), else PyAV.
-
-    Same choice as LeRobot's `get_safe_default_video_backend`, without its multi-page traceback
-    in the log when torchcodec is installed but FFmpeg is not.
-    """
-    try:
-        importlib.import_module("torchcodec")
-        return "torchcodec"
-    except (ImportError, OSError, RuntimeError) as e:
-        logger.info(
-            "torchcodec cannot be loaded (%s); decoding videos with PyAV", str(e).strip().splitlines()[-2:]
-        )
-        return "pyav"
-
-
-def _prepare_safe(reader_name: str, path: Path, spec: EpisodeSpec) -> PreparedEpisode | RawDataError:
+def _prepare_safe(
+    reader_name: str, reader_kw: dict, path: Path, spec: EpisodeSpec
+) -> PreparedEpisode | RawDataError:
     """Worker: prepare one episode; bad input comes back as a value so the driver can skip it."""
     try:
-        return prepare_episode(get_reader(reader_name), path, spec)
+        return prepare_episode(get_reader(reader_name, **reader_kw), path, spec)
     except RawDataError as e:
         return e
     except (OSError, KeyError) as e:  # h5py raises these on corrupt internals
@@ -188,9 +188,10 @@ def _prepared(
     cfg: ConvertConfig, spec: EpisodeSpec, paths: list[Path]
 ) -> Iterator[tuple[Path, PreparedEpisode | RawDataError]]:
     """Prepared episodes in order; with workers > 1 up to `workers` episodes are read ahead."""
+    rkw = {"raw_fps": cfg.raw_fps, "colour_order": cfg.colour_order}
     if cfg.workers == 1:
         for p in paths:
-            yield p, _prepare_safe(cfg.reader, p, spec)
+            yield p, _prepare_safe(cfg.reader, rkw, p, spec)
         return
     # Not fork: the parent runs encoder and image-writer threads. A forkserver that has imported
     # this package once forks the workers, instead of each spawned worker paying the import of
@@ -201,14 +202,14 @@ def _prepared(
         window: list[tuple[Path, cf.Future]] = []
         it = iter(paths)
         for p in it:
-            window.append((p, pool.submit(_prepare_safe, cfg.reader, p, spec)))
+            window.append((p, pool.submit(_prepare_safe, cfg.reader, rkw, p, spec)))
             if len(window) >= cfg.workers:
                 break
         while window:
             p, fut = window.pop(0)
             nxt = next(it, None)
             if nxt is not None:
-                window.append((nxt, pool.submit(_prepare_safe, cfg.reader, nxt, spec)))
+                window.append((nxt, pool.submit(_prepare_safe, cfg.reader, rkw, nxt, spec)))
             yield p, fut.result()
 
 
@@ -245,14 +246,6 @@ def _episode_record(path: Path, index: int, pe: PreparedEpisode) -> dict:
     }
 
 
-def _totals(episodes: list[dict], key: str) -> dict:
-    tot = LabelStats()
-    for e in episodes:
-        d = e[key]
-        tot.add(LabelStats(d["frames"], d["contact_frames"], d["slip_frames"]))
-    return tot.as_dict()
-
-
 class _Progress:
     def __init__(self, total: int, enabled: bool):
         self.bar = None
@@ -275,68 +268,120 @@ class _Progress:
             self.bar.close()
 
 
-def convert(cfg: ConvertConfig) -> ConversionReport:
+def _writer_kw(cfg: ConvertConfig) -> dict:
+    return dict(
+        video_backend=video_backend(),
+        rgb_encoder=_encoder(cfg),
+        image_writer_threads=cfg.image_writer_threads,
+        encoder_threads=cfg.encoder_threads,
+        streaming_encoding=cfg.streaming_encoding,
+    )
+
+
+def _session(cfg: ConvertConfig, sources: dict[str, str]) -> WriterSession:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    t0 = time.perf_counter()
-    reader = get_reader(cfg.reader)
-    sources = reader.list_episodes(cfg.raw_dir)
-    if not sources:
-        raise FileNotFoundError(f"{cfg.raw_dir}: no episodes found (expected files named episode_<i>.hdf5)")
-    root = cfg.dataset_root
-    report = ConversionReport(root=str(root))
+    root, kw = cfg.dataset_root, _writer_kw(cfg)
+    return WriterSession(
+        root,
+        tool="feelworld-convert",
+        settings=cfg.settings(),
+        create=lambda features: LeRobotDataset.create(
+            cfg.repo_id,
+            cfg.fps,
+            features,
+            root=root,
+            robot_type=cfg.robot_type,
+            use_videos=cfg.use_videos,
+            **kw,
+        ),
+        resume=lambda: LeRobotDataset.resume(cfg.repo_id, root=root, **kw),
+        sources=sources,
+        overwrite=cfg.overwrite,
+        commit_every=cfg.commit_every,
+        commit_seconds=cfg.commit_seconds,
+    )
 
-    journal = Journal.load(root)
-    cams = tac = None
-    if journal is not None:
-        journal.rollback()
-        old = journal.state["settings"]
-        diff = {k: (old.get(k), v) for k, v in cfg.settings().items() if old.get(k) != v}
-        if diff:
-            raise ValueError(
-                f"{root} was converted with other settings: "
-                + ", ".join(f"{k}: dataset has {a!r}, this run asks for {b!r}" for k, (a, b) in diff.items())
-                + ". Use the same settings to resume, or a new --root."
+
+def _list_sources(cfg: ConvertConfig, reader) -> tuple[list[Path], list[str]]:
+    """The raw episodes, and every other entry of the raw folder (listed as ignored)."""
+    if cfg.raw_dir.exists() and not cfg.raw_dir.is_dir():
+        raise NotADirectoryError(f"--raw-dir {cfg.raw_dir} is a file, not a folder of recordings")
+    sources = reader.list_episodes(cfg.raw_dir)
+    names = {p.name for p in sources}
+    ignored = sorted(p.name for p in cfg.raw_dir.iterdir() if p.name not in names)
+    if not sources:
+        raise FileNotFoundError(
+            f"--raw-dir {cfg.raw_dir}: no episodes found (expected files named episode_<i>.hdf5"
+            + (
+                f"; found {len(ignored)} other entries: {', '.join(ignored[:5])}"
+                if ignored
+                else "; it is empty"
             )
-        cams, tac = _schema_of_features(journal.state["features"])
-    elif root.exists():
-        raise FileExistsError(
-            f"{root} exists but was not written by feelworld-convert (no {Journal.path_for(root)}); "
-            "choose a new --root (LeRobot creates the dataset folder itself; if a conversion was killed "
-            "before its first episode was written, this folder holds nothing converted)"
+            + ")"
         )
-    done = journal.done if journal else {}
-    for p in sources:
-        if p.name in done and done[p.name]["size"] != p.stat().st_size:
-            logger.warning("%s changed size since it was converted; it is not converted again", p)
+    for name in ignored:
+        logger.warning("%s: ignored (not named episode_<i>.hdf5)", cfg.raw_dir / name)
+    return sources, ignored
+
+
+def _check_root(cfg: ConvertConfig) -> None:
+    root = cfg.dataset_root
+    if root.exists() and not root.is_dir():
+        raise FileExistsError(f"--root {root} is a file; the dataset root must be a new or converted folder")
+
+
+def _pending(session: WriterSession, sources: list[Path], report: ConversionReport) -> list[Path]:
+    done = session.done
     todo = [p for p in sources if p.name not in done]
     report.already_done = len(sources) - len(todo)
     if report.already_done:
         logger.info(
             "%d of %d episodes already converted, %d to go", report.already_done, len(sources), len(todo)
         )
-    # Resuming without --cameras reads the cameras the dataset already has.
-    spec = cfg.spec()
-    if journal is not None and spec.cameras is None:
-        spec = dataclasses.replace(spec, cameras=tuple(cams))
+    return todo
 
-    ds = None
-    pending: list[dict] = []
-    skipped: list[dict] = []
-    phase = "idle"
-    progress = _Progress(len(todo), cfg.progress)
-    writer_kw = dict(
-        video_backend=decoding_backend(),
-        rgb_encoder=_encoder(cfg),
-        image_writer_threads=cfg.image_writer_threads,
-        encoder_threads=cfg.encoder_threads,
-        streaming_encoding=cfg.streaming_encoding,
+
+def _resume_spec(cfg: ConvertConfig, session: WriterSession) -> tuple[EpisodeSpec, dict | None, dict | None]:
+    """The episode spec, and the dataset's schema when resuming (cameras and sensors it has)."""
+    spec = cfg.spec()
+    if session.features is None:
+        return spec, None, None
+    cams, tac = _schema_of_features(session.features)
+    if spec.cameras is None:  # resuming without --cameras reads the cameras the dataset already has
+        spec = dataclasses.replace(spec, cameras=tuple(cams))
+    return spec, cams, tac
+
+
+def _out_of_order(path: Path, order: dict[str, int], done: dict[str, dict]) -> RawDataError | None:
+    """An episode that sorts before one already in the dataset cannot be appended in order."""
+    later = [n for n in done if n in order and order[n] > order[path.name]]
+    if not later:
+        return None
+    last = max(later, key=order.get)
+    return RawDataError(
+        path,
+        "<file name>",
+        f"an episode index after {last}'s (the dataset already holds it; episodes are kept in index order)",
+        f"{path.name}, which sorts before it",
+        hint="Convert into a new --root, or rerun with --overwrite to write every episode anew in index order",
     )
+
+
+def _write_episodes(
+    cfg: ConvertConfig,
+    session: WriterSession,
+    sources: list[Path],
+    todo: list[Path],
+    report: ConversionReport,
+) -> None:
+    spec, cams, tac = _resume_spec(cfg, session)
+    order = {p.name: i for i, p in enumerate(sources)}
+    progress = _Progress(len(todo), cfg.progress)
     try:
-        if journal is not None and todo:
-            ds = LeRobotDataset.resume(cfg.repo_id, root=root, **writer_kw)
-        next_index = len(journal.episodes) if journal else 0
         for path, pe in _prepared(cfg, spec, todo):
+            if isinstance(pe, PreparedEpisode):
+                pe = _out_of_order(path, order, session.done) or pe
             if isinstance(pe, PreparedEpisode) and cams is not None:
                 try:
                     check_schema(pe, cams, tac)
@@ -346,70 +391,57 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
                 if not cfg.skip_bad:
                     raise pe
                 logger.warning("skipping %s", pe)
-                skipped.append({"source": str(path), "field": pe.field, "error": str(pe)})
+                session.skip({"source": str(path), "field": pe.field, "error": str(pe)})
                 progress.update(0, 0)
                 continue
-            if ds is None:  # the first good episode sets the schema
+            if cams is None:  # the first good episode sets the schema
                 cams, tac = pe.camera_shapes, pe.tactile_points
-                features = build_features(cams, tac, use_videos=cfg.use_videos)
-                ds = LeRobotDataset.create(
-                    cfg.repo_id,
-                    cfg.fps,
-                    features,
-                    root=root,
-                    robot_type=cfg.robot_type,
-                    use_videos=cfg.use_videos,
-                    **writer_kw,
-                )
-                journal = Journal.start(root, cfg.settings(), features)
-            phase = "adding"
-            for frame in pe.iter_frames():
-                ds.add_frame(frame)
-            phase = "saving"
-            ds.save_episode()
-            phase = "idle"
-            rec = _episode_record(path, next_index, pe)
-            next_index += 1
-            pending.append(rec)
+            rec = _episode_record(path, session.next_index, pe)
+            features = build_features(cams, tac, use_videos=cfg.use_videos, state_dim=pe.state.shape[1])
+            session.add_episode(pe.iter_frames(), rec, features=features)
             report.converted.append(rec)
             report.raw_frames_converted += pe.raw_frames
             progress.update(pe.raw_frames, pe.num_frames)
-            if len(pending) >= cfg.commit_every:
-                ds.finalize()
-                journal.commit(pending, skipped)
-                pending = []
-                ds = LeRobotDataset.resume(cfg.repo_id, root=root, **writer_kw)
     finally:
         progress.close()
-        if ds is not None:
-            if phase == "adding":  # the episode buffer and its temp images are dropped; saved ones stay
-                ds.clear_episode_buffer()
-            ds.finalize()
-            if phase == "saving":  # interrupted inside LeRobot's save_episode: undo to the last commit
-                journal.rollback()
-            else:
-                journal.commit(pending, skipped)
-        elif journal is not None:
-            journal.commit([], skipped)
-    report.seconds = time.perf_counter() - t0
-    report.skipped = skipped
-    if journal is None:
+
+
+def _finish(cfg: ConvertConfig, session: WriterSession, report: ConversionReport) -> None:
+    """After the session: totals, verification by reopening, the v2.1 export."""
+    report.skipped = session.skipped
+    if session.journal is None:
         raise RawDataError(
             cfg.raw_dir,
             "<all episodes>",
             "at least one convertible episode",
-            f"{len(skipped)} bad episodes, none converted",
+            f"{len(session.skipped)} bad episodes, none converted",
         )
+    journal = session.journal
     report.episodes = len(journal.episodes)
     report.frames = sum(e["frames"] for e in journal.episodes)
-    report.labels_raw = _totals(journal.episodes, "labels_raw") if tac else {}
-    report.labels_out = _totals(journal.episodes, "labels_out") if tac else {}
+    tactile = bool(split_keys(list(journal.state["features"]))["tactile"])
+    report.labels_raw = label_totals(journal.episodes, "labels_raw") if tactile else {}
+    report.labels_out = label_totals(journal.episodes, "labels_out") if tactile else {}
     if cfg.verify:
-        report.verification = verify(cfg.repo_id, root, journal)
+        report.verification = verify(cfg.repo_id, cfg.dataset_root, journal)
     if cfg.format == "v2.1":
         from .v21 import export_v21
 
-        export_v21(root, cfg.root)
+        export_v21(cfg.dataset_root, cfg.root)
+
+
+def convert(cfg: ConvertConfig) -> ConversionReport:
+    t0 = time.perf_counter()
+    reader = get_reader(cfg.reader, raw_fps=cfg.raw_fps, colour_order=cfg.colour_order)
+    _check_root(cfg)
+    sources, ignored = _list_sources(cfg, reader)
+    report = ConversionReport(root=str(cfg.dataset_root), ignored=ignored)
+    identities = {p.name: file_identity(p) for p in sources}
+    with _session(cfg, identities) as session:
+        todo = _pending(session, sources, report)
+        _write_episodes(cfg, session, sources, todo, report)
+    report.seconds = time.perf_counter() - t0
+    _finish(cfg, session, report)
     return report
 
 
@@ -421,7 +453,7 @@ def verify(repo_id: str, root: Path, journal: Journal) -> dict:
     """Reopen the dataset with LeRobotDataset and check it against what the converter wrote."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset(repo_id, root=root, video_backend=decoding_backend())
+    ds = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     eps = journal.episodes
     problems = []
     if ds.num_episodes != len(eps):
@@ -442,7 +474,7 @@ def verify(repo_id: str, root: Path, journal: Journal) -> dict:
         hf = ds.hf_dataset
         contact = int(np.asarray(hf[CONTACT_KEY]).sum())
         slip = int(np.asarray(hf[SLIP_KEY]).sum())
-        want = _totals(eps, "labels_out")
+        want = label_totals(eps, "labels_out")
         if (contact, slip) != (want["contact_frames"], want["slip_frames"]):
             problems.append(
                 f"labels: expected {want['contact_frames']} contact / {want['slip_frames']} slip frames, "
@@ -517,7 +549,36 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--skip-bad", action="store_true", help="skip bad episodes (listed at the end) instead of stopping"
     )
     ap.add_argument(
-        "--commit-every", type=int, default=10, help="episodes between commits (work lost at most on a crash)"
+        "--commit-every",
+        type=int,
+        default=10,
+        help="commit after this many episodes (a kill redoes at most the episodes since the last commit)",
+    )
+    ap.add_argument(
+        "--commit-seconds",
+        type=float,
+        default=60.0,
+        help="also commit when this many seconds have passed since the last commit (0: every episode)",
+    )
+    ap.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="discard an existing conversion at --root (e.g. whose raw files changed) and convert anew",
+    )
+    ap.add_argument(
+        "--raw-fps", type=float, default=30.0, help="rate of recordings that do not state theirs (Hz)"
+    )
+    ap.add_argument(
+        "--colour-order",
+        choices=COLOUR_ORDERS,
+        default="recorder",
+        help="recorder: JPEGs hold RGB as the official recorder writes them (cv2.imencode of an RGB "
+        "array); standard: ordinary JPEGs (any other writer)",
+    )
+    ap.add_argument(
+        "--refuse-frame-skipping",
+        action="store_true",
+        help="refuse files that look recorded with skip_static_data on (default: warn)",
     )
     ap.add_argument(
         "--format",
@@ -532,13 +593,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> None:
-    args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+def _config(args: argparse.Namespace) -> ConvertConfig:
     preset = args.preset
     if preset is not None and preset.isdigit():
         preset = int(preset)
-    cfg = ConvertConfig(
+    return ConvertConfig(
         raw_dir=args.raw_dir,
         repo_id=args.repo_id,
         root=args.root,
@@ -557,16 +616,33 @@ def main(argv: list[str] | None = None) -> None:
         workers=args.workers,
         skip_bad=args.skip_bad,
         commit_every=args.commit_every,
+        commit_seconds=args.commit_seconds,
+        overwrite=args.overwrite,
+        raw_fps=args.raw_fps,
+        colour_order=args.colour_order,
+        refuse_frame_skipping=args.refuse_frame_skipping,
         format=args.format,
         push_to_hub=args.push_to_hub,
         private=args.private,
         reader=args.reader,
         progress=not args.no_progress,
     )
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    try:
+        cfg = _config(args)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         report = convert(cfg)
     except RawDataError as e:
-        raise SystemExit(f"error: {e}\n(pass --skip-bad to skip bad episodes and go on)") from None
+        hint = "" if cfg.skip_bad else "\n(pass --skip-bad to skip bad episodes and go on)"
+        raise SystemExit(f"error: {e}{hint}") from None
+    except (OSError, ValueError, RootLockedError, SourcesChangedError, VerificationError) as e:
+        raise SystemExit(f"error: {e}") from None
     print(report.summary())
     if cfg.push_to_hub:
         from .hub import push_dataset

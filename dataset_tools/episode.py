@@ -28,11 +28,13 @@ from lerobot_feelworld.features import (
 from . import imeta_layout as L
 from . import resample
 from .errors import RawDataError
-from .raw import RawEpisode, RawReader
+from .raw import RawEpisode, RawReader, TactileStream
 
 logger = logging.getLogger(__name__)
 
 MIN_FRAMES = 2  # LeRobot's save_episode breaks on one-frame episodes with (N, 3) features
+# Episodes at least this long (3 s at 30 Hz) are checked for the recorder's skip_static_data.
+STATIC_CHECK_MIN_FRAMES = 90
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,7 @@ class EpisodeSpec:
     resize: tuple[int, int] | None = None  # (height, width)
     action_mode: str = "last"
     time_tolerance_s: float = 0.025
+    refuse_frame_skipping: bool = False  # refuse (not just warn about) likely skip_static_data files
 
 
 @dataclass
@@ -72,6 +75,15 @@ class LabelStats:
             "contact_share": round(self.contact_share, 6),
             "slip_share": round(self.slip_share, 6),
         }
+
+
+def label_totals(episodes: list[dict], key: str) -> dict:
+    """Label statistics summed over journal episode records (`key`: labels_raw or labels_out)."""
+    tot = LabelStats()
+    for e in episodes:
+        d = e[key]
+        tot.add(LabelStats(d["frames"], d["contact_frames"], d["slip_frames"]))
+    return tot.as_dict()
 
 
 @dataclass
@@ -154,9 +166,47 @@ def prepare_episode(reader: RawReader, path: Path, spec: EpisodeSpec) -> Prepare
 
 
 def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
+    """Validate, align on the output grid, decode the kept images, derive the labels."""
+    check_streams(raw, spec)
+    check_frame_skipping(raw, spec)
+    times = sample_times(raw, spec)
+    grid = output_grid(raw, spec, times)
+    pick = _Picker(grid, spec.time_tolerance_s)
+    state = raw.state[pick(L.STATE, times.state)]
+    action = resample.select_action(raw.action, times.state, grid, spec.action_mode)
+    images = {
+        c: _kept_images(raw.source, s, pick(s.field, times.cameras[c]), spec) for c, s in raw.cameras.items()
+    }
+    tac = raw.tactile if not spec.vision_only else {}
+    tactile = {s: t.points[pick(t.field, times.tactile[s])] for s, t in tac.items()}
+    contact = slip = None
+    labels_raw, labels_out = LabelStats(frames=raw.num_frames), LabelStats(frames=len(grid.times))
+    if tac:
+        contact, slip = gripper_labels(tac, times.tactile, grid)
+        raw_contact, raw_slip = gripper_labels(tac, times.tactile, resample.Grid(times.state, raw.raw_fps))
+        labels_raw = LabelStats(raw.num_frames, int(raw_contact.sum()), int(raw_slip.sum()))
+        labels_out = LabelStats(len(grid.times), int(contact.sum()), int(slip.sum()))
+    pick.log_gaps(raw.source)
+    return PreparedEpisode(
+        source=raw.source,
+        task=raw.task,
+        raw_frames=raw.num_frames,
+        images=images,
+        state=state.astype(np.float32),
+        action=action.astype(np.float32),
+        tactile=tactile,
+        contact=contact,
+        slip=slip,
+        labels_raw=labels_raw,
+        labels_out=labels_out,
+        time_gaps=pick.gaps,
+    )
+
+
+def check_streams(raw: RawEpisode, spec: EpisodeSpec) -> None:
+    """The streams the spec needs are there and not empty."""
     src = raw.source
-    T = raw.num_frames
-    if T == 0:
+    if raw.num_frames == 0:
         raise RawDataError(src, L.STATE, f"at least {MIN_FRAMES} frames", "0 frames (empty episode)")
     if raw.frame_skipping and not raw.has_timestamps:
         raise RawDataError(
@@ -166,8 +216,7 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
             "skip_static_data=True and no timestamps: frame index / 30 would shift time",
             hint="Re-record with timestamps, or with skip_static_data off",
         )
-    use_tactile = not spec.vision_only
-    if use_tactile and not raw.tactile:
+    if not spec.vision_only and not raw.tactile:
         raise RawDataError(
             src,
             L.TACTILE,
@@ -177,120 +226,152 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         )
     if not raw.cameras:
         raise RawDataError(src, L.IMAGES, "at least one camera", "none")
-
-    # Sample times of every stream.
-    state_t = raw.state_times if raw.has_timestamps else np.arange(T) / raw.raw_fps
-    cam_t = {
-        c: _stream_times(raw, s.num_frames, s.times, s.field, L.timestamps_image(c))
-        for c, s in raw.cameras.items()
-    }
-    tac = raw.tactile if use_tactile else {}
-    tac_t = {
-        s: _stream_times(raw, len(t.points), t.times, t.field, L.timestamps_tactile(s))
-        for s, t in tac.items()
-    }
-    for t in tac.values():
-        if len(t.points) == 0:
-            raise RawDataError(src, t.field, f"at least {MIN_FRAMES} point clouds", "0 (empty stream)")
     for s in raw.cameras.values():
         if s.num_frames == 0:
             raise RawDataError(src, s.field, f"at least {MIN_FRAMES} frames", "0 frames")
+    for t in raw.tactile.values() if not spec.vision_only else ():
+        if len(t.points) == 0:
+            raise RawDataError(src, t.field, f"at least {MIN_FRAMES} point clouds", "0 (empty stream)")
 
-    all_t = {L.STATE: state_t, **{raw.cameras[c].field: t for c, t in cam_t.items()}}
-    all_t.update({tac[s].field: t for s, t in tac_t.items()})
-    grid = resample.make_grid([(t[0], t[-1]) for t in all_t.values()], spec.fps)
-    K = len(grid.times)
-    if K < MIN_FRAMES:
+
+def looks_frame_skipped(state: np.ndarray, min_frames: int = STATIC_CHECK_MIN_FRAMES) -> bool:
+    """Whether a recording without timestamps looks made with the recorder's `skip_static_data`.
+
+    That option (on by default) drops every frame where the arm did not move and says so
+    nowhere. A long recording of a real arm at 30 Hz has frames where it rests (start, end, a
+    grasp), which repeat the state exactly; one with no two consecutive identical states over
+    `min_frames` frames or more most likely had them dropped.
+    """
+    if len(state) < min_frames:
+        return False
+    return not bool(np.all(state[1:] == state[:-1], axis=1).any())
+
+
+def check_frame_skipping(raw: RawEpisode, spec: EpisodeSpec) -> None:
+    """Warn about (or, with `refuse_frame_skipping`, refuse) likely time-compressed recordings."""
+    if raw.has_timestamps or not looks_frame_skipped(raw.state):
+        return
+    what = (
+        f"no two consecutive identical states in {raw.num_frames} frames and no timestamps: the recorder's "
+        "skip_static_data probably dropped the frames where the arm rested, so this episode is time-compressed"
+    )
+    if spec.refuse_frame_skipping:
         raise RawDataError(
-            src,
+            raw.source,
+            L.STATE,
+            "a recording with every frame (skip_static_data off) or with timestamps",
+            what,
+            hint="Re-record with skip_static_data=False",
+        )
+    logger.warning(
+        "%s: %s (re-record with skip_static_data=False; --refuse-frame-skipping refuses such files)",
+        raw.source,
+        what,
+    )
+
+
+@dataclass
+class StreamTimes:
+    state: np.ndarray
+    cameras: dict[str, np.ndarray]
+    tactile: dict[str, np.ndarray]
+
+    def spans(self) -> list[tuple[float, float]]:
+        all_t = [self.state, *self.cameras.values(), *self.tactile.values()]
+        return [(t[0], t[-1]) for t in all_t]
+
+
+def sample_times(raw: RawEpisode, spec: EpisodeSpec) -> StreamTimes:
+    """Sample times of every stream (own timestamps, the state's, or index / raw_fps)."""
+    state_t = raw.state_times if raw.has_timestamps else np.arange(raw.num_frames) / raw.raw_fps
+    cams = {
+        c: _stream_times(raw, s.num_frames, s.times, s.field, L.timestamps_image(c))
+        for c, s in raw.cameras.items()
+    }
+    tac = raw.tactile if not spec.vision_only else {}
+    tactile = {
+        s: _stream_times(raw, len(t.points), t.times, t.field, L.timestamps_tactile(s))
+        for s, t in tac.items()
+    }
+    return StreamTimes(state_t, cams, tactile)
+
+
+def output_grid(raw: RawEpisode, spec: EpisodeSpec, times: StreamTimes) -> resample.Grid:
+    grid = resample.make_grid(times.spans(), spec.fps)
+    if len(grid.times) < MIN_FRAMES:
+        raise RawDataError(
+            raw.source,
             L.STATE,
             f"at least {MIN_FRAMES} frames at {spec.fps:g} fps (LeRobot cannot store one-frame episodes)",
-            f"{K} frame(s) from {T} raw frame(s)",
+            f"{len(grid.times)} frame(s) from {raw.num_frames} raw frame(s)",
         )
+    return grid
 
-    gaps: dict[str, tuple[int, float]] = {}
 
-    def pick(name: str, times: np.ndarray) -> np.ndarray:
-        idx, gap = resample.nearest(times, grid)
-        over = gap > spec.time_tolerance_s
+class _Picker:
+    """Nearest sample per output frame; counts frames whose nearest sample is too far."""
+
+    def __init__(self, grid: resample.Grid, tolerance_s: float):
+        self.grid, self.tolerance_s = grid, tolerance_s
+        self.gaps: dict[str, tuple[int, float]] = {}
+
+    def __call__(self, name: str, times: np.ndarray) -> np.ndarray:
+        idx, gap = resample.nearest(times, self.grid)
+        over = gap > self.tolerance_s
         if over.any():
-            gaps[name] = (int(over.sum()), float(gap.max()))
+            self.gaps[name] = (int(over.sum()), float(gap.max()))
         return idx
 
-    si = pick(L.STATE, state_t)
-    state = raw.state[si]
-    action = resample.select_action(raw.action, state_t, grid, spec.action_mode)
+    def log_gaps(self, src: str) -> None:
+        for name, (count, worst) in self.gaps.items():
+            logger.warning(
+                "%s: %s: %d of %d frames have no sample within %.0f ms of the frame time (largest gap %.0f ms); "
+                "the nearest sample was used",
+                src,
+                name,
+                count,
+                len(self.grid.times),
+                self.tolerance_s * 1e3,
+                worst * 1e3,
+            )
 
-    images: dict[str, np.ndarray] = {}
-    for c, stream in raw.cameras.items():
-        idx = pick(stream.field, cam_t[c])
-        frames = []
-        for k, i in enumerate(idx):
-            img = stream.decode(int(i))
-            if img.ndim != 3 or img.shape[2] != 3:
-                raise RawDataError(
-                    src, f"{stream.field}[{i}]", "an RGB image (H, W, 3)", f"shape {img.shape}"
-                )
-            if spec.resize is not None:
-                img = _resize(img, spec.resize)
-            elif k > 0 and img.shape != frames[0].shape:
-                raise RawDataError(
-                    src,
-                    f"{stream.field}[{i}]",
-                    f"{frames[0].shape[:2]} pixels (as frame {idx[0]})",
-                    f"{img.shape[:2]}",
-                    hint="Pass --resize HxW to convert cameras whose resolution changes",
-                )
-            frames.append(img)
-        images[c] = np.stack(frames)
 
-    tactile: dict[str, np.ndarray] = {}
-    contact = slip = None
-    labels_raw = LabelStats(frames=T)
-    labels_out = LabelStats(frames=K)
-    if tac:
-        contact = np.zeros(K, bool)
-        slip = np.zeros(K, bool)
-        # Raw statistics on the control loop's timeline (one value per raw frame).
-        raw_grid = resample.Grid(state_t, raw.raw_fps)
-        raw_contact = np.zeros(T, bool)
-        raw_slip = np.zeros(T, bool)
-        for s, t in tac.items():
-            idx = pick(t.field, tac_t[s])
-            tactile[s] = t.points[idx]
-            # Contact and slip of the gripper: any of its sensors (logical OR).
-            contact |= t.contact[idx]
-            slip |= resample.window_any(t.slip, tac_t[s], grid)
-            raw_contact |= t.contact[resample.nearest(tac_t[s], raw_grid)[0]]
-            raw_slip |= resample.window_any(t.slip, tac_t[s], raw_grid)
-        labels_raw = LabelStats(T, int(raw_contact.sum()), int(raw_slip.sum()))
-        labels_out = LabelStats(K, int(contact.sum()), int(slip.sum()))
+def _kept_images(src: str, stream, idx: np.ndarray, spec: EpisodeSpec) -> np.ndarray:
+    """Decode only the kept frames; all must be RGB and of one size (unless resized)."""
+    frames = []
+    for k, i in enumerate(idx):
+        img = stream.decode(int(i))
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise RawDataError(src, f"{stream.field}[{i}]", "an RGB image (H, W, 3)", f"shape {img.shape}")
+        if spec.resize is not None:
+            img = _resize(img, spec.resize)
+        elif k > 0 and img.shape != frames[0].shape:
+            raise RawDataError(
+                src,
+                f"{stream.field}[{i}]",
+                f"{frames[0].shape[:2]} pixels (as frame {idx[0]})",
+                f"{img.shape[:2]}",
+                hint="Pass --resize HxW to convert cameras whose resolution changes",
+            )
+        frames.append(img)
+    return np.stack(frames)
 
-    for name, (count, worst) in gaps.items():
-        logger.warning(
-            "%s: %s: %d of %d frames have no sample within %.0f ms of the frame time (largest gap %.0f ms); "
-            "the nearest sample was used",
-            src,
-            name,
-            count,
-            K,
-            spec.time_tolerance_s * 1e3,
-            worst * 1e3,
-        )
-    return PreparedEpisode(
-        source=src,
-        task=raw.task,
-        raw_frames=T,
-        images=images,
-        state=state.astype(np.float32),
-        action=action.astype(np.float32),
-        tactile=tactile,
-        contact=contact,
-        slip=slip,
-        labels_raw=labels_raw,
-        labels_out=labels_out,
-        time_gaps=gaps,
-    )
+
+def gripper_labels(
+    tactile: dict[str, TactileStream], times: dict[str, np.ndarray], grid: resample.Grid
+) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) contact and slip of the gripper on `grid`: the paper-relevant label rules.
+
+    Contact is the sensor API's flag at the sample nearest to the frame time; slip is *any* slip
+    within the frame's window [t_k, t_k + 1/fps), so that a slip shorter than the output period
+    survives downsampling. The gripper has contact (slip) when any of its sensors has (logical OR).
+    """
+    contact = np.zeros(len(grid.times), bool)
+    slip = np.zeros(len(grid.times), bool)
+    for s, t in tactile.items():
+        contact |= t.contact[resample.nearest(times[s], grid)[0]]
+        slip |= resample.window_any(t.slip, times[s], grid)
+    return contact, slip
 
 
 def check_schema(

@@ -12,7 +12,9 @@ from lerobot_feelworld.features import (
     STATE_KEY,
     split_keys,
 )
+from lerobot_feelworld.video import video_backend
 
+from .episode import label_totals
 from .journal import Journal
 
 logger = logging.getLogger(__name__)
@@ -74,9 +76,7 @@ def card_description(root: Path) -> str:
         "last command in the window.",
     ]
     if journal is not None and CONTACT_KEY in info.features:
-        from .convert import _totals
-
-        r, o = _totals(journal.episodes, "labels_raw"), _totals(journal.episodes, "labels_out")
+        r, o = label_totals(journal.episodes, "labels_raw"), label_totals(journal.episodes, "labels_out")
         s = journal.state["settings"]
         lines += [
             "",
@@ -97,9 +97,7 @@ def card_description(root: Path) -> str:
 def push_dataset(root: Path, repo_id: str, *, private: bool = False, branch: str | None = None) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from .convert import decoding_backend
-
-    ds = LeRobotDataset(repo_id, root=root, video_backend=decoding_backend())
+    ds = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     ds.push_to_hub(
         branch=branch,
         tags=CARD_TAGS,

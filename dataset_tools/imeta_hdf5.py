@@ -4,6 +4,13 @@ The layout is in `imeta_layout.py` and, for users, in `TACTILE_EXTENSION.md`. Th
 what it reads (presence, dtype, shape, finiteness) and raises `RawDataError` naming the file and
 the field. It decodes no JPEG up front: the converter decodes only the frames it keeps, and a
 frame that does not decode is reported with its index.
+
+Colour order: the official recorder takes each camera frame as RGB (`imgmsg_to_cv2(msg,
+desired_encoding='rgb8')`) and passes that array straight to `cv2.imencode('.jpg', ...)`, which
+assumes BGR; its viewer and replay scripts decode with `cv2.imdecode` and use the result as it
+comes. So `cv2.imdecode` of an official file gives RGB, and a standard JPEG decoder (PIL, a
+browser) shows red and blue swapped. `colour_order="recorder"` (the default) follows that
+convention; `"standard"` reads ordinary JPEGs (cv2 decodes them to BGR, converted to RGB).
 """
 
 from __future__ import annotations
@@ -24,8 +31,15 @@ from .raw import CameraStream, RawEpisode, TactileStream
 logger = logging.getLogger(__name__)
 
 
-def decode_jpeg(frames: Sequence[np.ndarray], source: str, field: str, index: int) -> np.ndarray:
-    """Decode frame `index` of a camera to (H, W, 3) uint8 RGB."""
+COLOUR_ORDERS = ("recorder", "standard")
+# Timestamps whose median step implies a rate this many times off the raw rate are refused.
+RATE_FACTOR = 10.0
+
+
+def decode_jpeg(
+    frames: Sequence[np.ndarray], source: str, field: str, index: int, colour_order: str = "recorder"
+) -> np.ndarray:
+    """Decode frame `index` of a camera to (H, W, 3) uint8 RGB (see the module's colour order)."""
     buf = np.asarray(frames[index], dtype=np.uint8)
     img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
     if img is None:
@@ -36,6 +50,8 @@ def decode_jpeg(frames: Sequence[np.ndarray], source: str, field: str, index: in
             "a JPEG image (bytes starting ffd8)",
             f"{buf.size} bytes that do not decode (starting {head})",
         )
+    if colour_order == "recorder":
+        return img  # the bytes hold RGB in the slots cv2 calls BGR: decoded as is, they are RGB
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -64,9 +80,20 @@ def _joint_array(f: h5py.File, path: Path, name: str, *, required: bool = True) 
     arr = _read(f, path, name, required=required)
     if arr is None:
         return None
-    if arr.ndim != 2 or arr.shape[1] != L.JOINT_DIM or not np.issubdtype(arr.dtype, np.number):
+    if arr.ndim != 2 or arr.shape[1] not in L.JOINT_DIMS or not np.issubdtype(arr.dtype, np.number):
         raise RawDataError(
-            path, name, f"numeric array of shape (T, {L.JOINT_DIM})", f"{arr.dtype} {arr.shape}"
+            path,
+            name,
+            f"numeric array of shape (T, {L.JOINT_DIM}), or (T, {2 * L.JOINT_DIM}) for two arms",
+            f"{arr.dtype} {arr.shape}",
+        )
+    if not np.issubdtype(arr.dtype, np.floating):
+        logger.warning(
+            "%s: field '%s': expected float32 joint values, found %s; converted to float32 (integer "
+            "encoder counts would need scaling to rad and mm first)",
+            path,
+            name,
+            arr.dtype,
         )
     arr = arr.astype(np.float32)
     bad = ~np.isfinite(arr)
@@ -76,25 +103,58 @@ def _joint_array(f: h5py.File, path: Path, name: str, *, required: bool = True) 
     return arr
 
 
-def _times(f: h5py.File, path: Path, name: str, length: int, of: str) -> np.ndarray | None:
+def _unit_hint(ratio: float) -> str:
+    """For timestamps `ratio` times too coarse: the unit they were probably written in."""
+    for power, unit in ((9, "nanoseconds"), (6, "microseconds"), (3, "milliseconds")):
+        if abs(np.log10(ratio) - power) < 0.5:
+            return f"; these look like {unit}: write seconds"
+    return ""
+
+
+def check_times(arr: np.ndarray, path: Path, name: str, raw_fps: float) -> None:
+    """Timestamps must be finite, strictly increasing seconds at a rate near `raw_fps`."""
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise RawDataError(path, name, "finite seconds", f"{arr[bad[0]]} at index {bad[0]} (NaN or infinite)")
+    d = np.diff(arr)
+    if d.size and (d <= 0).any():
+        i = int(np.flatnonzero(d <= 0)[0]) + 1
+        kind = "a duplicate" if d[i - 1] == 0 else "out of order"
+        raise RawDataError(
+            path,
+            name,
+            "strictly increasing seconds",
+            f"{kind} at index {i} ({arr[i]!r} after {arr[i - 1]!r})",
+        )
+    if d.size >= 2:
+        step = float(np.median(d))
+        rate = 1.0 / step
+        if not raw_fps / RATE_FACTOR <= rate <= raw_fps * RATE_FACTOR:
+            raise RawDataError(
+                path,
+                name,
+                f"seconds, at a rate within {RATE_FACTOR:g}x of the raw rate {raw_fps:g} Hz (--raw-fps)",
+                f"a median step of {step:g}, i.e. {rate:.3g} samples per unit{_unit_hint(raw_fps / rate)}",
+            )
+
+
+def _times(f: h5py.File, path: Path, name: str, length: int, of: str, raw_fps: float) -> np.ndarray | None:
     arr = _read(f, path, name, required=False)
     if arr is None:
         return None
     arr = np.asarray(arr, dtype=np.float64).reshape(-1)
     if arr.shape[0] != length:
         raise RawDataError(path, name, f"{length} timestamps (one per sample of {of})", f"{arr.shape[0]}")
-    if not np.all(np.isfinite(arr)) or np.any(np.diff(arr) <= 0):
-        raise RawDataError(
-            path, name, "finite, strictly increasing seconds", "non-increasing or non-finite values"
-        )
+    check_times(arr, path, name, raw_fps)
     return arr
 
 
-def _flags(f: h5py.File, path: Path, name: str, length: int) -> np.ndarray:
+def _flags(f: h5py.File, path: Path, name: str, length: int | None = None) -> np.ndarray:
     arr = _read(f, path, name)
     arr = np.asarray(arr).reshape(-1) if arr.ndim <= 1 or (arr.ndim == 2 and arr.shape[1] == 1) else arr
-    if arr.ndim != 1 or arr.shape[0] != length:
-        raise RawDataError(path, name, f"shape ({length},), one flag per point cloud", f"shape {arr.shape}")
+    if arr.ndim != 1 or (length is not None and arr.shape[0] != length):
+        want = f"({length},)" if length is not None else "(T_s,)"
+        raise RawDataError(path, name, f"shape {want}, one flag per point cloud", f"shape {arr.shape}")
     if not np.all(np.isin(arr, (0, 1))):
         raise RawDataError(path, name, "0/1 flags", f"values {np.unique(arr)[:5].tolist()}")
     return arr.astype(bool)
@@ -137,13 +197,35 @@ class ImetaHdf5Reader:
 
     name = "imeta-hdf5"
 
+    def __init__(self, raw_fps: float = L.RAW_FPS, colour_order: str = "recorder"):
+        if colour_order not in COLOUR_ORDERS:
+            raise ValueError(f"colour_order must be one of {COLOUR_ORDERS}, got '{colour_order}'")
+        if not raw_fps > 0:
+            raise ValueError(f"raw_fps must be positive, got {raw_fps}")
+        self.raw_fps = float(raw_fps)
+        self.colour_order = colour_order
+
     def list_episodes(self, raw_dir: Path) -> list[Path]:
+        """`episode_<i>.hdf5` files in index order; two files with one index are refused."""
         raw_dir = Path(raw_dir)
         if not raw_dir.is_dir():
             raise FileNotFoundError(f"--raw-dir {raw_dir} is not a directory")
-        found = [(L.episode_index_of(p.name), p) for p in raw_dir.glob(L.EPISODE_GLOB)]
-        found = [(i, p) for i, p in found if i is not None]
-        return [p for _, p in sorted(found)]
+        by_index: dict[int, list[Path]] = {}
+        for p in raw_dir.glob(L.EPISODE_GLOB):
+            i = L.episode_index_of(p.name)
+            if i is not None and p.is_file():
+                by_index.setdefault(i, []).append(p)
+        for i, ps in sorted(by_index.items()):
+            if len(ps) > 1:
+                names = sorted(p.name for p in ps)
+                raise RawDataError(
+                    raw_dir,
+                    "<file names>",
+                    f"one file per episode index (index {i})",
+                    f"{len(ps)} files: {', '.join(names)}",
+                    hint="Rename or remove all but one",
+                )
+        return [ps[0] for _, ps in sorted(by_index.items())]
 
     def probe(self, path: Path) -> dict:
         path = Path(path)
@@ -160,22 +242,26 @@ class ImetaHdf5Reader:
             if task is None:
                 raise RawDataError(path, f"attrs['{L.ATTR_TASK}']", "a task description", "nothing (missing)")
             task = task.decode() if isinstance(task, bytes) else str(task)
-            raw_fps = float(f.attrs.get(L.ATTR_RAW_FPS, L.RAW_FPS))
+            raw_fps = float(f.attrs.get(L.ATTR_RAW_FPS, self.raw_fps))
             skipping = bool(f.attrs.get(L.ATTR_SKIP_STATIC, False))
 
             state = _joint_array(f, path, L.STATE)
             action = _joint_array(f, path, L.ACTION)
             T = state.shape[0]
-            if action.shape[0] != T:
-                raise RawDataError(path, L.ACTION, f"{T} frames (as {L.STATE})", f"{action.shape[0]}")
+            if action.shape != state.shape:
+                raise RawDataError(
+                    path, L.ACTION, f"shape {state.shape} (as {L.STATE})", f"shape {action.shape}"
+                )
             extra = {}
             for name in (L.VELOCITY, L.EFFORT):
                 arr = _joint_array(f, path, name, required=False)
                 if arr is not None:
-                    if arr.shape[0] != T:
-                        raise RawDataError(path, name, f"{T} frames (as {L.STATE})", f"{arr.shape[0]}")
+                    if arr.shape != state.shape:
+                        raise RawDataError(
+                            path, name, f"shape {state.shape} (as {L.STATE})", f"shape {arr.shape}"
+                        )
                     extra[name] = arr
-            state_times = _times(f, path, L.timestamps_state(), T, L.STATE)
+            state_times = _times(f, path, L.timestamps_state(), T, L.STATE, raw_fps)
             has_times = state_times is not None
             if L.TIMESTAMPS in f and not has_times:
                 raise RawDataError(
@@ -200,10 +286,10 @@ class ImetaHdf5Reader:
                         path, field, "variable-length uint8 JPEG bytes (T,)", f"{frames.dtype} {frames.shape}"
                     )
                 frames = list(frames)
-                times = _times(f, path, L.timestamps_image(cam), len(frames), field)
+                times = _times(f, path, L.timestamps_image(cam), len(frames), field, raw_fps)
                 cams[cam] = CameraStream(
                     num_frames=len(frames),
-                    decode=functools.partial(decode_jpeg, frames, src, field),
+                    decode=functools.partial(decode_jpeg, frames, src, field, colour_order=self.colour_order),
                     field=field,
                     times=times,
                 )
@@ -214,12 +300,26 @@ class ImetaHdf5Reader:
                     pfield = L.tactile_path(sensor, L.POINTS)
                     points = _points(f, path, pfield)
                     n = points.shape[0]
+                    cfield, sfield = L.tactile_path(sensor, L.CONTACT), L.tactile_path(sensor, L.SLIP)
+                    contact, slip = _flags(f, path, cfield), _flags(f, path, sfield)
+                    if len(contact) == len(slip) != n:  # the flags agree: the clouds are short or long
+                        raise RawDataError(
+                            path,
+                            pfield,
+                            f"{len(contact)} point clouds (one per contact and slip flag)",
+                            f"{n}",
+                        )
+                    for name, flags in ((cfield, contact), (sfield, slip)):
+                        if len(flags) != n:
+                            raise RawDataError(
+                                path, name, f"shape ({n},), one flag per point cloud", f"shape {flags.shape}"
+                            )
                     tactile[sensor] = TactileStream(
                         points=points,
-                        contact=_flags(f, path, L.tactile_path(sensor, L.CONTACT), n),
-                        slip=_flags(f, path, L.tactile_path(sensor, L.SLIP), n),
+                        contact=contact,
+                        slip=slip,
                         field=pfield,
-                        times=_times(f, path, L.timestamps_tactile(sensor), n, pfield),
+                        times=_times(f, path, L.timestamps_tactile(sensor), n, pfield, raw_fps),
                     )
         return RawEpisode(
             source=src,

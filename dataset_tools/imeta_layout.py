@@ -9,10 +9,12 @@ Official layout (IMETA recorder, one file per episode, 30 Hz, no timestamps):
     episode_<i>.hdf5
       attrs["task"]                      str
       /observation/state                 float32 (T, 7)   6 joints (rad) + gripper (mm)
+                                         (T, 14) two arms: right arm's 7, then the left's
       /observation/velocity              float32 (T, 7)   optional
       /observation/effort                float32 (T, 7)   optional
-      /action                            float32 (T, 7)
-      /observation/images/<camera>       vlen uint8 (T,)  one JPEG per frame
+      /action                            float32 (T, 7)   (T, 14) for two arms
+      /observation/images/<camera>       vlen uint8 (T,)  one JPEG per frame, holding RGB
+                                         as cv2.imencode writes an RGB array (see imeta_hdf5)
 
 Tactile extension (FeelWorld, attrs["feelworld_tactile_version"] = "1"):
 
@@ -52,7 +54,11 @@ POINTS = "points"
 CONTACT = "contact"
 SLIP = "slip"
 
-JOINT_DIM = 7
+JOINT_DIM = 7  # one arm: 6 joints + gripper
+# Joint widths the recorder writes: one arm, or two (`two_master_slave`: the right arm's 7
+# values, then the left arm's 7; cameras `cam_right_wrist`, `cam_high`, `came_left_wrist`, sic).
+JOINT_DIMS = (JOINT_DIM, 2 * JOINT_DIM)
+TWO_ARM_CAMERAS = ("cam_right_wrist", "cam_high", "came_left_wrist")
 
 
 def image_path(camera: str) -> str:

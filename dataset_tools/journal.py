@@ -1,9 +1,15 @@
-"""Commit / rollback state that makes a conversion safe to interrupt and rerun.
+"""Crash-safe writing of LeRobot datasets: the commit journal, the root lock and `WriterSession`.
+
+Every writer of datasets in this project (`feelworld-convert`, `feelworld-cache-latents`, the
+twin's demo writer, recording) goes through one `WriterSession`, so that each gets the same
+guarantees: one writer per root at a time (`RootLock`), no resume over changed sources (each
+episode record carries its source's identity), and an interrupted run that leaves nothing
+half-written.
 
 LeRobot's writer appends episodes to shared parquet and mp4 files and rewrites `info.json` and
 `stats.json` after every episode, but only flushes the episode index on `finalize()`. A process
-killed between the two leaves a dataset whose files disagree. The converter therefore commits:
-after every `commit_every` episodes it finalizes the writer, snapshots the small metadata files
+killed between the two leaves a dataset whose files disagree. The session therefore commits:
+after every `commit_every` episodes (or `commit_seconds`, whichever comes first) it finalizes the writer, snapshots the small metadata files
 and records every dataset file with its size in `<root>/.feelworld_convert/state.json`, written
 atomically (the rename is the commit point). The next run rolls back whatever was written after
 the last commit (files LeRobot created since: resumed writers always start new files) and goes
@@ -12,10 +18,15 @@ on from there. Committed files are never touched.
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import hashlib
 import json
 import logging
 import os
 import shutil
+import time
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 logger = logging.getLogger(__name__)
@@ -157,7 +168,7 @@ class Journal:
             if not p.is_file() or p.stat().st_size != size:
                 found = p.stat().st_size if p.is_file() else "no file"
                 raise RuntimeError(
-                    f"{self.root}: committed file '{rel}' was changed outside feelworld-convert: "
+                    f"{self.root}: committed file '{rel}' was changed after it was committed: "
                     f"expected {size} bytes, found {found}. Reconvert into a new --root."
                 )
         # Stale temp files of our own state folder (an interrupted commit).
@@ -169,3 +180,319 @@ class Journal:
         if removed:
             logger.warning("%s: rolled back an interrupted run: %s", self.root, ", ".join(removed))
         return removed
+
+    def discard(self) -> list[str]:
+        """Remove this dataset (for `--overwrite`): only files the journal committed or manages.
+
+        Files the journal does not know of (a user's notes in the folder) are kept, and so is
+        the folder then; nothing is removed with `rmtree`.
+        """
+        self.rollback()
+        removed = []
+        for rel in [*self.state["files"], *SNAPSHOT_FILES]:
+            p = self.root / rel
+            if p.is_file():
+                p.unlink()
+                removed.append(rel)
+        _remove_tree_files(self.dir)
+        for d in sorted((p for p in self.root.rglob("*") if p.is_dir()), key=lambda p: -len(p.parts)):
+            if not any(d.iterdir()):
+                d.rmdir()
+        if not any(self.root.iterdir()):
+            self.root.rmdir()
+        logger.warning(
+            "%s: removed the existing dataset (%d files) to write it anew", self.root, len(removed)
+        )
+        return removed
+
+
+# ---------------------------------------------------------------------------- source identity
+
+IDENTITY_BLOCK = 1 << 20  # bytes hashed at each end of a source file
+
+
+def file_identity(path: Path, block: int = IDENTITY_BLOCK) -> str:
+    """Identity of a raw file: its size and a SHA-256 of its first and last `block` bytes.
+
+    Cheap on large recordings (2 MiB read per file) and different for a new recording that
+    happens to have the old one's name and size: HDF5 files carry their data, JPEGs included,
+    near both ends.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        h.update(f.read(block))
+        if size > block:
+            f.seek(max(block, size - block))
+            h.update(f.read(block))
+    return f"{size}:{h.hexdigest()[:32]}"
+
+
+class SourcesChangedError(ValueError):
+    pass
+
+
+# ---------------------------------------------------------------------------- root lock
+
+
+class RootLockedError(RuntimeError):
+    pass
+
+
+class RootLock:
+    """An exclusive lock on a dataset root, held for a whole writing run.
+
+    The lock is an `flock` on `<parent>/.<root name>.lock` (next to the root: LeRobot creates
+    the root itself and refuses one that exists). The kernel releases it when the process dies,
+    kill -9 included, so a crashed run never leaves a stale lock; the file itself may stay and
+    is harmless. A second writer on the same root is refused with the holder's command and pid.
+    """
+
+    def __init__(self, root: Path, tool: str):
+        self.root = Path(root).absolute()
+        self.tool = tool
+        self.path = self.root.parent / f".{self.root.name}.lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> RootLock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as e:
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+                os.close(fd)
+                if e.errno in (errno.EAGAIN, errno.EACCES):
+                    raise RootLockedError(
+                        f"{self.root} is being written by {holder} (lock {self.path}); wait for it to "
+                        "finish, or write to another root"
+                    ) from None
+                raise
+            # The holder before us may have removed the file after we opened it: lock the file
+            # that is at the path now, not a removed one.
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{self.tool} (pid {os.getpid()})\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        fcntl.flock(self._fd, fcntl.LOCK_UN)
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> RootLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+# ---------------------------------------------------------------------------- writer session
+
+
+class WriterSession:
+    """One crash-safe run of a dataset writer: lock, resume checks, episodes, commits, rollback.
+
+        with WriterSession(root, tool="feelworld-convert", settings=cfg.settings(),
+                           create=lambda features: LeRobotDataset.create(...),
+                           resume=lambda: LeRobotDataset.resume(...),
+                           sources={"episode_0.hdf5": file_identity(p), ...}) as session:
+            for name in names:
+                if name in session.done:
+                    continue
+                session.add_episode(frames, {"name": name, ...}, features=features)
+
+    On entry the root is locked (`RootLock`); an existing root written by a session is rolled
+    back to its last commit, its settings must equal `settings` and every finished episode's
+    recorded source identity must equal the one in `sources` (`SourcesChangedError` otherwise,
+    unless `overwrite`, which discards the old dataset); a root not written by a session is
+    refused. `check_existing(journal)`, when given, may refuse an existing root for reasons of
+    the writer's own (after the rollback, before the checks above). `add_episode` opens the writer on first use (`create(features)` for a new dataset,
+    `resume()` for an existing one), adds the frames, saves the episode and commits after
+    `commit_every` episodes or `commit_seconds` seconds, whichever comes first. On exit, normal
+    or not, the writer is finalized and the work committed; an episode interrupted while its
+    frames were being added is dropped, one interrupted inside LeRobot's `save_episode` is
+    rolled back to the last commit.
+
+    Each episode record is stored in the journal as given; `name` is required, and `source_id`
+    is added from `sources` when the name is there.
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        *,
+        tool: str,
+        settings: dict,
+        create: Callable[[dict], object],
+        resume: Callable[[], object],
+        sources: Mapping[str, str] | None = None,
+        overwrite: bool = False,
+        commit_every: int = 10,
+        commit_seconds: float = 60.0,
+        check_existing: Callable[[Journal], None] | None = None,
+    ):
+        if commit_every < 1 or commit_seconds < 0:
+            raise ValueError(
+                f"commit_every must be >= 1 and commit_seconds >= 0, got {commit_every}, {commit_seconds}"
+            )
+        self.root = Path(root)
+        self.tool = tool
+        self.settings = settings
+        self._create, self._resume = create, resume
+        self.sources = dict(sources or {})
+        self.overwrite = overwrite
+        self.commit_every = commit_every
+        self.commit_seconds = commit_seconds
+        self._check_existing = check_existing
+        self.journal: Journal | None = None
+        self.writer = None
+        self.pending: list[dict] = []
+        self.skipped: list[dict] = []
+        self.phase = "idle"
+        self._lock = RootLock(self.root, tool)
+        self._last_commit = time.monotonic()
+
+    # ------------------------------------------------------------ entry checks
+    def __enter__(self) -> WriterSession:
+        self._lock.acquire()
+        try:
+            self._open_journal()
+        except BaseException:
+            self._lock.release()
+            raise
+        return self
+
+    def _open_journal(self) -> None:
+        journal = Journal.load(self.root)
+        if journal is None:
+            if self.root.exists():
+                raise FileExistsError(
+                    f"{self.root} exists but was not written by {self.tool} (no {Journal.path_for(self.root)}); "
+                    "choose a new root (LeRobot creates the dataset folder itself; if a run was killed "
+                    "before its first episode was written, this folder holds nothing converted)"
+                )
+            return
+        journal.rollback()
+        if self.overwrite:
+            journal.discard()
+            return
+        if self._check_existing is not None:
+            self._check_existing(journal)
+        old = journal.state["settings"]
+        diff = {k: (old.get(k), v) for k, v in self.settings.items() if old.get(k) != v}
+        if diff:
+            raise ValueError(
+                f"{self.root} was written with other settings: "
+                + ", ".join(f"{k}: dataset has {a!r}, this run asks for {b!r}" for k, (a, b) in diff.items())
+                + ". Use the same settings to resume, or a new root."
+            )
+        changed = []
+        for e in journal.episodes:
+            now = self.sources.get(e["name"])
+            if now is not None and e.get("source_id") is not None and e["source_id"] != now:
+                changed.append(e["name"])
+            elif now is not None and e.get("source_id") is None:
+                logger.warning("%s: %s has no recorded source identity; not checked", self.root, e["name"])
+        if changed:
+            raise SourcesChangedError(
+                f"{self.root}: {len(changed)} source(s) changed since they were written: "
+                f"{', '.join(changed[:10])}{' ...' if len(changed) > 10 else ''} (same name, other content). "
+                "Write into a new root, or pass --overwrite to write this one anew"
+            )
+        self.journal = journal
+
+    # ------------------------------------------------------------ state
+    @property
+    def done(self) -> dict[str, dict]:
+        """Episodes already in the dataset (committed, or written in this run), by name."""
+        out = self.journal.done if self.journal is not None else {}
+        return {**out, **{e["name"]: e for e in self.pending}}
+
+    @property
+    def features(self) -> dict | None:
+        """The dataset's features as the journal recorded them (None before the first episode)."""
+        return self.journal.state["features"] if self.journal is not None else None
+
+    @property
+    def next_index(self) -> int:
+        return (len(self.journal.episodes) if self.journal is not None else 0) + len(self.pending)
+
+    @property
+    def episodes(self) -> list[dict]:
+        """Every committed episode record (call after the session has exited for this run's too)."""
+        return self.journal.episodes if self.journal is not None else []
+
+    # ------------------------------------------------------------ writing
+    def add_episode(self, frames: Iterable[dict], record: dict, *, features: dict | None = None) -> None:
+        """Write one episode: its frames (for `add_frame`) and its journal record."""
+        if self.writer is None:
+            if self.journal is None:
+                if features is None:
+                    raise ValueError("the first episode of a new dataset needs its features")
+                self.writer = self._create(features)
+                self.journal = Journal.start(self.root, self.settings, features)
+                self._last_commit = time.monotonic()
+            else:
+                self.writer = self._resume()
+        record = dict(record)
+        if record["name"] in self.sources:
+            record["source_id"] = self.sources[record["name"]]
+        self.phase = "adding"
+        for frame in frames:
+            self.writer.add_frame(frame)
+        self.phase = "saving"
+        self.writer.save_episode()
+        self.phase = "idle"
+        self.pending.append(record)
+        if (
+            len(self.pending) >= self.commit_every
+            or time.monotonic() - self._last_commit >= self.commit_seconds
+        ):
+            self.commit()
+
+    def skip(self, record: dict) -> None:
+        """Note a source that was not written (bad input); kept in the journal's `skipped`."""
+        self.skipped.append(record)
+
+    def commit(self) -> None:
+        """Finalize the writer and commit; the next episode resumes a fresh writer."""
+        if self.writer is not None:
+            self.writer.finalize()
+            self.writer = None
+        if self.journal is not None:
+            self.journal.commit(self.pending, self.skipped)
+        self.pending = []
+        self._last_commit = time.monotonic()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if self.writer is not None:
+                if self.phase == "adding":  # the buffer and its temp images go; saved episodes stay
+                    self.writer.clear_episode_buffer()
+                self.writer.finalize()
+                self.writer = None
+                if self.phase == "saving":  # inside LeRobot's save_episode: undo to the last commit
+                    self.journal.rollback()
+                    self.pending = []
+                    return
+            if self.journal is not None:
+                self.journal.commit(self.pending, self.skipped)
+                self.pending = []
+        finally:
+            self._lock.release()

@@ -4,7 +4,7 @@ A reader turns one raw episode (a file or a folder, whatever its layout) into a 
 named streams of samples, each with its own sample times. Everything after that (validation of
 lengths against times, time alignment, downsampling, label statistics, writing) is shared. A new
 raw layout (a folder of mp4 + npz, a rosbag export) is a new `RawReader`, registered in
-`READERS`, not a fork of the converter.
+`readers.READERS`, not a fork of the converter.
 """
 
 from __future__ import annotations
@@ -50,8 +50,8 @@ class RawEpisode:
     source: str
     task: str
     raw_fps: float
-    state: np.ndarray  # (T, 7) float32
-    action: np.ndarray  # (T, 7) float32
+    state: np.ndarray  # (T, 7) float32, or (T, 14) for two arms (right arm's 7, then the left's)
+    action: np.ndarray  # (T, 7) or (T, 14) float32, as the state
     cameras: dict[str, CameraStream]
     tactile: dict[str, TactileStream] = field(default_factory=dict)
     state_times: np.ndarray | None = None
@@ -83,15 +83,3 @@ class RawReader(Protocol):
     def read(self, path: Path, cameras: Sequence[str] | None = None) -> RawEpisode:
         """Read one episode. Raises `RawDataError` naming the file and the field."""
         ...
-
-
-def get_reader(name: str) -> RawReader:
-    from .imeta_hdf5 import ImetaHdf5Reader
-
-    readers: dict[str, type] = {ImetaHdf5Reader.name: ImetaHdf5Reader}
-    if name not in readers:
-        raise ValueError(f"Unknown raw layout '{name}'. Known layouts: {sorted(readers)}")
-    return readers[name]()
-
-
-READER_NAMES = ("imeta-hdf5",)

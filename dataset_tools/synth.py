@@ -183,6 +183,18 @@ def tactile_clouds(sc: dict, n_points: int, rng: np.random.Generator, side: int)
     return pts.astype(np.float32)
 
 
+def recorder_jpeg(rgb: np.ndarray, quality: int = 90) -> np.ndarray:
+    """JPEG bytes of an RGB frame as the official recorder writes them.
+
+    The recorder passes the RGB array straight to `cv2.imencode`, which assumes BGR: the file's
+    bytes hold red where a standard decoder expects blue. `cv2.imdecode` gives the RGB back.
+    """
+    ok, jpg = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError(f"cv2.imencode failed on a frame of shape {rgb.shape}")
+    return jpg.reshape(-1)
+
+
 def write_episode(path: Path, index: int, cfg: SynthConfig) -> dict:
     """Write one synthetic `episode_<index>.hdf5`; returns its ground-truth summary."""
     rng = np.random.default_rng([cfg.seed, index])
@@ -207,11 +219,7 @@ def write_episode(path: Path, index: int, cfg: SynthConfig) -> dict:
             ds = f.create_dataset(L.image_path(cam), (T,), dtype=vlen)
             for t in range(T):
                 rgb = render(sc, t, cam, cfg.height, cfg.width)
-                ok, jpg = cv2.imencode(
-                    ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality]
-                )
-                assert ok
-                ds[t] = jpg.reshape(-1)
+                ds[t] = recorder_jpeg(rgb, cfg.jpeg_quality)
         if cfg.tactile:
             f.attrs[L.ATTR_TACTILE_VERSION] = L.TACTILE_VERSION
             for side, sensor in zip((-1, 1), cfg.sensors, strict=False):

@@ -54,6 +54,25 @@ JOINT_NAMES: tuple[str, ...] = (
     "gripper.pos",
 )
 
+# Two-arm recordings (the recorder's `two_master_slave` configuration): 14-D state and action,
+# the right arm's 7 values, then the left arm's 7.
+TWO_ARM_STATE_DIM = 2 * STATE_DIM
+TWO_ARM_JOINT_NAMES: tuple[str, ...] = tuple(f"right_{n}" for n in JOINT_NAMES) + tuple(
+    f"left_{n}" for n in JOINT_NAMES
+)
+
+
+def joint_names(dim: int) -> list[str]:
+    """Per-value names of a state or action of width `dim`: one arm (7) or two arms (14)."""
+    if dim == STATE_DIM:
+        return list(JOINT_NAMES)
+    if dim == TWO_ARM_STATE_DIM:
+        return list(TWO_ARM_JOINT_NAMES)
+    raise ValueError(
+        f"state width must be {STATE_DIM} (one arm) or {TWO_ARM_STATE_DIM} (two arms), got {dim}"
+    )
+
+
 # Imeta-Y1 command limits in the state / action layout (joints 1-6 in rad, gripper opening in
 # mm), from the vendor URDF `y1_with_gripper_0912` and the 0-80 mm gripper stroke. The MuJoCo
 # twin, the robot's safety module and the planner's clipping all read these.
@@ -117,6 +136,7 @@ def build_features(
     tactile_sensors: Mapping[str, int],
     *,
     use_videos: bool = True,
+    state_dim: int = STATE_DIM,
 ) -> dict[str, dict]:
     """Feature schema for `LeRobotDataset.create`.
 
@@ -125,6 +145,7 @@ def build_features(
         tactile_sensors: sensor name -> number of points N of its point cloud. Empty for a
             vision-only dataset (then contact and slip are left out too).
         use_videos: store cameras as video (True) or as PNG images.
+        state_dim: width of state and action: 7 (one arm) or 14 (two arms, see `joint_names`).
     """
     features: dict[str, dict] = {}
     for cam, (h, w) in cameras.items():
@@ -133,8 +154,9 @@ def build_features(
             "shape": (int(h), int(w), 3),
             "names": ["height", "width", "channels"],
         }
-    features[STATE_KEY] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(JOINT_NAMES)}
-    features[ACTION_KEY] = {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(JOINT_NAMES)}
+    names = joint_names(state_dim)
+    features[STATE_KEY] = {"dtype": "float32", "shape": (state_dim,), "names": names}
+    features[ACTION_KEY] = {"dtype": "float32", "shape": (state_dim,), "names": list(names)}
     for sensor, n_points in tactile_sensors.items():
         features[tactile_key(sensor)] = {
             "dtype": "float32",

@@ -32,6 +32,7 @@ from lerobot_feelworld.features import (
     image_key,
     tactile_key,
 )
+from lerobot_feelworld.video import video_backend
 
 CAMS = ("cam_high", "cam_left_wrist")
 SYNTH = SynthConfig(frames=60, height=48, width=64, points=64, cameras=CAMS, slip_prob=1.0)
@@ -41,7 +42,7 @@ FAST = ["--vcodec", "h264", "--no-progress"]
 def lerobot(root: Path, repo_id: str = "test/feelworld"):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    return LeRobotDataset(repo_id, root=root, video_backend=conv.decoding_backend())
+    return LeRobotDataset(repo_id, root=root, video_backend=video_backend())
 
 
 def column(ds, key) -> np.ndarray:

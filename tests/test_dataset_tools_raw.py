@@ -23,7 +23,8 @@ READER = ImetaHdf5Reader()
 
 
 def jpeg(rgb: np.ndarray) -> np.ndarray:
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    """As the official recorder encodes: the RGB array straight into cv2.imencode (no BGR swap)."""
+    ok, buf = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 95])
     assert ok
     return buf.reshape(-1)
 
