@@ -184,10 +184,18 @@ class Journal:
     def discard(self) -> list[str]:
         """Remove this dataset (for `--overwrite`): only files the journal committed or manages.
 
-        Files the journal does not know of (a user's notes in the folder) are kept, and so is
-        the folder then; nothing is removed with `rmtree`.
+        A root that also holds files the journal does not know of (a user's notes) is refused
+        before anything is removed: the writer must create the root anew, and nothing is
+        removed with `rmtree`.
         """
         self.rollback()
+        known = {*self.state["files"], *SNAPSHOT_FILES}
+        foreign = [rel for rel in _files(self.root) if rel not in known]
+        if foreign:
+            raise FileExistsError(
+                f"{self.root}: cannot overwrite, it holds files that are not part of the dataset: "
+                f"{', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}; move them away first"
+            )
         removed = []
         for rel in [*self.state["files"], *SNAPSHOT_FILES]:
             p = self.root / rel
