@@ -39,7 +39,9 @@ from lerobot_feelworld.features import (
     STATE_KEY,
     TACTILE_LATENT_PREFIX,
     VISUAL_LATENT_KEY,
+    as_points,
     is_tactile_key,
+    tactile_points_of,
 )
 from lerobot_feelworld.video import video_backend
 
@@ -103,6 +105,9 @@ def _encode_episode(src, policy, lo: int, hi: int, in_keys: list[str], batch_siz
     for start in range(lo, hi, batch_size):
         items = [src[i] for i in range(start, min(start + batch_size, hi))]
         batch = {k: v.to(device) for k, v in _frames_batch(items, in_keys).items()}
+        for k in batch:  # a flat (3N,) tactile storage back to (N, 3) for the encoder
+            if is_tactile_key(k):
+                batch[k] = as_points(batch[k], tactile_points_of(src.meta.features[k]))
         with torch.no_grad():
             lat = policy.encode_observations(batch)
         items_all += items

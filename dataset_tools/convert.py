@@ -28,10 +28,12 @@ import numpy as np
 from lerobot_feelworld.features import (
     CONTACT_KEY,
     SLIP_KEY,
+    TACTILE_STORAGES,
     build_features,
     camera_of,
     sensor_of,
     split_keys,
+    tactile_points_of,
 )
 from lerobot_feelworld.video import video_backend
 
@@ -76,6 +78,7 @@ class ConvertConfig:
     raw_fps: float = 30.0  # rate of recordings that do not state theirs (the official recorder's)
     colour_order: str = "recorder"  # see imeta_hdf5.COLOUR_ORDERS
     refuse_frame_skipping: bool = False  # refuse files that look recorded with skip_static_data
+    tactile_storage: str = "points"  # "flat" (3N,) for lerobot-edit-dataset; see features.TACTILE_STORAGES
     format: str = "v3.0"
     push_to_hub: bool = False
     private: bool = False
@@ -88,6 +91,10 @@ class ConvertConfig:
         self.raw_dir, self.root = Path(self.raw_dir), Path(self.root)
         if self.format not in FORMATS:
             raise ValueError(f"format must be one of {FORMATS}, got '{self.format}'")
+        if self.tactile_storage not in TACTILE_STORAGES:
+            raise ValueError(
+                f"tactile_storage must be one of {TACTILE_STORAGES}, got '{self.tactile_storage}'"
+            )
         if self.colour_order not in COLOUR_ORDERS:
             raise ValueError(f"colour_order must be one of {tuple(COLOUR_ORDERS)}, got '{self.colour_order}'")
         if self.action_mode not in ACTION_MODES:
@@ -127,6 +134,7 @@ class ConvertConfig:
             # Datasets converted before the reader followed the recorder's colour order have no
             # such setting: resuming them is refused rather than mixing two colour orders.
             "colour_order": self.colour_order,
+            "tactile_storage": self.tactile_storage,
         }
 
 
@@ -227,7 +235,7 @@ def _encoder(cfg: ConvertConfig):
 def _schema_of_features(features: dict) -> tuple[dict, dict]:
     groups = split_keys(list(features))
     cams = {camera_of(k): tuple(features[k]["shape"][:2]) for k in groups["images"]}
-    tac = {sensor_of(k): int(features[k]["shape"][0]) for k in groups["tactile"]}
+    tac = {sensor_of(k): tactile_points_of(features[k]) for k in groups["tactile"]}
     return cams, tac
 
 
@@ -397,8 +405,16 @@ def _write_episodes(
             if cams is None:  # the first good episode sets the schema
                 cams, tac = pe.camera_shapes, pe.tactile_points
             rec = _episode_record(path, session.next_index, pe)
-            features = build_features(cams, tac, use_videos=cfg.use_videos, state_dim=pe.state.shape[1])
-            session.add_episode(pe.iter_frames(), rec, features=features)
+            features = build_features(
+                cams,
+                tac,
+                use_videos=cfg.use_videos,
+                state_dim=pe.state.shape[1],
+                tactile_storage=cfg.tactile_storage,
+            )
+            session.add_episode(
+                pe.iter_frames(flat_tactile=cfg.tactile_storage == "flat"), rec, features=features
+            )
             report.converted.append(rec)
             report.raw_frames_converted += pe.raw_frames
             progress.update(pe.raw_frames, pe.num_frames)
@@ -576,6 +592,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "array); standard: ordinary JPEGs (any other writer)",
     )
     ap.add_argument(
+        "--tactile-storage",
+        choices=TACTILE_STORAGES,
+        default="points",
+        help="points: (N, 3) per sensor; flat: (3N,), which LeRobot's lerobot-edit-dataset can "
+        "delete, split and merge (reshape with lerobot_feelworld.features.as_points)",
+    )
+    ap.add_argument(
         "--refuse-frame-skipping",
         action="store_true",
         help="refuse files that look recorded with skip_static_data on (default: warn)",
@@ -621,6 +644,7 @@ def _config(args: argparse.Namespace) -> ConvertConfig:
         raw_fps=args.raw_fps,
         colour_order=args.colour_order,
         refuse_frame_skipping=args.refuse_frame_skipping,
+        tactile_storage=args.tactile_storage,
         format=args.format,
         push_to_hub=args.push_to_hub,
         private=args.private,

@@ -113,14 +113,18 @@ class PreparedEpisode:
     def tactile_points(self) -> dict[str, int]:
         return {s: int(v.shape[1]) for s, v in self.tactile.items()}
 
-    def iter_frames(self) -> Iterator[dict]:
-        """LeRobot frames for `add_frame` (the writer adds timestamp and frame index)."""
+    def iter_frames(self, flat_tactile: bool = False) -> Iterator[dict]:
+        """LeRobot frames for `add_frame` (the writer adds timestamp and frame index).
+
+        `flat_tactile` stores each cloud as (3N,) (x0, y0, z0, x1, ...), the "flat" form of
+        `features.TACTILE_STORAGES`.
+        """
         for k in range(self.num_frames):
             frame = {image_key(c): v[k] for c, v in self.images.items()}
             frame[STATE_KEY] = self.state[k]
             frame[ACTION_KEY] = self.action[k]
             for s, v in self.tactile.items():
-                frame[tactile_key(s)] = v[k]
+                frame[tactile_key(s)] = v[k].reshape(-1) if flat_tactile else v[k]
             if self.contact is not None:
                 frame[CONTACT_KEY] = np.array([self.contact[k]], np.float32)
                 frame[SLIP_KEY] = np.array([self.slip[k]], np.float32)

@@ -7,8 +7,10 @@ here. Units and frames of reference are documented in CARD.md.
 | ------------------------------ | ----------------- | --------------------------------------------- |
 | observation.images.<camera>    | video (H, W, 3)   | one RGB stream per camera                     |
 | observation.state              | float32 (7,)      | 6 joint positions (rad) + gripper (mm)        |
+|                                | float32 (14,)     | two arms: the right arm's 7, then the left's  |
 | action                         | float32 (7,)      | the 7-D command, same layout as the state     |
 | observation.tactile.<sensor>   | float32 (N, 3)    | tactile point cloud in the sensor frame (mm)  |
+|                                | or (3N,)          | flat storage form (`as_points` reshapes it)   |
 | observation.contact            | float32 (1,)      | 1.0 when the sensor API reports contact       |
 | observation.slip               | float32 (1,)      | 1.0 when the sensor API reports slip          |
 
@@ -131,12 +133,61 @@ def is_normalised_key(key: str) -> bool:
     return key in (STATE_KEY, ACTION_KEY)
 
 
+# Storage forms of a tactile point cloud in a LeRobot dataset. "points" stores (N, 3) (an
+# Array2D column in parquet). "flat" stores (3 N,) = x0, y0, z0, x1, ... with the (N, 3) shape
+# kept in the feature's names; LeRobot's `lerobot-edit-dataset` (delete_episodes, split, merge)
+# fails on Array2D columns (pandas cannot concatenate the `datasets` extension dtype) and
+# works on the flat form. Readers turn either back into (..., N, 3) with `as_points`:
+#     points = features.as_points(item["observation.tactile.left_finger"], n_points)
+TACTILE_STORAGES: tuple[str, ...] = ("points", "flat")
+TACTILE_POINTS_NAME = "points_xyz_mm"  # names key holding [N, 3] in the flat form
+
+
+def tactile_feature(n_points: int, storage: str = "points") -> dict:
+    """The dataset feature of one tactile sensor's cloud of `n_points` points (see TACTILE_STORAGES)."""
+    n = int(n_points)
+    if storage == "points":
+        return {"dtype": "float32", "shape": (n, 3), "names": ["points", "xyz_mm"]}
+    if storage == "flat":
+        return {"dtype": "float32", "shape": (3 * n,), "names": {TACTILE_POINTS_NAME: [n, 3]}}
+    raise ValueError(f"tactile storage must be one of {TACTILE_STORAGES}, got '{storage}'")
+
+
+def tactile_points_of(feature: Mapping) -> int:
+    """N, the number of points, of a tactile feature in either storage form."""
+    shape = tuple(feature["shape"])
+    if len(shape) == 2 and shape[1] == 3:
+        return int(shape[0])
+    names = feature.get("names")
+    if len(shape) == 1 and isinstance(names, Mapping) and TACTILE_POINTS_NAME in names:
+        return int(names[TACTILE_POINTS_NAME][0])
+    if len(shape) == 1 and shape[0] % 3 == 0:
+        return shape[0] // 3
+    raise ValueError(f"tactile feature: expected shape (N, 3) or (3N,), found {shape}")
+
+
+def is_flat_tactile(feature: Mapping) -> bool:
+    return len(tuple(feature["shape"])) == 1
+
+
+def as_points(x, n_points: int):
+    """(..., 3 N) -> (..., N, 3) for a flat tactile value (tensor or array); (..., N, 3) unchanged."""
+    n = int(n_points)
+    shape = tuple(x.shape)
+    if len(shape) >= 2 and shape[-2:] == (n, 3):
+        return x
+    if not shape or shape[-1] != 3 * n:
+        raise ValueError(f"tactile value: expected shape (..., {n}, 3) or (..., {3 * n}), found {shape}")
+    return x.reshape(*shape[:-1], n, 3)
+
+
 def build_features(
     cameras: Mapping[str, tuple[int, int]],
     tactile_sensors: Mapping[str, int],
     *,
     use_videos: bool = True,
     state_dim: int = STATE_DIM,
+    tactile_storage: str = "points",
 ) -> dict[str, dict]:
     """Feature schema for `LeRobotDataset.create`.
 
@@ -146,6 +197,7 @@ def build_features(
             vision-only dataset (then contact and slip are left out too).
         use_videos: store cameras as video (True) or as PNG images.
         state_dim: width of state and action: 7 (one arm) or 14 (two arms, see `joint_names`).
+        tactile_storage: "points" (N, 3) or "flat" (3N,), see `TACTILE_STORAGES`.
     """
     features: dict[str, dict] = {}
     for cam, (h, w) in cameras.items():
@@ -158,11 +210,7 @@ def build_features(
     features[STATE_KEY] = {"dtype": "float32", "shape": (state_dim,), "names": names}
     features[ACTION_KEY] = {"dtype": "float32", "shape": (state_dim,), "names": list(names)}
     for sensor, n_points in tactile_sensors.items():
-        features[tactile_key(sensor)] = {
-            "dtype": "float32",
-            "shape": (int(n_points), 3),
-            "names": ["points", "xyz_mm"],
-        }
+        features[tactile_key(sensor)] = tactile_feature(n_points, tactile_storage)
     if tactile_sensors:
         features[CONTACT_KEY] = {"dtype": "float32", "shape": (1,), "names": ["contact"]}
         features[SLIP_KEY] = {"dtype": "float32", "shape": (1,), "names": ["slip"]}

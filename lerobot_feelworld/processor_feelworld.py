@@ -55,6 +55,40 @@ class FeelWorldBatchStep(ObservationProcessorStep):
         return features
 
 
+@dataclass
+@ProcessorStepRegistry.register(name="feelworld_tactile_points")
+class FeelWorldTactilePointsStep(ObservationProcessorStep):
+    """Reshapes tactile clouds stored flat, (..., 3N), back to (..., N, 3); a no-op on (N, 3).
+
+    `points` maps each flat tactile key to its N (from the dataset feature, see
+    `features.TACTILE_STORAGES`); datasets in the (N, 3) form give an empty map.
+    """
+
+    points: dict[str, int] | None = None
+
+    def observation(self, observation: dict[str, Tensor]) -> dict[str, Tensor]:
+        out = dict(observation)
+        for key, n in (self.points or {}).items():
+            if isinstance(out.get(key), Tensor):
+                out[key] = F.as_points(out[key], n)
+        return out
+
+    def get_config(self) -> dict[str, Any]:
+        return {"points": dict(self.points or {})}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+def flat_tactile_points(input_features: dict[str, PolicyFeature]) -> dict[str, int]:
+    """Flat tactile inputs (shape (3N,)) and their N."""
+    return {
+        k: ft.shape[0] // 3 for k, ft in input_features.items() if F.is_tactile_key(k) and len(ft.shape) == 1
+    }
+
+
 def make_feelworld_pre_post_processors(
     config: FeelWorldConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -72,6 +106,7 @@ def make_feelworld_pre_post_processors(
     return make_policy_processor_pipelines(
         input_steps=[
             steps.rename_observations,
+            FeelWorldTactilePointsStep(points=flat_tactile_points(config.input_features)),
             steps.add_batch_dim,
             FeelWorldBatchStep(),
             steps.to_device,

@@ -198,6 +198,8 @@ def test_mixed_one_and_two_arm_shapes_are_refused(tmp_path):
 
 @pytest.mark.e2e
 def test_lerobot_train_on_a_two_arm_dataset(tmp_path):
+    """Two arms, stored with flat tactile clouds: sizes come from the features, the pre-processor
+    reshapes the clouds (the (N, 3) form trains in test_e2e_train.py)."""
     raw = tmp_path / "raw"
     raw.mkdir()
     for i in range(2):
