@@ -82,6 +82,9 @@ class ConvertConfig:
     format: str = "v3.0"
     push_to_hub: bool = False
     private: bool = False
+    license: str | None = "apache-2.0"  # Hub license identifier for the card
+    paper_url: str | None = None
+    citation: str | None = None  # BibTeX for the card
     reader: str = "imeta-hdf5"
     robot_type: str = ROBOT_TYPE
     progress: bool = True
@@ -251,6 +254,7 @@ def _episode_record(path: Path, index: int, pe: PreparedEpisode) -> dict:
         "labels_raw": pe.labels_raw.as_dict(),
         "labels_out": pe.labels_out.as_dict(),
         "time_gaps": {k: {"frames": c, "max_s": g} for k, (c, g) in pe.time_gaps.items()},
+        "origin": pe.origin,
     }
 
 
@@ -612,8 +616,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--reader", choices=READER_NAMES, default="imeta-hdf5", help="raw layout")
     ap.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub")
     ap.add_argument("--private", action="store_true")
+    ap.add_argument("--license", default="apache-2.0", help="Hub license identifier on the dataset card")
+    ap.add_argument("--paper-url", default=None, help="paper link on the dataset card")
+    ap.add_argument(
+        "--citation", default=None, help="BibTeX on the dataset card (text, or @FILE to read it from a file)"
+    )
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
+
+
+def _citation(text: str | None) -> str | None:
+    if text and text.startswith("@") and Path(text[1:]).is_file():
+        return Path(text[1:]).read_text()
+    return text
 
 
 def _config(args: argparse.Namespace) -> ConvertConfig:
@@ -648,6 +663,9 @@ def _config(args: argparse.Namespace) -> ConvertConfig:
         format=args.format,
         push_to_hub=args.push_to_hub,
         private=args.private,
+        license=args.license,
+        paper_url=args.paper_url,
+        citation=_citation(args.citation),
         reader=args.reader,
         progress=not args.no_progress,
     )
@@ -671,7 +689,14 @@ def main(argv: list[str] | None = None) -> None:
     if cfg.push_to_hub:
         from .hub import push_dataset
 
-        push_dataset(cfg.dataset_root, cfg.repo_id, private=cfg.private)
+        push_dataset(
+            cfg.dataset_root,
+            cfg.repo_id,
+            private=cfg.private,
+            license=cfg.license,
+            paper_url=cfg.paper_url,
+            citation=cfg.citation,
+        )
         print(f"pushed {cfg.dataset_root} to https://huggingface.co/datasets/{cfg.repo_id}")
 
 

@@ -100,6 +100,7 @@ class PreparedEpisode:
     labels_raw: LabelStats = field(default_factory=LabelStats)
     labels_out: LabelStats = field(default_factory=LabelStats)
     time_gaps: dict[str, tuple[int, float]] = field(default_factory=dict)  # stream -> (count, max s)
+    origin: str = "real"  # see RawEpisode.origin
 
     @property
     def num_frames(self) -> int:
@@ -204,6 +205,7 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         labels_raw=labels_raw,
         labels_out=labels_out,
         time_gaps=pick.gaps,
+        origin=raw.origin,
     )
 
 

@@ -244,6 +244,10 @@ class ImetaHdf5Reader:
             task = task.decode() if isinstance(task, bytes) else str(task)
             raw_fps = float(f.attrs.get(L.ATTR_RAW_FPS, self.raw_fps))
             skipping = bool(f.attrs.get(L.ATTR_SKIP_STATIC, False))
+            origin = f.attrs.get(L.ATTR_ORIGIN, "real")
+            origin = origin.decode() if isinstance(origin, bytes) else str(origin)
+            if origin not in L.ORIGINS:
+                raise RawDataError(path, f"attrs['{L.ATTR_ORIGIN}']", f"one of {L.ORIGINS}", repr(origin))
 
             state = _joint_array(f, path, L.STATE)
             action = _joint_array(f, path, L.ACTION)
@@ -332,4 +336,5 @@ class ImetaHdf5Reader:
             state_times=state_times,
             frame_skipping=skipping,
             extra=extra,
+            origin=origin,
         )

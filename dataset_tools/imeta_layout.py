@@ -26,6 +26,7 @@ Tactile extension (FeelWorld, attrs["feelworld_tactile_version"] = "1"):
       /timestamps/images/<camera>            float64 (T_c,) optional
       /timestamps/tactile/<sensor>           float64 (T_s,) optional
       attrs["skip_static_data"]              bool, optional (recorder option was on)
+      attrs["feelworld_origin"]              "synthetic" | "twin", optional (absent: a real robot)
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ ATTR_TACTILE_VERSION = "feelworld_tactile_version"
 TACTILE_VERSION = "1"
 ATTR_SKIP_STATIC = "skip_static_data"
 ATTR_RAW_FPS = "fps"  # optional; the official recorder does not write it (30 Hz is assumed)
+# Where the data comes from: "synthetic" (feelworld-synth), "twin" (the MuJoCo twin's demo
+# writer); absent in the official recorder's files, which are read as "real" (a real robot).
+ATTR_ORIGIN = "feelworld_origin"
+ORIGINS = ("real", "twin", "synthetic")
 
 STATE = "/observation/state"
 VELOCITY = "/observation/velocity"

@@ -57,6 +57,7 @@ class RawEpisode:
     state_times: np.ndarray | None = None
     frame_skipping: bool = False  # the recorder dropped frames (e.g. `skip_static_data`)
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # velocity, effort: kept, unused
+    origin: str = "real"  # "real" robot, the MuJoCo "twin", or "synthetic" (imeta_layout.ORIGINS)
 
     @property
     def num_frames(self) -> int:

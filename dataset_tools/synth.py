@@ -210,6 +210,7 @@ def write_episode(path: Path, index: int, cfg: SynthConfig) -> dict:
     tmp = path.with_suffix(".hdf5.partial")
     with h5py.File(tmp, "w") as f:
         f.attrs[L.ATTR_TASK] = TASKS[sc["kind"]]
+        f.attrs[L.ATTR_ORIGIN] = "synthetic"
         f.create_dataset(L.STATE, data=state)
         f.create_dataset(L.VELOCITY, data=velocity)
         f.create_dataset(L.EFFORT, data=effort)

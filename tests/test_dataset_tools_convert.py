@@ -262,6 +262,15 @@ def test_vision_only_conversion_of_official_files(tmp_path):
     assert CONTACT_KEY not in ds.meta.features and not any("tactile" in k for k in ds.meta.features)
     assert ds[0][image_key("cam_high")].shape == (3, 24, 32)
     assert report.labels_raw == {}
+    # The card describes what the dataset holds: no tactile claims, tags or sections.
+    from dataset_tools.hub import card_description, card_tags, origins
+
+    card = card_description(tmp_path / "b")
+    assert "without tactile data" in card and "recorded on a real Imeta-Y1 robot" in card
+    for claim in ("Visuo-tactile", "DM (Daimon)", "Tactile extension", "Label statistics", "observation.tactile"):
+        assert claim not in card, claim
+    tags = card_tags(ds.meta.features, origins(tmp_path / "b"))
+    assert "tactile" not in tags and "visuo-tactile" not in tags and "synthetic" not in tags
 
 
 def test_v21_export_is_accepted_by_lerobot_v21_to_v30(raw_dir, converted, tmp_path):
@@ -331,6 +340,12 @@ def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypa
             "--root",
             str(root),
             "--push-to-hub",
+            "--license",
+            "cc-by-4.0",
+            "--paper-url",
+            "https://arxiv.org/abs/0000.00000",
+            "--citation",
+            "@article{feelworld, title={FeelWorld}}",
             *FAST,
         ]
     )
@@ -367,8 +382,15 @@ def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypa
         "observation.contact",
         "feelworld",
         "LeRobot",
+        "synthetic: procedural scenes",
+        "license: cc-by-4.0",
+        "https://arxiv.org/abs/0000.00000",
+        "@article{feelworld, title={FeelWorld}}",
+        "- synthetic",
+        "- visuo-tactile",
     ):
         assert text in card, text
+    assert "recorded on a real" not in card
     ep = Journal.load(root).state["episodes"]
     slip_frames = sum(e["labels_out"]["slip_frames"] for e in ep)
     assert "| dataset (6 fps) | 36 |" in card and f"| {slip_frames} |" in card
