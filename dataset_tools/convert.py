@@ -268,7 +268,7 @@ class _Progress:
 
             self.bar = tqdm(total=total, unit="ep", desc="converting", dynamic_ncols=True)
 
-    def update(self, raw_frames: int, out_frames: int) -> None:
+    def update(self, out_frames: int) -> None:
         self.frames += out_frames
         if self.bar is not None:
             dt = max(time.perf_counter() - self.t0, 1e-9)
@@ -404,7 +404,7 @@ def _write_episodes(
                     raise pe
                 logger.warning("skipping %s", pe)
                 session.skip({"source": str(path), "field": pe.field, "error": str(pe)})
-                progress.update(0, 0)
+                progress.update(0)
                 continue
             if cams is None:  # the first good episode sets the schema
                 cams, tac = pe.camera_shapes, pe.tactile_points
@@ -421,7 +421,7 @@ def _write_episodes(
             )
             report.converted.append(rec)
             report.raw_frames_converted += pe.raw_frames
-            progress.update(pe.raw_frames, pe.num_frames)
+            progress.update(pe.num_frames)
     finally:
         progress.close()
 

@@ -178,7 +178,7 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
     grid = output_grid(raw, spec, times)
     pick = _Picker(grid, spec.time_tolerance_s)
     state = raw.state[pick(L.STATE, times.state)]
-    action = resample.select_action(raw.action, times.state, grid, spec.action_mode)
+    action = resample.downsample_actions(raw.action, times.state, grid, spec.action_mode)
     images = {
         c: _kept_images(raw.source, s, pick(s.field, times.cameras[c]), spec) for c, s in raw.cameras.items()
     }

@@ -78,7 +78,7 @@ def window_any(flags: np.ndarray, times: np.ndarray, grid: Grid) -> np.ndarray:
     return hits
 
 
-def select_action(action: np.ndarray, times: np.ndarray, grid: Grid, mode: str) -> np.ndarray:
+def downsample_actions(action: np.ndarray, times: np.ndarray, grid: Grid, mode: str) -> np.ndarray:
     """(K, A) actions at the output rate, per the documented `mode`."""
     if mode not in ACTION_MODES:
         raise ValueError(f"action mode must be one of {ACTION_MODES}, got '{mode}'")
@@ -94,7 +94,3 @@ def select_action(action: np.ndarray, times: np.ndarray, grid: Grid, mode: str) 
     count = np.maximum(hi - lo, 1)[:, None]
     mean = (csum[hi] - csum[lo]) / count
     return np.where(empty[:, None], action[near], mean).astype(action.dtype)
-
-
-def label_share(flags: np.ndarray) -> float:
-    return float(np.mean(flags)) if len(flags) else 0.0

@@ -111,75 +111,70 @@ def _remove_own_export(dst: Path) -> None:
     dst.rmdir()
 
 
-def export_v21(src: Path, dst: Path) -> Path:
-    """Write the v2.1 layout of the v3.0 dataset at `src` into `dst` (atomically replaced)."""
-    src, dst = Path(src), Path(dst)
-    info = json.loads((src / "meta/info.json").read_text())
+def _episodes_table(src: Path) -> pd.DataFrame:
     ep_files = sorted((src / "meta/episodes").glob("*/*.parquet"))
-    episodes = pd.concat([pd.read_parquet(f) for f in ep_files], ignore_index=True).sort_values(
-        "episode_index"
-    )
-    tasks = pd.read_parquet(src / "meta/tasks.parquet")
-    chunks_size = int(info["chunks_size"])
-    fps = int(info["fps"])
-    video_keys = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
+    return pd.concat([pd.read_parquet(f) for f in ep_files], ignore_index=True).sort_values("episode_index")
 
+
+def _start_export(src: Path, dst: Path) -> Path:
+    """A fresh `<dst>.partial` folder (a left-over one of our own is removed first)."""
     tmp = dst.with_name(dst.name + ".partial")
     if tmp.exists():
         _remove_own_export(tmp)
     (tmp / "meta").mkdir(parents=True)
     (tmp / MARKER).write_text("v2.1 export of " + str(src) + "\n")
+    return tmp
 
-    # Data: one parquet per episode, rows unchanged.
-    tables = {}
-    for f in sorted((src / "data").glob("*/*.parquet")):
-        tables[f] = pq.read_table(f)
-    data = _plain_arrow(pa.concat_tables(list(tables.values())).combine_chunks())
+
+def _export_data(src: Path, tmp: Path, episodes: pd.DataFrame, chunks_size: int) -> tuple[list, list]:
+    """One parquet per episode, rows unchanged. Returns the episodes.jsonl and stats rows."""
+    tables = [pq.read_table(f) for f in sorted((src / "data").glob("*/*.parquet"))]
+    data = _plain_arrow(pa.concat_tables(tables).combine_chunks())
     ep_col = data.column("episode_index").to_numpy()
     ep_rows, stats_rows = [], []
     for _, ep in episodes.iterrows():
         i = int(ep["episode_index"])
-        chunk = i // chunks_size
-        sel = data.filter(pa.array(ep_col == i))
-        out = tmp / V21_DATA_PATH.format(episode_chunk=chunk, episode_index=i)
+        out = tmp / V21_DATA_PATH.format(episode_chunk=i // chunks_size, episode_index=i)
         out.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(sel, out)
+        pq.write_table(data.filter(pa.array(ep_col == i)), out)
         ep_rows.append(
             {"episode_index": i, "tasks": [str(t) for t in ep["tasks"]], "length": int(ep["length"])}
         )
         stats_rows.append({"episode_index": i, "stats": _unflatten_stats(ep.to_dict())})
+    return ep_rows, stats_rows
 
-    # Videos: decode each v3.0 file once, cut by the episode's timestamps, re-encode per episode.
-    for key in video_keys:
-        vinfo = info["features"][key].get("info", {})
-        codec = vinfo.get("video.codec", "av1")
-        pix_fmt = vinfo.get("video.pix_fmt", "yuv420p")
-        decoded: dict[Path, tuple[list, list]] = {}
-        for _, ep in episodes.iterrows():
-            i = int(ep["episode_index"])
-            vf = src / info["video_path"].format(
-                video_key=key,
-                chunk_index=int(ep[f"videos/{key}/chunk_index"]),
-                file_index=int(ep[f"videos/{key}/file_index"]),
-            )
-            if vf not in decoded:
-                decoded = {vf: _decode_frames(vf)}  # files are visited in order: keep one in memory
-            frames, times = decoded[vf]
-            t0, n = float(ep[f"videos/{key}/from_timestamp"]), int(ep["length"])
-            first = int(np.argmin(np.abs(np.asarray(times) - t0)))
-            clip = frames[first : first + n]
-            if len(clip) != n:
-                raise RuntimeError(
-                    f"{vf}: episode {i} of '{key}': expected {n} frames from {t0:.3f} s, found {len(clip)}"
-                )
-            _encode(
-                clip,
-                tmp / V21_VIDEO_PATH.format(episode_chunk=i // chunks_size, video_key=key, episode_index=i),
-                fps,
-                codec,
-                pix_fmt,
-            )
 
+def _export_videos(src: Path, tmp: Path, info: dict, key: str, episodes: pd.DataFrame) -> None:
+    """Decode each v3.0 file of `key` once, cut by the episodes' timestamps, re-encode per episode."""
+    chunks_size, fps = int(info["chunks_size"]), int(info["fps"])
+    vinfo = info["features"][key].get("info", {})
+    codec = vinfo.get("video.codec", "av1")
+    pix_fmt = vinfo.get("video.pix_fmt", "yuv420p")
+    decoded: dict[Path, tuple[list, list]] = {}
+    for _, ep in episodes.iterrows():
+        i = int(ep["episode_index"])
+        vf = src / info["video_path"].format(
+            video_key=key,
+            chunk_index=int(ep[f"videos/{key}/chunk_index"]),
+            file_index=int(ep[f"videos/{key}/file_index"]),
+        )
+        if vf not in decoded:
+            decoded = {vf: _decode_frames(vf)}  # files are visited in order: keep one in memory
+        frames, times = decoded[vf]
+        t0, n = float(ep[f"videos/{key}/from_timestamp"]), int(ep["length"])
+        first = int(np.argmin(np.abs(np.asarray(times) - t0)))
+        clip = frames[first : first + n]
+        if len(clip) != n:
+            raise RuntimeError(
+                f"{vf}: episode {i} of '{key}': expected {n} frames from {t0:.3f} s, found {len(clip)}"
+            )
+        out = tmp / V21_VIDEO_PATH.format(episode_chunk=i // chunks_size, video_key=key, episode_index=i)
+        _encode(clip, out, fps, codec, pix_fmt)
+
+
+def _write_v21_meta(tmp: Path, info: dict, tasks: pd.DataFrame, ep_rows: list, stats_rows: list) -> None:
+    chunks_size = int(info["chunks_size"])
+    video_keys = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
     n_eps = len(ep_rows)
     v21_info = {k: v for k, v in info.items() if k not in ("data_files_size_in_mb", "video_files_size_in_mb")}
     v21_info.update(
@@ -199,8 +194,19 @@ def export_v21(src: Path, dst: Path) -> Path:
         tmp / "meta/tasks.jsonl", [{"task_index": int(r.task_index), "task": t} for t, r in tasks.iterrows()]
     )
 
+
+def export_v21(src: Path, dst: Path) -> Path:
+    """Write the v2.1 layout of the v3.0 dataset at `src` into `dst` (atomically replaced)."""
+    src, dst = Path(src), Path(dst)
+    info = json.loads((src / "meta/info.json").read_text())
+    episodes = _episodes_table(src)
+    tmp = _start_export(src, dst)
+    ep_rows, stats_rows = _export_data(src, tmp, episodes, int(info["chunks_size"]))
+    for key in (k for k, ft in info["features"].items() if ft["dtype"] == "video"):
+        _export_videos(src, tmp, info, key, episodes)
+    _write_v21_meta(tmp, info, pd.read_parquet(src / "meta/tasks.parquet"), ep_rows, stats_rows)
     if dst.exists():
         _remove_own_export(dst)
     os.replace(tmp, dst)
-    logger.info("wrote the v2.1 layout of %s to %s (%d episodes)", src, dst, n_eps)
+    logger.info("wrote the v2.1 layout of %s to %s (%d episodes)", src, dst, len(ep_rows))
     return dst

@@ -267,7 +267,13 @@ def test_vision_only_conversion_of_official_files(tmp_path):
 
     card = card_description(tmp_path / "b")
     assert "without tactile data" in card and "recorded on a real Imeta-Y1 robot" in card
-    for claim in ("Visuo-tactile", "DM (Daimon)", "Tactile extension", "Label statistics", "observation.tactile"):
+    for claim in (
+        "Visuo-tactile",
+        "DM (Daimon)",
+        "Tactile extension",
+        "Label statistics",
+        "observation.tactile",
+    ):
         assert claim not in card, claim
     tags = card_tags(ds.meta.features, origins(tmp_path / "b"))
     assert "tactile" not in tags and "visuo-tactile" not in tags and "synthetic" not in tags

@@ -94,11 +94,11 @@ def test_action_modes():
     times = np.arange(30) / 30.0
     action = np.arange(30, dtype=np.float32)[:, None].repeat(7, 1)
     grid = resample.make_grid([(0.0, times[-1])], 6.0)
-    assert resample.select_action(action, times, grid, "last")[:, 0].tolist() == [4, 9, 14, 19, 24, 29]
-    assert resample.select_action(action, times, grid, "first")[:, 0].tolist() == [0, 5, 10, 15, 20, 25]
-    assert resample.select_action(action, times, grid, "mean")[:, 0].tolist() == [2, 7, 12, 17, 22, 27]
+    assert resample.downsample_actions(action, times, grid, "last")[:, 0].tolist() == [4, 9, 14, 19, 24, 29]
+    assert resample.downsample_actions(action, times, grid, "first")[:, 0].tolist() == [0, 5, 10, 15, 20, 25]
+    assert resample.downsample_actions(action, times, grid, "mean")[:, 0].tolist() == [2, 7, 12, 17, 22, 27]
     with pytest.raises(ValueError, match="action mode"):
-        resample.select_action(action, times, grid, "median")
+        resample.downsample_actions(action, times, grid, "median")
 
 
 def test_timestamps_with_a_gap_hold_nearest_and_are_reported():

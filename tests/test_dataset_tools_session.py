@@ -89,7 +89,9 @@ def test_second_writer_on_a_locked_root_is_refused_with_the_holder(tmp_path):
     root = tmp_path / "ds"
     with session(root) as first:
         first.add_episode([{}], {"name": "a"}, features=FEATURES)
-        with pytest.raises(RootLockedError, match=rf"{root} is being written by test-writer \(pid {os.getpid()}\)"):
+        with pytest.raises(
+            RootLockedError, match=rf"{root} is being written by test-writer \(pid {os.getpid()}\)"
+        ):
             with session(root):
                 pass
     write(root, ["a", "b"])  # free again once the first session ended
