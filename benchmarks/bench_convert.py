@@ -1,7 +1,7 @@
 """Benchmark (not a test): conversion throughput, and the latent cache's effect on training.
 
     python benchmarks/bench_convert.py [--episodes 2] [--frames 150] [--codecs libsvtav1,h264]
-        [--train-steps 10] [--preset tiny] [--work /tmp/feelworld_bench]
+        [--train-steps 10] [--preset tiny] [--work /tmp/feelworld_bench] [--commit-cost]
 
 1. Conversion: synthetic Imeta-Y1 recordings with 3 cameras at 640x480 (JPEG in HDF5, 30 Hz) and
    two 256-point tactile clouds, converted to 6 fps with each video codec. Reports raw frames/s
@@ -9,6 +9,9 @@
 2. Training: forward + backward + optimiser step of FeelWorldPolicy on batches from the video
    dataset (decode video, run the frozen encoders every step) and from its latent cache
    (`feelworld-cache-latents`), same batch size and window. Reports steps/s and where time goes.
+3. With --commit-cost: the same conversion committed after every episode (`--commit-seconds 0`)
+   against the default (every 10 episodes or 60 s), and the files each leaves: the price of the
+   finest resume granularity.
 """
 
 from __future__ import annotations
@@ -32,14 +35,20 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, torch threads {torch.get_num_threads()}, no GPU used"
 
 
-def bench_convert(raw: Path, work: Path, codec: str, workers: int, episodes: int, frames: int) -> dict:
-    root = work / f"ds_{codec}_w{workers}"
+def bench_convert(raw: Path, work: Path, codec: str, workers: int, episodes: int, frames: int, **cfg) -> dict:
+    root = work / f"ds_{codec}_w{workers}{'_' + '_'.join(f'{k}{v}' for k, v in cfg.items()) if cfg else ''}"
     if root.exists():
         shutil.rmtree(root)  # our own benchmark output
     t0 = time.perf_counter()
     rep = convert(
         ConvertConfig(
-            raw_dir=raw, repo_id="bench/feelworld", root=root, vcodec=codec, workers=workers, progress=False
+            raw_dir=raw,
+            repo_id="bench/feelworld",
+            root=root,
+            vcodec=codec,
+            workers=workers,
+            progress=False,
+            **cfg,
         )
     )
     wall = time.perf_counter() - t0
@@ -121,6 +130,7 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--preset", default="tiny")
     ap.add_argument("--work", type=Path, default=Path("/tmp/feelworld_bench"))
+    ap.add_argument("--commit-cost", action="store_true", help="also time a commit after every episode")
     args = ap.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     args.work.mkdir(parents=True, exist_ok=True)
@@ -146,6 +156,17 @@ def main() -> None:
             print(
                 f"convert  codec={codec:10s} workers={w}: {r['wall_s']:6.1f} s  {r['raw_fps']:6.1f} raw frames/s  "
                 f"{r['out_fps']:5.1f} output frames/s  {r['x_realtime']:.2f}x real time"
+            )
+
+    if args.commit_cost:
+        codec = args.codecs.split(",")[0]
+        for label, kw in (("default commits", {}), ("commit every episode", {"commit_seconds": 0.0})):
+            r = bench_convert(raw, args.work, codec, 1, args.episodes, args.frames, **kw)
+            files = sum(
+                1 for p in r["root"].rglob("*") if p.is_file() and ".feelworld_convert" not in p.parts
+            )
+            print(
+                f"convert  codec={codec:10s} {label:22s}: {r['wall_s']:6.1f} s  {r['raw_fps']:6.1f} raw frames/s  {files} dataset files"
             )
 
     if args.train_steps <= 0:
