@@ -308,3 +308,27 @@ def test_short_points_stream_blames_the_points(tmp_path):
         ImetaHdf5Reader().read(p)
     assert e.value.field == "/observation/tactile/left_finger/points"
     assert "expected 20 point clouds (one per contact and slip flag), found 15" in str(e.value)
+
+
+def test_latent_cache_refuses_a_source_converted_anew(raw3, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from dataset_tools.cache_latents import build_policy, cache_latents
+
+    raw = tmp_path / "raw"
+    shutil.copytree(raw3, raw)
+    (raw / "episode_2.hdf5").unlink()
+    root, out = tmp_path / "ds", tmp_path / "cache"
+    convert(cfg(raw, root))
+    policy = build_policy(
+        LeRobotDatasetMetadata("t/s", root=root).features, preset="tiny", cameras=["cam_high"]
+    )
+    cache_latents("t/s", root, out, policy, commit_every=1, progress=False)
+    assert all(e.get("source_id") for e in Journal.load(out).episodes)
+    # The source is converted anew from other recordings with the same names and counts.
+    generate(raw, 2, SynthConfig(**{**SYNTH.__dict__, "seed": 7}))
+    convert(cfg(raw, root, overwrite=True))
+    with pytest.raises(SourcesChangedError, match="episode_0"):
+        cache_latents("t/s", root, out, policy, progress=False)
+    res = cache_latents("t/s", root, out, policy, overwrite=True, progress=False)
+    assert (res["episodes"], res["cached_now"]) == (2, 2)
