@@ -197,16 +197,25 @@ def test_mixed_one_and_two_arm_shapes_are_refused(tmp_path):
 
 
 @pytest.mark.e2e
-def test_lerobot_train_on_a_two_arm_dataset(tmp_path):
-    """Two arms, stored with flat tactile clouds: sizes come from the features, the pre-processor
-    reshapes the clouds (the (N, 3) form trains in test_e2e_train.py)."""
+@pytest.mark.parametrize("storage", ["points", "flat"])
+def test_lerobot_train_on_a_two_arm_dataset(tmp_path, storage):
+    """Two arms: the policy's sizes come from the features. With flat tactile storage the
+    pre-processor reshapes the clouds (without it the tactile encoder gets 48 coordinates)."""
     raw = tmp_path / "raw"
     raw.mkdir()
     for i in range(2):
         write_recorder(raw / f"episode_{i}.hdf5", T=60, cams=TWO_ARM_CAMS, dim=14)
     root = tmp_path / "ds"
     convert(
-        ConvertConfig(raw_dir=raw, repo_id="t/two", root=root, vcodec="h264", progress=False, resize=(24, 32))
+        ConvertConfig(
+            raw_dir=raw,
+            repo_id="t/two",
+            root=root,
+            vcodec="h264",
+            progress=False,
+            resize=(24, 32),
+            tactile_storage=storage,
+        )
     )
     out = tmp_path / "out"
     args = [
@@ -233,6 +242,8 @@ def test_lerobot_train_on_a_two_arm_dataset(tmp_path):
     import json
 
     cfg = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
-    assert cfg["input_features"][F.STATE_KEY]["shape"] == [14] and cfg["output_features"][F.ACTION_KEY][
-        "shape"
-    ] == [14]
+    assert cfg["input_features"][F.STATE_KEY]["shape"] == [14]
+    assert cfg["output_features"][F.ACTION_KEY]["shape"] == [14]
+    want = [48] if storage == "flat" else [16, 3]
+    assert cfg["input_features"][F.tactile_key("left_finger")]["shape"] == want
+    assert "Checkpoint policy after step 2" in proc.stdout + proc.stderr
