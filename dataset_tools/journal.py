@@ -410,13 +410,21 @@ class WriterSession:
                 + ", ".join(f"{k}: dataset has {a!r}, this run asks for {b!r}" for k, (a, b) in diff.items())
                 + ". Use the same settings to resume, or a new root."
             )
-        changed = []
+        changed, unchecked = [], []
         for e in journal.episodes:
             now = self.sources.get(e["name"])
             if now is not None and e.get("source_id") is not None and e["source_id"] != now:
                 changed.append(e["name"])
             elif now is not None and e.get("source_id") is None:
-                logger.warning("%s: %s has no recorded source identity; not checked", self.root, e["name"])
+                unchecked.append(e["name"])
+        if unchecked:  # written before source identities were recorded
+            logger.warning(
+                "%s: %d episode(s) have no recorded source identity and were not checked against their "
+                "sources (%s ...)",
+                self.root,
+                len(unchecked),
+                unchecked[0],
+            )
         if changed:
             raise SourcesChangedError(
                 f"{self.root}: {len(changed)} source(s) changed since they were written: "

@@ -81,6 +81,7 @@ def raw3(tmp_path_factory) -> Path:
 # ---------------------------------------------------------------- one writer per root
 
 
+@pytest.mark.e2e
 def test_second_converter_on_the_same_root_is_refused(raw3, tmp_path):
     root = tmp_path / "ds"
     script = textwrap.dedent(
@@ -229,6 +230,7 @@ def test_episode_converted_later_cannot_land_out_of_index_order(raw3, tmp_path):
 # ---------------------------------------------------------------- resume granularity
 
 
+@pytest.mark.e2e
 def test_kill_redoes_only_episodes_since_the_last_commit(raw3, tmp_path):
     """SIGKILL while the third episode is written: with --commit-seconds 0 the first two stay."""
     root = tmp_path / "ds"
