@@ -681,7 +681,9 @@ def main(argv: list[str] | None = None) -> None:
     try:
         report = convert(cfg)
     except RawDataError as e:
-        hint = "" if cfg.skip_bad else "\n(pass --skip-bad to skip bad episodes and go on)"
+        # The hint only where --skip-bad would help: one bad episode, and not given already.
+        helps = not cfg.skip_bad and e.field not in ("<file names>", "<all episodes>")
+        hint = "\n(pass --skip-bad to skip bad episodes and go on)" if helps else ""
         raise SystemExit(f"error: {e}{hint}") from None
     except (OSError, ValueError, RootLockedError, SourcesChangedError, VerificationError) as e:
         raise SystemExit(f"error: {e}") from None

@@ -199,8 +199,10 @@ def test_ignored_files_are_listed_and_duplicate_indices_refused(raw3, tmp_path):
         assert f"ignored {name}: not named episode_<i>.hdf5" in proc.stdout, proc.stdout
     shutil.copy(raw3 / "episode_1.hdf5", raw / "episode_01.hdf5")
     shutil.copy(raw3 / "episode_2.hdf5", raw / "episode_1.hdf5")
-    err = one_line_error(cli("--raw-dir", str(raw), "--root", str(tmp_path / "ds2")))
+    proc = cli("--raw-dir", str(raw), "--root", str(tmp_path / "ds2"))
+    err = one_line_error(proc)
     assert "one file per episode index (index 1)" in err and "episode_01.hdf5, episode_1.hdf5" in err
+    assert "--skip-bad" not in proc.stderr  # skipping would not help here
 
 
 def test_episode_converted_later_cannot_land_out_of_index_order(raw3, tmp_path):
