@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import logging
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_feelworld import latent_cache
 from lerobot_feelworld.features import (
     ACTION_KEY,
     LABEL_KEYS,
@@ -41,15 +41,16 @@ from lerobot_feelworld.features import (
     VISUAL_LATENT_KEY,
     as_points,
     is_tactile_key,
+    latent_feature,
     tactile_points_of,
 )
+from lerobot_feelworld.latent_cache import LATENT_CACHE_INFO
 from lerobot_feelworld.video import video_backend
 
 from .journal import Journal, WriterSession
 
 logger = logging.getLogger(__name__)
 
-LATENT_CACHE_INFO = "feelworld_latents.json"  # the same name the policy reads (modeling_feelworld)
 COPIED_KEYS = (STATE_KEY, ACTION_KEY, *LABEL_KEYS)
 
 
@@ -118,7 +119,7 @@ def _encode_episode(src, policy, lo: int, hi: int, in_keys: list[str], batch_siz
 def _cache_features(src, copied: list[str], lat: dict[str, np.ndarray]) -> dict:
     features = {k: dict(src.meta.features[k]) for k in copied}
     for k, v in lat.items():
-        features[k] = {"dtype": "float32", "shape": tuple(v.shape[1:]), "names": None}
+        features[k] = latent_feature(v.shape[1:])
     return features
 
 
@@ -167,7 +168,7 @@ def cache_latents(
     }
 
     def check_existing(journal: Journal) -> None:
-        made = json.loads((out_root / "meta" / LATENT_CACHE_INFO).read_text())
+        made = latent_cache.read_info(out_root)
         if made["encoders"] != fingerprint:
             raise ValueError(
                 f"{out_root} holds latents made by other encoders ({made['encoders']}); this run uses "
@@ -180,7 +181,7 @@ def cache_latents(
         dst = LeRobotDataset.create(
             out_repo_id, src.fps, features, root=out_root, robot_type=src.meta.robot_type, use_videos=False
         )
-        (out_root / "meta" / LATENT_CACHE_INFO).write_text(json.dumps(info, indent=1))
+        latent_cache.write_info(out_root, info)
         return dst
 
     session = WriterSession(

@@ -217,6 +217,12 @@ def build_features(
     return features
 
 
+def latent_feature(shape: Sequence[int]) -> dict:
+    """The dataset feature of a precomputed latent (`observation.latent.*`): float32 of `shape`
+    ((S, D_v) for the visual latent, (d_tau,) per tactile sensor)."""
+    return {"dtype": "float32", "shape": tuple(int(n) for n in shape), "names": None}
+
+
 def split_keys(keys: Sequence[str]) -> dict[str, list[str]]:
     """Group feature keys by role: images, tactile, labels, state, latents, other."""
     groups: dict[str, list[str]] = {

@@ -21,6 +21,7 @@ from safetensors.torch import save_file
 from torch import Tensor
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld import latent_cache
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.planning.cem import CEMResult
@@ -36,8 +37,6 @@ logger = logging.getLogger(__name__)
 quiet_torchcodec_fallback()
 
 SAFETENSORS_FILE = "model.safetensors"
-# Written by `feelworld-cache-latents` into `<dataset root>/meta/`: the encoders that made it.
-LATENT_CACHE_INFO = "feelworld_latents.json"
 
 
 class FeelWorldPolicy(PreTrainedPolicy):
@@ -190,15 +189,20 @@ class FeelWorldPolicy(PreTrainedPolicy):
         has_images = any(k.startswith(F.IMAGE_PREFIX) for k in config.input_features)
         if F.VISUAL_LATENT_KEY not in config.input_features or has_images or config.cameras:
             return
-        recorded = "the cameras recorded in <cache>/meta/" + LATENT_CACHE_INFO
-        if dataset_meta is not None:
-            info = Path(dataset_meta.root) / "meta" / LATENT_CACHE_INFO
-            if info.is_file():
-                recorded = json.dumps(json.loads(info.read_text())["encoders"].get("cameras"))
+        recorded = "the cameras recorded in <cache>/meta/" + latent_cache.LATENT_CACHE_INFO
+        if dataset_meta is not None and latent_cache.recorded_cameras(dataset_meta.root) is not None:
+            recorded = json.dumps(latent_cache.recorded_cameras(dataset_meta.root))
         raise ValueError(
             f"the dataset holds precomputed '{F.VISUAL_LATENT_KEY}' and no images, so the policy cannot "
             f"tell which cameras it covers: pass --policy.cameras='{recorded}'"
         )
+
+    def n_points(self, sensor: str) -> int:
+        """N, the points per cloud of `sensor` in the training data (either storage form)."""
+        key = F.tactile_key(sensor)
+        if key not in self.config.input_features:
+            raise KeyError(f"this checkpoint has no point-cloud feature '{key}' (only latents)")
+        return F.tactile_points_of({"shape": self.config.input_features[key].shape})
 
     @property
     def goal_keys(self) -> list[str]:
@@ -215,21 +219,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
         }
 
     def check_latent_cache(self, root: Path) -> None:
-        """Refuse a latent cache that another encoder made."""
-        info_path = root / "meta" / LATENT_CACHE_INFO
-        if not info_path.is_file():
-            raise FileNotFoundError(
-                f"{info_path} is missing: a dataset with '{F.VISUAL_LATENT_KEY}' must be written by "
-                "feelworld-cache-latents, which records the encoders it used"
-            )
-        made_by = json.loads(info_path.read_text())["encoders"]
-        ours = self.encoder_fingerprint()
-        for part in ("visual", "tactile", "cameras", "sensors"):
-            if made_by.get(part) != ours[part]:
-                raise ValueError(
-                    f"latent cache {root} was made with {part} = {made_by.get(part)}, "
-                    f"but this policy uses {ours[part]}; rebuild the cache with feelworld-cache-latents"
-                )
+        """Refuse a latent cache that other encoders made (see `latent_cache`)."""
+        latent_cache.check_encoders(root, self.encoder_fingerprint())
 
     def get_optim_params(self) -> list:
         return [p for p in self.model.parameters() if p.requires_grad]
@@ -336,7 +327,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             if lkey in batch:
                 out[lkey] = batch[lkey]
             elif pkey in batch:
-                pts = batch[pkey]
+                pts = F.as_points(batch[pkey], self.n_points(sensor))  # (3N,) storage -> (N, 3)
                 lead = pts.shape[:-2]
                 out[lkey] = self.tactile_encoder(pts.reshape(-1, *pts.shape[-2:])).view(*lead, -1)
             else:
@@ -419,6 +410,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 obs[key] = obs[key].unsqueeze(0)
         for sensor in self.sensors:
             key = F.tactile_key(sensor)
+            if key in obs and key in self.config.input_features:
+                obs[key] = F.as_points(obs[key], self.n_points(sensor))
             if key in obs and obs[key].ndim == 2:
                 obs[key] = obs[key].unsqueeze(0)
         latents = self.encode_observations(obs)
@@ -576,7 +569,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
         for sensor in self.sensors:
             key = F.tactile_key(sensor)
             if key in cfg.input_features:
-                expected[key] = tuple(cfg.input_features[key].shape)
+                n = self.n_points(sensor)
+                expected[key] = (n, 3)
+                if key in obs and obs[key].ndim == 2 and obs[key].shape[-1] == 3 * n:
+                    obs[key] = F.as_points(obs[key], n)  # the flat (3N,) storage form
         for key, shape in expected.items():
             if key in obs and tuple(obs[key].shape[1:]) != shape:
                 raise ValueError(

@@ -311,3 +311,21 @@ def test_feelworld_plan_names_a_missing_camera(tmp_path):
         plan_cli.main([*argv, "--out", str(tmp_path / "out")])
     msg = str(err.value)
     assert "cam_right_wrist" in msg and "'cam_high', 'cam_left_wrist'" in msg and "\n" not in msg
+
+
+def test_flat_tactile_storage_plans_and_sets_goals_like_points():
+    """A dataset that stores clouds flat (3N,) (for lerobot-edit-dataset) gives the same plan."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    inputs = dict(tiny_config().input_features)
+    for s in ("left_finger", "right_finger"):
+        inputs[F.tactile_key(s)] = PolicyFeature(FeatureType.STATE, (3 * N_POINTS,))
+    flat, batch = make(goal=False, input_features=inputs)
+    points, _ = make(goal=False)
+    goal, obs = observation(batch, 4), observation(batch, 0)
+    flat_goal = {k: (v.flatten(1) if F.is_tactile_key(k) else v) for k, v in goal.items()}
+    flat_obs = {k: (v.flatten(1) if F.is_tactile_key(k) else v) for k, v in obs.items()}
+    points.set_goal(goal)
+    flat.set_goal(flat_goal)
+    assert torch.equal(points.goal_tactile, flat.goal_tactile)
+    assert torch.equal(points.select_action(obs), flat.select_action(flat_obs))

@@ -1,0 +1,51 @@
+"""Provenance of a latent cache: which frozen encoders made a dataset of precomputed latents.
+
+`feelworld-cache-latents` writes `<cache root>/meta/feelworld_latents.json` with the encoders'
+fingerprints (`FeelWorldPolicy.encoder_fingerprint()`); the policy refuses to train on a cache
+that other encoders made. Both read the file's name and layout from here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+LATENT_CACHE_INFO = "feelworld_latents.json"
+FINGERPRINT_PARTS = ("visual", "tactile", "cameras", "sensors")
+
+
+def info_path(root: str | Path) -> Path:
+    return Path(root) / "meta" / LATENT_CACHE_INFO
+
+
+def read_info(root: str | Path) -> dict[str, Any]:
+    """The cache's provenance record; FileNotFoundError names the file when it is missing."""
+    path = info_path(root)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} is missing: a dataset of precomputed latents must be written by "
+            "feelworld-cache-latents, which records the encoders it used"
+        )
+    return json.loads(path.read_text())
+
+
+def write_info(root: str | Path, info: dict[str, Any]) -> None:
+    info_path(root).write_text(json.dumps(info, indent=1))
+
+
+def check_encoders(root: str | Path, fingerprint: dict[str, Any]) -> None:
+    """Refuse a cache whose recorded encoders differ from `fingerprint` in any part."""
+    made_by = read_info(root)["encoders"]
+    for part in FINGERPRINT_PARTS:
+        if made_by.get(part) != fingerprint[part]:
+            raise ValueError(
+                f"latent cache {root} was made with {part} = {made_by.get(part)}, but this policy uses "
+                f"{fingerprint[part]}; rebuild the cache with feelworld-cache-latents"
+            )
+
+
+def recorded_cameras(root: str | Path) -> list[str] | None:
+    """The cameras a cache covers, or None when it has no provenance record."""
+    path = info_path(root)
+    return json.loads(path.read_text())["encoders"].get("cameras") if path.is_file() else None
