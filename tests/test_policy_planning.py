@@ -157,25 +157,9 @@ def test_best_cost_equals_a_hand_computed_eq15_on_the_full_recompute(mode):
         )
         pol.model.contact_head.net[-1].bias -= probe.contact_logit.median()
         result = pol.plan(ctx, past, generator=torch.Generator().manual_seed(0))
-        fast = latent_planner.plan(
-            pol.model,
-            ctx,
-            past,
-            pol.goal_visual,
-            pol.goal_tactile,
-            pol.planner_settings(),
-            generator=torch.Generator().manual_seed(5),
-        )
-        slow = latent_planner.plan(
-            pol.model,
-            ctx,
-            past,
-            pol.goal_visual,
-            pol.goal_tactile,
-            pol.planner_settings(),
-            generator=torch.Generator().manual_seed(5),
-            reference=True,
-        )
+        args = (pol.model, ctx, past, pol.goal_visual, pol.goal_tactile, pol.planner_settings())
+        fast = latent_planner.plan(*args, generator=torch.Generator().manual_seed(5))
+        slow = latent_planner.plan(*args, generator=torch.Generator().manual_seed(5), reference=True)
         ref = pol.model.rollout_reference(ctx, past, result.best)
         cost, _ = _hand_cost(pol, ref, pol.goal_visual, pol.goal_tactile, 0.7, 2.5, 0.5, mode)
         probe = pol.model.rollout(
