@@ -10,7 +10,7 @@
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 OUT="${1:-demo_out/run-$(date +%Y%m%d-%H%M%S)}"
-STEPS="${DEMO_STEPS:-100}"
+STEPS="${DEMO_STEPS:-40}"  # training steps; the tiny model learns nothing useful either way
 SIZE=96
 mkdir -p "$OUT"
 echo "== 1/6 scripted twin demonstrations (chip) -> $OUT/raw"
