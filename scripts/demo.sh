@@ -41,9 +41,10 @@ echo "== 5/6 lerobot-eval on the twin: one closed-loop chip episode (goal: last 
 lerobot-eval --policy.path="$CKPT" \
   --policy.goal_dataset_root="$OUT/dataset" --policy.goal_dataset_repo_id=local/feelworld_demo \
   --policy.cem_samples=32 --policy.cem_iterations=2 --policy.device=cpu \
+  '--policy.action_max_delta=[0.25,0.25,0.25,0.25,0.25,0.25,16.0]' \
   --env.type=imeta_y1_sim --env.task=chip --env.image_height=$SIZE --env.image_width=$SIZE \
   --eval.n_episodes=1 --eval.batch_size=1 --output_dir="$OUT/eval" 2>&1 | grep -v "per-step change bound" | tail -3
-echo "== 6/6 pictures -> $OUT/sim_demo.png"
+echo "== 6/6 success figure and pictures -> $OUT/sim_demo.png"
 python - "$OUT" <<'PY'
 import json, sys
 from pathlib import Path
@@ -67,7 +68,7 @@ with h5py.File(out / "raw" / f"episode_{ep['episode']}.hdf5") as f:
     times = [0, onset, len(contact) - 1]
     imgs = [cv2.imdecode(np.asarray(f["/observation/images/cam_high"][t]), cv2.IMREAD_COLOR) for t in times]
     pts = f["/observation/tactile/left_finger/points"][min(onset + 15, len(contact) - 1)]
-fig, ax = plt.subplots(1, 4, figsize=(12, 3))
+fig, ax = plt.subplots(1, 5, figsize=(15, 3))
 for a, im, t in zip(ax, imgs, times):
     a.imshow(im)  # cv2.imdecode of a recorder-convention JPEG gives RGB
     a.set_title(f"cam_high, frame {t}")
@@ -76,6 +77,12 @@ sc = ax[3].scatter(pts[:, 1], pts[:, 0], c=pts[:, 2], cmap="viridis", s=12)
 ax[3].set_title("left pad after the grasp: z (mm)")
 ax[3].set_aspect("equal")
 fig.colorbar(sc, ax=ax[3])
+outcomes = {}
+for s in summary:
+    outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
+names = [f"demos: {k}" for k in outcomes] + ["eval: success %"]
+ax[4].barh(names, list(outcomes.values()) + [info["pc_success"]], color=["tab:gray"] * len(outcomes) + ["tab:green"])
+ax[4].set_title(f"lerobot-eval success {info['pc_success']:.0f}% ({info['n_episodes']} ep.)")
 fig.tight_layout()
 fig.savefig(out / "sim_demo.png", dpi=80)
 PY
