@@ -80,9 +80,11 @@ fig.colorbar(sc, ax=ax[3])
 outcomes = {}
 for s in summary:
     outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
-names = [f"demos: {k}" for k in outcomes] + ["eval: success %"]
-ax[4].barh(names, list(outcomes.values()) + [info["pc_success"]], color=["tab:gray"] * len(outcomes) + ["tab:green"])
-ax[4].set_title(f"lerobot-eval success {info['pc_success']:.0f}% ({info['n_episodes']} ep.)")
+n_eval = info["n_episodes"]
+names = [f"demos: {k}" for k in outcomes] + ["eval: success", "eval: other"]
+wins = round(info["pc_success"] * n_eval / 100)
+ax[4].barh(names, [*outcomes.values(), wins, n_eval - wins], color=["tab:gray"] * len(outcomes) + ["tab:green", "tab:red"])
+ax[4].set(title=f"episodes (eval success {info['pc_success']:.0f}%)", xlabel="episodes")
 fig.tight_layout()
 fig.savefig(out / "sim_demo.png", dpi=80)
 PY
