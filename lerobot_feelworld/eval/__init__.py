@@ -1,0 +1,1 @@
+"""Evaluation of FeelWorld checkpoints: metrics, decoders, tables and figures (`feelworld-eval`)."""
