@@ -1,0 +1,292 @@
+"""`feelworld-eval`: the paper's Tables I, II, IV and Figures 4, 5 for one or more checkpoints.
+
+Loads each checkpoint with its pre-processor, reads the chosen episodes of a FeelWorld LeRobot
+dataset once, and writes `report.json` (every number), `report.md` (the tables, side by side)
+and PNG figures into `--out`. Latent-space, contact and slip metrics need no decoder; pixel
+metrics need `--decoder` (from `feelworld-train-decoder`), Chamfer needs `--tactile-decoder`
+(from `feelworld-pretrain-tactile`), LPIPS / FID / FVD need their backbone weights on disk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.eval import data as D
+from lerobot_feelworld.eval import evaluate as E
+from lerobot_feelworld.eval import metrics as M
+
+logger = logging.getLogger(__name__)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="feelworld-eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--policy-path", nargs="+", required=True, help="checkpoint folders (…/pretrained_model)")
+    p.add_argument("--names", nargs="+", help="display names of the checkpoints (default: from the paths)")
+    p.add_argument("--dataset-root", help="local LeRobot dataset folder")
+    p.add_argument("--repo-id", help="dataset repo id (with --dataset-root, the id recorded for it)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--episodes", type=int, nargs="+", help="episodes to evaluate (default: all)")
+    p.add_argument("--horizons", type=int, nargs="+", default=list(E.DEFAULT_HORIZONS))
+    p.add_argument("--table-horizon", type=int, default=10, help="horizon of Tables I and II (paper: 10)")
+    p.add_argument("--transition-window", type=int, default=E.TRANSITION_WINDOW)
+    p.add_argument("--stride", type=int, default=1, help="frames between rollout start points")
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--decoder", type=Path, help="visual decoder from feelworld-train-decoder")
+    p.add_argument("--tactile-decoder", type=Path, help="tactile decoder from feelworld-pretrain-tactile")
+    p.add_argument("--lpips-weights", type=Path, help=f"torchvision AlexNet weights ({M.LPIPS_ALEX.filename})")
+    p.add_argument("--fid-weights", type=Path, help=f"torchvision Inception-v3 weights ({M.FID_INCEPTION.filename})")
+    p.add_argument("--fvd-weights", type=Path, help=f"TorchScript I3D ({M.FVD_I3D.filename})")
+    p.add_argument("--figure-episodes", type=int, default=2, help="episodes with a timeline figure")
+    p.add_argument("--device", default="cpu")
+    args = p.parse_args(argv)
+    if args.dataset_root is None and args.repo_id is None:
+        p.error("give --dataset-root or --repo-id")
+    if args.names and len(args.names) != len(args.policy_path):
+        p.error(f"--names has {len(args.names)} entries for {len(args.policy_path)} checkpoints")
+    if args.stride < 1 or args.batch_size < 1:
+        p.error("--stride and --batch-size must be >= 1")
+    return args
+
+
+def load_backbones(args: argparse.Namespace, want_pixels: bool) -> E.Backbones:
+    b = E.Backbones()
+    specs = (
+        ("lpips", M.LPIPS_ALEX, args.lpips_weights, M.LPIPSMetric),
+        ("fid", M.FID_INCEPTION, args.fid_weights, M.InceptionFeatures),
+        ("fvd", M.FVD_I3D, args.fvd_weights, M.I3DFeatures),
+    )
+    for attr, spec, path, cls in specs:
+        found = M.resolve_weights(spec, path)  # raises WeightsMissing for a wrong explicit path
+        if not want_pixels:
+            b.skipped[attr] = f"{spec.metric} skipped: needs decoded frames, and no --decoder was given"
+        elif found is None:
+            b.skipped[attr] = M.missing_reason(spec)
+        else:
+            logger.info("%s backbone from %s", spec.metric, found)
+            setattr(b, attr, cls(found, device=args.device))
+    return b
+
+
+def load_policies(args: argparse.Namespace) -> list[tuple[str, Any, Any, str]]:
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    names = args.names or [E.checkpoint_name(p) for p in args.policy_path]
+    seen: dict[str, int] = {}
+    out = []
+    for name, path in zip(names, args.policy_path, strict=True):
+        if name in seen:
+            seen[name] += 1
+            name = f"{name}#{seen[name]}"
+        seen.setdefault(name, 1)
+        if not (Path(path) / "config.json").is_file():
+            raise E.EvalInputError(f"{path} is not a checkpoint folder (no config.json); pass …/pretrained_model")
+        policy = FeelWorldPolicy.from_pretrained(path).to(args.device).eval()
+        pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(path))
+        out.append((name, policy, pre, str(path)))
+    return out
+
+
+def check_decoders(policies, args) -> tuple[Any, dict[str, tuple]]:
+    """The visual decoder must match every checkpoint's visual encoder and cameras (one decoder
+    serves all, so the pixel metrics compare like with like); the tactile decoder applies to
+    the checkpoints whose tactile encoder it was trained with, the others skip Chamfer."""
+    from lerobot_feelworld.eval.decoders import load_tactile_decoder, load_visual_decoder
+
+    vdec = None
+    if args.decoder is not None:
+        vdec, vcfg, venc = load_visual_decoder(args.decoder)
+        vdec.to(args.device)
+        for name, policy, _, path in policies:
+            ours = policy.vision_encoder.fingerprint()
+            cams = [F.camera_of(k) for k in policy.camera_keys]
+            if venc != ours or vcfg["cameras"] != cams:
+                raise E.EvalInputError(
+                    f"decoder {args.decoder} decodes latents of visual encoder {venc} for cameras {vcfg['cameras']}, "
+                    f"but checkpoint {name} ({path}) uses {ours} for cameras {cams}: checkpoints with different "
+                    "encoders cannot share one decoder; train one per encoder with feelworld-train-decoder"
+                )
+    tdecs: dict[str, tuple] = {}
+    if args.tactile_decoder is not None:
+        tdec, tenc = load_tactile_decoder(args.tactile_decoder)
+        tdec.to(args.device)
+        for name, policy, _, _ in policies:
+            if policy.tactile_encoder is None:
+                continue
+            ours = policy.tactile_encoder.fingerprint()
+            if ours != tenc:
+                tdecs[name] = (
+                    None,
+                    f"tactile decoder {args.tactile_decoder} belongs to tactile encoder "
+                    f"{tenc.get('weights_sha256_16') if tenc else None}, this checkpoint uses "
+                    f"{ours['weights_sha256_16']} (source {ours['source']})",
+                )
+            else:
+                tdecs[name] = (tdec, None)
+    return vdec, tdecs
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    settings = E.Settings(
+        horizons=tuple(sorted(set(args.horizons))),
+        table_horizon=args.table_horizon,
+        transition_window=args.transition_window,
+        stride=args.stride,
+        batch_size=args.batch_size,
+        device=args.device,
+    )
+    ds_all = D.open_dataset(args.repo_id, args.dataset_root)
+    dataset = str(args.dataset_root or args.repo_id)
+    lengths = D.episode_lengths(ds_all)
+    episodes = args.episodes if args.episodes is not None else sorted(lengths)
+    bad = [e for e in episodes if e not in lengths]
+    if bad:
+        raise E.EvalInputError(f"episodes {bad} are not in dataset {dataset} (it has {sorted(lengths)})")
+    lengths = {e: lengths[e] for e in episodes}
+    feats = ds_all.meta.features
+    has_labels = F.CONTACT_KEY in feats
+
+    policies = load_policies(args)
+    report: dict[str, Any] = {
+        "dataset": dataset,
+        "episodes": episodes,
+        "frames": int(sum(lengths.values())),
+        "fps": ds_all.fps,
+        "settings": {
+            "horizons": list(settings.horizons),
+            "table_horizon": settings.table_horizon,
+            "table_horizon_used": E.table_horizon(settings),
+            "transition_window": settings.transition_window,
+            "stride": settings.stride,
+        },
+        "definitions": {
+            "latent_l1": "mean absolute error of the visual latents (= latent MAE, the training loss L_vis)",
+            "latent_psnr": "10 log10(R^2 / MSE), R = max - min of the true visual latents of the evaluated frames",
+            "latent_ssim": "SSIM with one window over each view's token grid, per channel, averaged",
+            "pixel_*": "decoded predicted frames against the real frames resized to the decoder's size, in [0, 1]",
+            "chamfer_mm": "decoded predicted cloud against the measured one: mean nearest-neighbour distance, "
+            "both directions summed (mm)",
+            "transition": f"frames with |t - onset or offset| <= {settings.transition_window}",
+            "contact / slip": "one-step-ahead predictions thresholded at each checkpoint's gate_threshold",
+        },
+        "skipped": [],
+        "checkpoints": {},
+    }
+    if not has_labels:
+        report["skipped"].append(
+            f"contact / slip metrics and the Table II phases: dataset {dataset} has no '{F.CONTACT_KEY}' labels"
+        )
+    elif F.SLIP_KEY not in feats:
+        report["skipped"].append(f"slip metrics: dataset {dataset} has no '{F.SLIP_KEY}' labels")
+
+    # Every check before the long run.
+    runnable = []
+    for name, policy, pre, path in policies:
+        entry: dict[str, Any] = {
+            "path": path,
+            "ablation": policy.config.ablation,
+            "n_context": policy.config.n_context,
+            "tactile_encoder": policy.config.tactile_encoder,
+            "encoders": policy.encoder_fingerprint(),
+        }
+        report["checkpoints"][name] = entry
+        E.check_compatible(policy, feats, name, dataset)
+        E.check_horizons(settings, policy.config.n_context, lengths, name)
+        if policy.model.dynamics.mode == "gated" and policy.config.ablation != "no_gate" and not has_labels:
+            entry["error"] = (
+                "this contact-gated model gates its observed frames with contact labels, which the dataset lacks"
+            )
+            logger.warning("%s: %s", name, entry["error"])
+            continue
+        E.probe_rollout(policy, max(settings.horizons))
+        runnable.append((name, policy, pre, path))
+    vdec, tdecs = check_decoders(policies, args)
+    backbones = load_backbones(args, want_pixels=vdec is not None)
+    report["skipped"] += list(backbones.skipped.values())
+    if vdec is None:
+        report["skipped"].append("pixel PSNR / SSIM / MAE: no --decoder given (latent-space metrics are reported)")
+    if args.tactile_decoder is None:
+        report["skipped"].append("Chamfer: no --tactile-decoder given (tactile latent L1 is reported)")
+
+    keys = sorted({*feats} - {"timestamp", "frame_index", "episode_index", "index", "task_index"})
+    eps: list[E.Episode] = []
+    from tqdm import tqdm
+
+    for e in tqdm(episodes, desc="read episodes"):
+        ds = D.open_dataset(args.repo_id, args.dataset_root, episodes=[e])
+        raw = D.episode_tensors(ds, [k for k in keys if feats[k]["dtype"] not in ("string",)])
+        for k in (F.STATE_KEY, F.ACTION_KEY, *(k for k in raw if F.is_tactile_key(k))):
+            D.check_finite(k, raw[k], f"dataset {dataset}, episode {e}")
+        contact = raw[F.CONTACT_KEY].numpy().round().astype(int) if F.CONTACT_KEY in raw else None
+        slip = raw[F.SLIP_KEY].numpy().round().astype(int) if F.SLIP_KEY in raw else None
+        eps.append(E.Episode(index=e, raw=raw, contact=contact, slip=slip))
+
+    results = {}
+    for name, policy, pre, _ in runnable:
+        vd = (vdec, None) if vdec is not None else None
+        td = tdecs.get(name)
+        res = E.evaluate_checkpoint(policy, pre, name, eps, settings, backbones, vd, td)
+        results[name] = res
+        report["checkpoints"][name]["result"] = res
+    report["figures"] = figures(results, runnable, args)
+    return report
+
+
+def figures(results, runnable, args) -> list[str]:
+    from lerobot_feelworld.eval import figures as FIG
+
+    out = []
+    if (p := FIG.horizon_figure(results, args.out / "horizons.png")) is not None:
+        out.append(p.name)
+    for name, policy, _, _ in runnable:
+        cams = [F.camera_of(k) for k in policy.camera_keys]
+        for ep in list(results[name]["timelines"])[: args.figure_episodes]:
+            safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+            p = FIG.timeline_figure(name, results[name], ep, cams, args.out / f"timeline_{safe}_ep{ep}.png")
+            out.append(p.name)
+    for fn, file in ((FIG.strip_figure, "frames.png"), (FIG.clouds_figure, "tactile_clouds.png")):
+        if (p := fn(results, args.out / file)) is not None:
+            out.append(p.name)
+    return out
+
+
+def _json_ready(x):
+    if isinstance(x, dict):
+        return {k: _json_ready(v) for k, v in x.items() if k not in ("strip", "clouds")}
+    if isinstance(x, list | tuple):
+        return [_json_ready(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot_feelworld.eval.report import markdown
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        report = run(args)
+    except (E.EvalInputError, M.WeightsMissing, FileNotFoundError, ValueError, KeyError, IndexError) as e:
+        raise SystemExit(f"feelworld-eval: {e}") from None
+    report = _json_ready(report)
+    (args.out / "report.json").write_text(json.dumps(report, indent=2))
+    (args.out / "report.md").write_text(markdown(report))
+    logger.info("Wrote %s, %s and %d figures", args.out / "report.json", args.out / "report.md", len(report["figures"]))
+
+
+if __name__ == "__main__":
+    torch.set_grad_enabled(False)
+    main()

@@ -1,0 +1,174 @@
+"""The Markdown side of a `feelworld-eval` report: the paper's tables, side by side."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lerobot_feelworld.eval.evaluate import TRANSITION_WINDOW
+
+
+def _f(x: Any, digits: int = 3, pct: bool = False) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, dict):
+        return _f(x.get("mean"), digits)
+    return f"{100 * x:.1f}" if pct else f"{x:.{digits}f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "| " + " | ".join("---" for _ in header) + " |",
+        *("| " + " | ".join(r) + " |" for r in rows),
+    ]
+
+
+def markdown(report: dict[str, Any]) -> str:
+    ck = report["checkpoints"]
+    ok = {n: c for n, c in ck.items() if "result" in c}
+    lines = [
+        "# FeelWorld evaluation",
+        "",
+        f"Dataset `{report['dataset']}`, episodes {report['episodes']} "
+        f"({report['frames']} frames at {report['fps']} fps). Predictions start from ground-truth "
+        "context windows of each checkpoint's `n_context` frames; "
+        f"Tables I and II are at horizon {report['settings']['table_horizon_used']} "
+        "(the paper's 10-step setting when the episodes allow it).",
+        "",
+        "## Checkpoints",
+        "",
+        *_table(
+            ["name", "path", "ablation", "tactile encoder", "status"],
+            [
+                [
+                    n,
+                    f"`{c['path']}`",
+                    c.get("ablation", "-"),
+                    c.get("tactile_encoder") or "random-initialised",
+                    "evaluated" if "result" in c else f"not evaluated: {c['error']}",
+                ]
+                for n, c in ck.items()
+            ],
+        ),
+        "",
+    ]
+    h = report["settings"]["table_horizon_used"]
+    lines += ["## Table I: prediction quality at horizon %d" % h, ""]
+    cols = [
+        ("pixel_psnr", "PSNR"),
+        ("pixel_ssim", "SSIM"),
+        ("lpips", "LPIPS"),
+        ("fid", "FID"),
+        ("fvd", "FVD"),
+        ("chamfer_mm", "Chamfer (mm)"),
+        ("latent_l1", "latent L1"),
+        ("latent_psnr", "latent PSNR"),
+        ("latent_ssim", "latent SSIM"),
+        ("tactile_latent_l1", "tactile latent L1"),
+    ]
+    rows = []
+    for n, c in ok.items():
+        t = c["result"]["table1"]
+        r = c["result"]
+        rows.append(
+            [n]
+            + [_f(t.get(k)) for k, _ in cols]
+            + [_f(r.get("contact", {}).get("f1"), pct=True), _f(r.get("slip", {}).get("f1"), pct=True)]
+        )
+    lines += _table(["model", *(label for _, label in cols), "Contact F1 (%)", "Slip F1 (%)"], rows)
+    lines += [""]
+
+    lines += [
+        "## Table II: visual prediction around contact transitions",
+        "",
+        f"Contact transition: frames within {report['settings']['transition_window']} frames "
+        f"(|t - event| <= {report['settings']['transition_window']}; default {TRANSITION_WINDOW}) of a true "
+        "contact onset or offset. Free space: no contact and not a transition; in contact: contact and not a "
+        "transition. Onset error: one-step-ahead predicted contact against the labels.",
+        "",
+    ]
+    rows = []
+    for n, c in ok.items():
+        t2 = c["result"].get("table2")
+        if t2 is None:
+            rows.append([n, "-", "-", "-", "-", "-", c["result"]["skipped"].get("phases", "")])
+            continue
+        for ph, label in (("free_space", "free space"), ("transition", "contact transition"), ("in_contact", "in contact")):
+            p = t2[ph]
+            rows.append(
+                [
+                    n,
+                    label,
+                    _f(p.get("lpips")),
+                    _f(p.get("latent_l1")),
+                    _f(p.get("pixel_psnr")),
+                    _f(p.get("contact_onset_error_frames"), 2) if ph == "transition" else "-",
+                    str(p["predictions"]),
+                ]
+            )
+    lines += _table(["model", "phase", "LPIPS", "latent L1", "PSNR", "onset error (frames)", "predictions"], rows)
+    lines += [""]
+
+    lines += ["## Table IV: contact and slip state prediction (one step ahead, all frames)", ""]
+    rows = []
+    for n, c in ok.items():
+        r = c["result"]
+        for state in ("contact", "slip"):
+            m = r.get(state)
+            if m is None:
+                rows.append([n, state, "-", "-", "-", "-", "-", "-", r["skipped"].get(state, "")])
+                continue
+            rows.append(
+                [
+                    n,
+                    state,
+                    _f(m["accuracy"], pct=True),
+                    _f(m["f1"], pct=True),
+                    _f(m["precision"], pct=True),
+                    _f(m["recall"], pct=True),
+                    _f(m["onset_error_frames"], 2),
+                    _f(m.get("offset_error_frames"), 2) if "offset_error_frames" in m else "-",
+                    f"{m['positives']} / {m['n']} positive",
+                ]
+            )
+    lines += _table(["model", "state", "Acc. (%)", "F1 (%)", "Prec. (%)", "Rec. (%)", "onset", "offset", "note"], rows)
+    lines += [
+        "",
+        "Onset / offset error: for each true 0->1 (1->0) change, frames to the nearest predicted change of the "
+        "same kind in its episode; episodes with none predicted count as missed (see report.json).",
+        "",
+    ]
+
+    lines += ["## Fig. 4: metrics against the rollout horizon", ""]
+    hs = report["settings"]["horizons"]
+    keys = sorted({k for c in ok.values() for hh in c["result"]["horizons"].values() for k in hh if k != "windows"})
+    for key in keys:
+        rows = [[n] + [_f(c["result"]["horizons"][str(hh)].get(key)) for hh in hs] for n, c in ok.items()]
+        lines += [f"**{key}**", "", *_table(["model", *(f"+{hh}" for hh in hs)], rows), ""]
+
+    lines += ["## Fig. 5 d: gated contribution of touch to vision per camera view", ""]
+    rows = []
+    for n, c in ok.items():
+        g = c["result"].get("gate_contribution")
+        if g is None:
+            rows.append([n, "-", "-", "-", "-", c["result"]["skipped"].get("gate_contribution", "")])
+            continue
+        for cam, v in g.items():
+            rows.append([n, cam, _f(v["mean"]), _f(v.get("mean_free_space")), _f(v.get("mean_in_contact")), ""])
+    lines += _table(["model", "camera", "mean", "free space (g=0)", "in contact (g=1)", "note"], rows)
+    lines += [
+        "",
+        "Mean over a view's tokens of ||g_t * CrossAttn(z_o, z_tau, z_tau)||, averaged over blocks, for the "
+        "frame fed at the predicted step.",
+        "",
+        "## Skipped metrics",
+        "",
+    ]
+    for reason in report["skipped"]:
+        lines.append(f"- {reason}")
+    for n, c in ok.items():
+        for what, reason in c["result"]["skipped"].items():
+            lines.append(f"- {n}: {what}: {reason}")
+    lines += ["", "## Figures", ""]
+    lines += [f"- `{f}`" for f in report["figures"]]
+    return "\n".join(lines) + "\n"
