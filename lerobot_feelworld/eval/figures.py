@@ -78,7 +78,7 @@ def timeline_figure(name: str, result: dict[str, Any], episode: str, cameras: li
     if tl["contact_pred"] is not None:
         ax.plot(f, tl["contact_pred"], color="tab:blue", label="predicted contact p")
     if tl["gate_input"] is not None:
-        ax.step(f, np.asarray(tl["gate_input"]) * 0.9 + 0.05, where="mid", color="tab:gray", ls="--", label="gate g (input)")
+        ax.step(f, np.asarray(tl["gate_input"]) * 0.9 + 0.05, where="mid", color="tab:gray", ls="--", label="gate g of the frame fed (t-1)")
     ax.set(ylim=(-0.05, 1.05), title="contact")
     ax.legend(fontsize=8, loc="upper left")
     ax = axes[1]

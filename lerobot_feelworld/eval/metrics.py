@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -316,7 +317,9 @@ class LPIPSMetric:
             alex.load_state_dict(state)
         except RuntimeError as e:
             raise ValueError(f"{backbone} is not a torchvision AlexNet state dict: {e}") from None
-        self.model = lpips.LPIPS(net="alex", pretrained=True, pnet_rand=True, verbose=False)
+        with warnings.catch_warnings():  # lpips passes torchvision's deprecated `pretrained=False`
+            warnings.simplefilter("ignore", UserWarning)
+            self.model = lpips.LPIPS(net="alex", pretrained=True, pnet_rand=True, verbose=False)
         for k in range(1, self.model.net.N_slices + 1):
             for name, module in getattr(self.model.net, f"slice{k}").named_children():
                 module.load_state_dict(alex.features[int(name)].state_dict())
@@ -324,9 +327,16 @@ class LPIPSMetric:
         for p in self.model.parameters():
             p.requires_grad_(False)
 
+    # AlexNet's five stages need about 64 pixels; smaller frames are upsampled to this short side.
+    MIN_SIDE = 64
+
     @torch.no_grad()
     def __call__(self, pred: Tensor, target: Tensor) -> Tensor:
         dev = next(self.model.parameters()).device
+        h, w = pred.shape[-2:]
+        if min(h, w) < self.MIN_SIDE:
+            size = (round(h * self.MIN_SIDE / min(h, w)), round(w * self.MIN_SIDE / min(h, w)))
+            pred, target = (F.interpolate(x, size=size, mode="bilinear", align_corners=False) for x in (pred, target))
         return self.model(pred.to(dev) * 2 - 1, target.to(dev) * 2 - 1).flatten().cpu()
 
 
