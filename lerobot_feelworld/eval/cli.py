@@ -41,8 +41,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--decoder", type=Path, help="visual decoder from feelworld-train-decoder")
     p.add_argument("--tactile-decoder", type=Path, help="tactile decoder from feelworld-pretrain-tactile")
-    p.add_argument("--lpips-weights", type=Path, help=f"torchvision AlexNet weights ({M.LPIPS_ALEX.filename})")
-    p.add_argument("--fid-weights", type=Path, help=f"torchvision Inception-v3 weights ({M.FID_INCEPTION.filename})")
+    p.add_argument(
+        "--lpips-weights", type=Path, help=f"torchvision AlexNet weights ({M.LPIPS_ALEX.filename})"
+    )
+    p.add_argument(
+        "--fid-weights", type=Path, help=f"torchvision Inception-v3 weights ({M.FID_INCEPTION.filename})"
+    )
     p.add_argument("--fvd-weights", type=Path, help=f"TorchScript I3D ({M.FVD_I3D.filename})")
     p.add_argument("--figure-episodes", type=int, default=2, help="episodes with a timeline figure")
     p.add_argument("--device", default="cpu")
@@ -89,7 +93,9 @@ def load_policies(args: argparse.Namespace) -> list[tuple[str, Any, Any, str]]:
             name = f"{name}#{seen[name]}"
         seen.setdefault(name, 1)
         if not (Path(path) / "config.json").is_file():
-            raise E.EvalInputError(f"{path} is not a checkpoint folder (no config.json); pass …/pretrained_model")
+            raise E.EvalInputError(
+                f"{path} is not a checkpoint folder (no config.json); pass …/pretrained_model"
+            )
         policy = FeelWorldPolicy.from_pretrained(path).to(args.device).eval()
         pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(path))
         out.append((name, policy, pre, str(path)))
@@ -213,7 +219,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     backbones = load_backbones(args, want_pixels=vdec is not None)
     report["skipped"] += list(backbones.skipped.values())
     if vdec is None:
-        report["skipped"].append("pixel PSNR / SSIM / MAE: no --decoder given (latent-space metrics are reported)")
+        report["skipped"].append(
+            "pixel PSNR / SSIM / MAE: no --decoder given (latent-space metrics are reported)"
+        )
     if args.tactile_decoder is None:
         report["skipped"].append("Chamfer: no --tactile-decoder given (tactile latent L1 is reported)")
 
@@ -284,7 +292,12 @@ def main(argv: list[str] | None = None) -> None:
     report = _json_ready(report)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
     (args.out / "report.md").write_text(markdown(report))
-    logger.info("Wrote %s, %s and %d figures", args.out / "report.json", args.out / "report.md", len(report["figures"]))
+    logger.info(
+        "Wrote %s, %s and %d figures",
+        args.out / "report.json",
+        args.out / "report.md",
+        len(report["figures"]),
+    )
 
 
 if __name__ == "__main__":

@@ -92,7 +92,9 @@ class VisualDecoder(nn.Module):
         self.latent_pos = nn.Parameter(torch.randn(1, n_tokens, dim) * 0.02)
         self.queries = nn.Parameter(torch.randn(1, n_queries, dim) * 0.02)
         self.view_embed = nn.Embedding(n_views, dim)
-        layer = nn.TransformerEncoderLayer(dim, heads, 4 * dim, dropout=0.0, batch_first=True, norm_first=True)
+        layer = nn.TransformerEncoderLayer(
+            dim, heads, 4 * dim, dropout=0.0, batch_first=True, norm_first=True
+        )
         self.blocks = nn.TransformerEncoder(layer, depth, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(dim)
         self.to_pixels = nn.Linear(dim, patch * patch * 3)
@@ -111,7 +113,9 @@ class VisualDecoder(nn.Module):
 
 
 # Files
-def save_module(module: nn.Module, path: Path, kind: str, config: dict[str, Any], encoder: dict | None) -> None:
+def save_module(
+    module: nn.Module, path: Path, kind: str, config: dict[str, Any], encoder: dict | None
+) -> None:
     meta = {"kind": kind, "config": json.dumps(config), "encoder": json.dumps(encoder)}
     state = {k: v.detach().contiguous().cpu() for k, v in module.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)

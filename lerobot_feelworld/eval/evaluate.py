@@ -176,7 +176,9 @@ def episode_frames(policy, pre, ep: Episode, device: str, chunk: int = 32) -> tu
     return frames, torch.cat(actions).unsqueeze(0).float()
 
 
-def windows(frames: Frames, actions: Tensor, starts: list[int], c: int, h: int) -> tuple[Frames, Tensor, Tensor]:
+def windows(
+    frames: Frames, actions: Tensor, starts: list[int], c: int, h: int
+) -> tuple[Frames, Tensor, Tensor]:
     """Context windows starting at `starts`: frames (B, C), past actions (B, C-1), plan (B, h)."""
     idx = torch.tensor(starts)[:, None] + torch.arange(c)[None]  # (B, C)
 
@@ -257,7 +259,9 @@ def evaluate_checkpoint(
     slip_labels = episodes[0].slip is not None
     if not labels:
         skipped["contact"] = "the dataset has no 'observation.contact' labels"
-        skipped["phases"] = "the dataset has no contact labels, so free space and contact transitions are unknown"
+        skipped["phases"] = (
+            "the dataset has no contact labels, so free space and contact transitions are unknown"
+        )
     if not slip_labels and "slip" not in skipped:
         skipped["slip"] = "the dataset has no 'observation.slip' labels"
     if not has_tactile:
@@ -326,8 +330,21 @@ def evaluate_checkpoint(
                     ctx, past, plan = windows(frames, actions, st, c, length)
                     pred = model.rollout(ctx, past, plan)
                     _rollout_metrics(
-                        col, pred, frames, ep, st, hs, c, n_views, data_range, policy, vdec, tdec,
-                        backbones, dec_hw, h_tab,
+                        col,
+                        pred,
+                        frames,
+                        ep,
+                        st,
+                        hs,
+                        c,
+                        n_views,
+                        data_range,
+                        policy,
+                        vdec,
+                        tdec,
+                        backbones,
+                        dec_hw,
+                        h_tab,
                     )
                     if vdec is not None and backbones.fid is not None and h_tab in hs:
                         tgt = [s + c + h_tab - 1 for s in st]
@@ -352,7 +369,8 @@ def evaluate_checkpoint(
     result: dict[str, Any] = {"skipped": skipped, "latent_data_range": data_range}
     # Fig. 4: every metric against the horizon
     result["horizons"] = {
-        str(h): {n: col.mean(h, n) for n in col.names(h)} | {"windows": len(col.values.get((h, "latent_l1"), []))}
+        str(h): {n: col.mean(h, n) for n in col.names(h)}
+        | {"windows": len(col.values.get((h, "latent_l1"), []))}
         for h in sorted(settings.horizons)
     }
     # Table I at the table horizon
@@ -421,8 +439,12 @@ def evaluate_checkpoint(
         for v, key in enumerate(policy.camera_keys):
             entry = {"mean": float(contrib[:, v].mean())}
             if gate is not None:
-                entry["mean_in_contact"] = float(contrib[gate > 0.5, v].mean()) if (gate > 0.5).any() else None
-                entry["mean_free_space"] = float(contrib[gate < 0.5, v].mean()) if (gate < 0.5).any() else None
+                entry["mean_in_contact"] = (
+                    float(contrib[gate > 0.5, v].mean()) if (gate > 0.5).any() else None
+                )
+                entry["mean_free_space"] = (
+                    float(contrib[gate < 0.5, v].mean()) if (gate < 0.5).any() else None
+                )
             per_view[F.camera_of(key)] = entry
         result["gate_contribution"] = per_view
     result["strip"] = strip
@@ -453,7 +475,9 @@ def _rollout_metrics(
         for n, v in lat.items():
             col.add(h, f"latent_{n}", v, ep.index, tgt)
         if pred.tactile is not None and frames.tactile is not None:
-            col.add(h, "tactile_latent_l1", M.mae(pred.tactile[:, h - 1], frames.tactile[0, tgt]), ep.index, tgt)
+            col.add(
+                h, "tactile_latent_l1", M.mae(pred.tactile[:, h - 1], frames.tactile[0, tgt]), ep.index, tgt
+            )
         if tdec is not None:
             for m, sensor in enumerate(policy.sensors):
                 key = F.tactile_key(sensor)
@@ -479,11 +503,18 @@ def _rollout_metrics(
 
 def _strip(pred, ep, s, hs, c, policy, vdec, dec_hw, n_views) -> dict[str, Any]:
     """Decoded predicted frames against the real ones for the first full window, view 0."""
-    out: dict[str, Any] = {"episode": ep.index, "start": s, "horizons": hs, "camera": F.camera_of(policy.camera_keys[0])}
+    out: dict[str, Any] = {
+        "episode": ep.index,
+        "start": s,
+        "horizons": hs,
+        "camera": F.camera_of(policy.camera_keys[0]),
+    }
     if vdec is None:
         return out
     out["pred"] = torch.stack([_decode_view(vdec, pred.visual[:1, h - 1], 0, n_views)[0] for h in hs]).numpy()
-    out["real"] = torch.stack([_images(ep, policy.camera_keys[0], [s + c + h - 1], dec_hw)[0] for h in hs]).numpy()
+    out["real"] = torch.stack(
+        [_images(ep, policy.camera_keys[0], [s + c + h - 1], dec_hw)[0] for h in hs]
+    ).numpy()
     return out
 
 

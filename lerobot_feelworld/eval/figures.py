@@ -78,7 +78,14 @@ def timeline_figure(name: str, result: dict[str, Any], episode: str, cameras: li
     if tl["contact_pred"] is not None:
         ax.plot(f, tl["contact_pred"], color="tab:blue", label="predicted contact p")
     if tl["gate_input"] is not None:
-        ax.step(f, np.asarray(tl["gate_input"]) * 0.9 + 0.05, where="mid", color="tab:gray", ls="--", label="gate g of the frame fed (t-1)")
+        ax.step(
+            f,
+            np.asarray(tl["gate_input"]) * 0.9 + 0.05,
+            where="mid",
+            color="tab:gray",
+            ls="--",
+            label="gate g of the frame fed (t-1)",
+        )
     ax.set(ylim=(-0.05, 1.05), title="contact")
     ax.legend(fontsize=8, loc="upper left")
     ax = axes[1]
@@ -96,11 +103,16 @@ def timeline_figure(name: str, result: dict[str, Any], episode: str, cameras: li
         ax.legend(fontsize=8, loc="upper left")
         ax.set(title="gated touch-to-vision update ||g * CrossAttn(z_o, z_tau)|| per view")
     else:
-        ax.text(0.5, 0.5, result["skipped"].get("gate_contribution", "n/a"), ha="center", transform=ax.transAxes)
+        ax.text(
+            0.5, 0.5, result["skipped"].get("gate_contribution", "n/a"), ha="center", transform=ax.transAxes
+        )
         ax.set(title="gated touch-to-vision update")
     axes[-1].set(xlabel="frame")
     missing = [result["skipped"][k] for k in ("contact", "slip") if k in result["skipped"]]
-    fig.suptitle(f"{name}, episode {episode}" + (f"\n({'; '.join(sorted(set(missing)))})" if missing else ""), fontsize=9)
+    fig.suptitle(
+        f"{name}, episode {episode}" + (f"\n({'; '.join(sorted(set(missing)))})" if missing else ""),
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -115,7 +127,9 @@ def strip_figure(results: dict[str, dict], path: Path) -> Path | None:
     plt = _plt()
     ref = rows[0][1]
     hs = ref["horizons"]
-    fig, axes = plt.subplots(len(rows) + 1, len(hs), figsize=(1.8 * len(hs), 1.7 * (len(rows) + 1)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows) + 1, len(hs), figsize=(1.8 * len(hs), 1.7 * (len(rows) + 1)), squeeze=False
+    )
     for j, h in enumerate(hs):
         axes[0, j].imshow(ref["real"][j].transpose(1, 2, 0))
         axes[0, j].set_title(f"+{h}", fontsize=8)
@@ -127,7 +141,10 @@ def strip_figure(results: dict[str, dict], path: Path) -> Path | None:
     for a in axes.flat:
         a.set_xticks([])
         a.set_yticks([])
-    fig.suptitle(f"episode {ref['episode']}, context ending at frame {ref['start']}, camera {ref['camera']}", fontsize=9)
+    fig.suptitle(
+        f"episode {ref['episode']}, context ending at frame {ref['start']}, camera {ref['camera']}",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -54,7 +54,9 @@ def ssim(
     that fits.
     """
     if pred.shape != target.shape or pred.dim() != 4:
-        raise ValueError(f"ssim needs two (N, C, H, W) tensors of one shape, got {pred.shape} / {target.shape}")
+        raise ValueError(
+            f"ssim needs two (N, C, H, W) tensors of one shape, got {pred.shape} / {target.shape}"
+        )
     # Float64: the variances are differences of nearly equal sums.
     pred, target = pred.double(), target.double()
     n, c, h, w = pred.shape
@@ -336,7 +338,9 @@ class LPIPSMetric:
         h, w = pred.shape[-2:]
         if min(h, w) < self.MIN_SIDE:
             size = (round(h * self.MIN_SIDE / min(h, w)), round(w * self.MIN_SIDE / min(h, w)))
-            pred, target = (F.interpolate(x, size=size, mode="bilinear", align_corners=False) for x in (pred, target))
+            pred, target = (
+                F.interpolate(x, size=size, mode="bilinear", align_corners=False) for x in (pred, target)
+            )
         return self.model(pred.to(dev) * 2 - 1, target.to(dev) * 2 - 1).flatten().cpu()
 
 
@@ -379,7 +383,9 @@ class I3DFeatures:
         return self.net(x.to(self.device), rescale=False, resize=True, return_features=True).cpu()
 
 
-def frechet_metric(extractor: Callable[[Tensor], Tensor], pred: Tensor, target: Tensor, batch: int = 32) -> float:
+def frechet_metric(
+    extractor: Callable[[Tensor], Tensor], pred: Tensor, target: Tensor, batch: int = 32
+) -> float:
     """FID / FVD: the Frechet distance between extractor features of `pred` and `target`."""
 
     def feats(x: Tensor) -> Tensor:

@@ -62,7 +62,9 @@ def load_clouds(ds, episodes: list[int]) -> tuple[Tensor, list[str]]:
             f"its features are {sorted(ds.meta.features)}"
         )
     cols = D.columns(ds, [F.tactile_key(s) for s in sensors])
-    clouds = torch.cat([cols[F.tactile_key(s)][e] for s in sensors for e in episodes if e in cols[F.tactile_key(s)]])
+    clouds = torch.cat(
+        [cols[F.tactile_key(s)][e] for s in sensors for e in episodes if e in cols[F.tactile_key(s)]]
+    )
     D.check_finite("tactile clouds", clouds, str(ds.root))
     return clouds.float(), sensors
 
@@ -79,7 +81,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     n_points = train_x.shape[1]
     logger.info(
         "Tactile clouds: %d train (episodes %s), %d held out (episodes %s), %d points, sensors %s",
-        len(train_x), train_eps, len(val_x), val_eps, n_points, sensors,
+        len(train_x),
+        train_eps,
+        len(val_x),
+        val_eps,
+        n_points,
+        sensors,
     )
     torch.manual_seed(args.seed)
     enc = PointCloudEncoder(args.latent_dim, args.hidden).to(args.device)
@@ -103,7 +110,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             bar.set_postfix(loss=f"{losses[-1]:.3f}", refresh=False)
     args.out.mkdir(parents=True, exist_ok=True)
     enc_path, dec_path = args.out / ENCODER_FILE, args.out / DECODER_FILE
-    save_module(enc, enc_path, "feelworld_tactile_encoder", {"latent_dim": args.latent_dim, "hidden": args.hidden}, None)
+    save_module(
+        enc,
+        enc_path,
+        "feelworld_tactile_encoder",
+        {"latent_dim": args.latent_dim, "hidden": args.hidden},
+        None,
+    )
     # The fingerprint the policy's TactileEncoder computes once it loads these weights.
     fingerprint = TactileEncoder(args.latent_dim, args.hidden, weights=enc_path).fingerprint()
     config = {"latent_dim": args.latent_dim, "n_points": n_points, "hidden": args.decoder_hidden}
@@ -113,7 +126,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         if not len(x):
             return None
         with torch.no_grad():
-            vals = [M.chamfer(dec(enc(x[i : i + 256].to(args.device))).cpu(), x[i : i + 256]) for i in range(0, len(x), 256)]
+            vals = [
+                M.chamfer(dec(enc(x[i : i + 256].to(args.device))).cpu(), x[i : i + 256])
+                for i in range(0, len(x), 256)
+            ]
         return float(torch.cat(vals).mean())
 
     enc.eval(), dec.eval()
@@ -151,7 +167,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"feelworld-pretrain-tactile: {e}") from None
     logger.info(
         "Held-out Chamfer %s mm (train %s mm); wrote %s and %s",
-        report["chamfer_mm_heldout"], report["chamfer_mm_train"], report["encoder"], report["decoder"],
+        report["chamfer_mm_heldout"],
+        report["chamfer_mm_train"],
+        report["encoder"],
+        report["decoder"],
     )
 
 

@@ -53,7 +53,7 @@ def markdown(report: dict[str, Any]) -> str:
         "",
     ]
     h = report["settings"]["table_horizon_used"]
-    lines += ["## Table I: prediction quality at horizon %d" % h, ""]
+    lines += [f"## Table I: prediction quality at horizon {h}", ""]
     cols = [
         ("pixel_psnr", "PSNR"),
         ("pixel_ssim", "SSIM"),
@@ -93,7 +93,11 @@ def markdown(report: dict[str, Any]) -> str:
         if t2 is None:
             rows.append([n, "-", "-", "-", "-", "-", c["result"]["skipped"].get("phases", "")])
             continue
-        for ph, label in (("free_space", "free space"), ("transition", "contact transition"), ("in_contact", "in contact")):
+        for ph, label in (
+            ("free_space", "free space"),
+            ("transition", "contact transition"),
+            ("in_contact", "in contact"),
+        ):
             p = t2[ph]
             rows.append(
                 [
@@ -106,7 +110,9 @@ def markdown(report: dict[str, Any]) -> str:
                     str(p["predictions"]),
                 ]
             )
-    lines += _table(["model", "phase", "LPIPS", "latent L1", "PSNR", "onset error (frames)", "predictions"], rows)
+    lines += _table(
+        ["model", "phase", "LPIPS", "latent L1", "PSNR", "onset error (frames)", "predictions"], rows
+    )
     lines += [""]
 
     lines += ["## Table IV: contact and slip state prediction (one step ahead, all frames)", ""]
@@ -131,7 +137,9 @@ def markdown(report: dict[str, Any]) -> str:
                     f"{m['positives']} / {m['n']} positive",
                 ]
             )
-    lines += _table(["model", "state", "Acc. (%)", "F1 (%)", "Prec. (%)", "Rec. (%)", "onset", "offset", "note"], rows)
+    lines += _table(
+        ["model", "state", "Acc. (%)", "F1 (%)", "Prec. (%)", "Rec. (%)", "onset", "offset", "note"], rows
+    )
     lines += [
         "",
         "Onset / offset error: for each true 0->1 (1->0) change, frames to the nearest predicted change of the "
@@ -141,7 +149,9 @@ def markdown(report: dict[str, Any]) -> str:
 
     lines += ["## Fig. 4: metrics against the rollout horizon", ""]
     hs = report["settings"]["horizons"]
-    keys = sorted({k for c in ok.values() for hh in c["result"]["horizons"].values() for k in hh if k != "windows"})
+    keys = sorted(
+        {k for c in ok.values() for hh in c["result"]["horizons"].values() for k in hh if k != "windows"}
+    )
     for key in keys:
         rows = [[n] + [_f(c["result"]["horizons"][str(hh)].get(key)) for hh in hs] for n, c in ok.items()]
         lines += [f"**{key}**", "", *_table(["model", *(f"+{hh}" for hh in hs)], rows), ""]
@@ -154,7 +164,9 @@ def markdown(report: dict[str, Any]) -> str:
             rows.append([n, "-", "-", "-", "-", c["result"]["skipped"].get("gate_contribution", "")])
             continue
         for cam, v in g.items():
-            rows.append([n, cam, _f(v["mean"]), _f(v.get("mean_free_space")), _f(v.get("mean_in_contact")), ""])
+            rows.append(
+                [n, cam, _f(v["mean"]), _f(v.get("mean_free_space")), _f(v.get("mean_in_contact")), ""]
+            )
     lines += _table(["model", "camera", "mean", "free space (g=0)", "in contact (g=1)", "note"], rows)
     lines += [
         "",

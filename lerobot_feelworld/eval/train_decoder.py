@@ -33,7 +33,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--dataset-root", help="local LeRobot dataset folder")
     p.add_argument("--repo-id", help="dataset repo id (with --dataset-root, the id recorded for it)")
     p.add_argument("--out", type=Path, required=True, help="decoder file to write (.safetensors)")
-    p.add_argument("--image-size", help="HxW of the decoded frames (default: the dataset's, cut to the patch)")
+    p.add_argument(
+        "--image-size", help="HxW of the decoded frames (default: the dataset's, cut to the patch)"
+    )
     p.add_argument("--patch", type=int, default=8)
     p.add_argument("--dim", type=int, default=128)
     p.add_argument("--depth", type=int, default=2)
@@ -72,12 +74,19 @@ def encode_dataset(policy, ds, episodes: list[int], hw, device: str, root, repo_
         raw = D.episode_tensors(eds, list(policy.camera_keys))
         with torch.no_grad():  # each view separately, as the policy's encode_observations does
             lat = [
-                torch.cat([policy.vision_encoder(raw[k][i : i + 32].to(device)).cpu() for i in range(0, len(raw[k]), 32)])
+                torch.cat(
+                    [
+                        policy.vision_encoder(raw[k][i : i + 32].to(device)).cpu()
+                        for i in range(0, len(raw[k]), 32)
+                    ]
+                )
                 for k in policy.camera_keys
             ]
         toks.append(torch.stack(lat, 1))
         views = [
-            TF.interpolate(raw[k].float(), size=hw, mode="bilinear", antialias=True, align_corners=False).clamp(0, 1)
+            TF.interpolate(
+                raw[k].float(), size=hw, mode="bilinear", antialias=True, align_corners=False
+            ).clamp(0, 1)
             for k in policy.camera_keys
         ]
         imgs.append(torch.stack(views, 1))
@@ -101,7 +110,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     train_eps, val_eps = D.split_episodes(list(D.episode_lengths(ds)), args.val_fraction)
     x_tr, y_tr = encode_dataset(policy, ds, train_eps, hw, args.device, args.dataset_root, args.repo_id)
     x_va, y_va = (
-        encode_dataset(policy, ds, val_eps, hw, args.device, args.dataset_root, args.repo_id) if val_eps else (None, None)
+        encode_dataset(policy, ds, val_eps, hw, args.device, args.dataset_root, args.repo_id)
+        if val_eps
+        else (None, None)
     )
     n, v, p, d = x_tr.shape
     config = {

@@ -1,0 +1,287 @@
+"""feelworld-eval, its decoders and the gated-contribution probe on tiny checkpoints built in
+process (random-initialised, untrained: these tests check the wiring and the arithmetic)."""
+
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.eval import cli
+from lerobot_feelworld.eval import evaluate as E
+from lerobot_feelworld.eval.decoders import PointCloudEncoder, TactileDecoder, VisualDecoder, save_module
+from lerobot_feelworld.eval.probes import GatedContribution
+from lerobot_feelworld.world_model.encoders import TactileEncoder
+
+from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS, tiny_config
+from tiny_dataset import write_tiny_dataset
+
+REPO = "local/tiny_feelworld"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_checkpoint(path: Path, ds_root: Path, cameras=CAMERAS, sensors=SENSORS, **overrides) -> Path:
+    """A saved, untrained FeelWorld checkpoint with the dataset's statistics and pre-processor."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+    from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
+
+    meta = LeRobotDataset(REPO, root=ds_root, video_backend="pyav").meta
+    inputs = {F.image_key(c): PolicyFeature(FeatureType.VISUAL, (3, *IMAGE_HW)) for c in cameras}
+    inputs[F.STATE_KEY] = PolicyFeature(FeatureType.STATE, (7,))
+    for s in sensors:
+        inputs[F.tactile_key(s)] = PolicyFeature(FeatureType.STATE, (N_POINTS, 3))
+    # Trained with labels (a dataset without them is evaluated in one test).
+    inputs[F.CONTACT_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    inputs[F.SLIP_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    cfg = tiny_config(input_features=inputs, **overrides)
+    stats = {k: {n: torch.as_tensor(v) for n, v in st.items()} for k, st in meta.stats.items()}
+    policy = FeelWorldPolicy(cfg, dataset_stats=stats)
+    policy.save_pretrained(path)
+    pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    base = tmp_path_factory.mktemp("eval")
+    ds = write_tiny_dataset(base / "tiny", episodes=2, frames=12)
+    return {
+        "base": base,
+        "ds": ds,
+        "full": make_checkpoint(base / "full", ds),
+        "visual_only": make_checkpoint(
+            base / "visual_only", ds, ablation="visual_only", planner_cost="visual_only"
+        ),
+    }
+
+
+def _eval(work, out: Path, *extra, ckpts=("full", "visual_only")) -> dict:
+    cli.main(
+        [
+            "--policy-path",
+            *(str(work[c]) for c in ckpts),
+            "--dataset-root",
+            str(work["ds"]),
+            "--repo-id",
+            REPO,
+            "--out",
+            str(out),
+            "--horizons",
+            "1",
+            "2",
+            "4",
+            *extra,
+        ]
+    )
+    return json.loads((out / "report.json").read_text())
+
+
+def test_entry_points_are_declared():
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["feelworld-eval"] == "lerobot_feelworld.eval.cli:main"
+    assert scripts["feelworld-train-decoder"] == "lerobot_feelworld.eval.train_decoder:main"
+    assert scripts["feelworld-pretrain-tactile"] == "lerobot_feelworld.eval.pretrain_tactile:main"
+
+
+def test_eval_without_decoders_reports_latent_contact_and_skips(work, tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "empty_hub"))
+    rep = _eval(work, tmp_path / "out", "--table-horizon", "2", "--transition-window", "1")
+    full = rep["checkpoints"]["full"]["result"]
+    vis = rep["checkpoints"]["visual_only"]["result"]
+    # --table-horizon and --transition-window reach the tables.
+    assert full["table1"]["horizon"] == 2 and full["table2"]["transition_window"] == 1
+    assert full["table1"]["latent_l1"] == full["horizons"]["2"]["latent_l1"]
+    # Latent metrics at every horizon; windows: C = 3, 12 frames -> 12 - 3 - h + 1 per episode.
+    for h in (1, 2, 4):
+        assert full["horizons"][str(h)]["windows"] == 2 * (12 - 3 - h + 1)
+        assert full["horizons"][str(h)]["latent_l1"] > 0
+        assert np.isfinite(full["horizons"][str(h)]["latent_psnr"])
+    # Contact metrics for the full model; the visual-only one has no contact head and says so.
+    assert full["contact"]["n"] == 2 * (12 - 3) and 0 <= full["contact"]["accuracy"] <= 1
+    assert "no contact / slip head" in vis["skipped"]["contact"]
+    assert "contact" not in vis and "tactile_latent_l1" not in vis["horizons"]["1"]
+    # No decoders, no weights: every skipped metric is named with its reason; nothing is invented.
+    text = " ".join(rep["skipped"])
+    for what in ("LPIPS", "FID", "FVD", "pixel", "Chamfer"):
+        assert what in text
+    assert "lpips" not in full["table1"] and "pixel_psnr" not in full["table1"]
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "## Table I" in md and "## Table IV" in md and "no contact / slip head" in md
+    for fig in rep["figures"]:
+        assert (tmp_path / "out" / fig).stat().st_size > 1000
+    assert "horizons.png" in rep["figures"] and "timeline_full_ep0.png" in rep["figures"]
+    # Gated contribution: zero where the gate is 0 (free space), positive in contact.
+    g = full["gate_contribution"]["cam_high"]
+    assert g["mean_free_space"] == 0.0 and g["mean_in_contact"] > 0
+    assert "gate_contribution" in vis["skipped"]
+
+
+def test_horizon_one_matches_teacher_forcing(work, tmp_path):
+    """Step 1 of each rollout window is the prediction of frame t0 + C; the uncached
+    teacher-forcing path over the same frames gives the same latent error."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.eval import data as D
+    from lerobot_feelworld.eval import metrics as M
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    rep = _eval(work, tmp_path / "out", ckpts=("full",))
+    policy = FeelWorldPolicy.from_pretrained(work["full"]).eval()
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(work["full"]))
+    errors = []
+    for e in (0, 1):
+        ds = D.open_dataset(REPO, work["ds"], episodes=[e])
+        raw = D.episode_tensors(ds, list(ds.meta.features))
+        ep = E.Episode(e, raw, raw[F.CONTACT_KEY].numpy().astype(int), raw[F.SLIP_KEY].numpy().astype(int))
+        frames, actions = E.episode_frames(policy, pre, ep, "cpu")
+        c = policy.config.n_context
+        for t0 in range(12 - c):
+            sl = frames.slice(slice(t0, t0 + c + 1))
+            with torch.no_grad():
+                tf = policy.model.teacher_forcing(sl, actions[:, t0 : t0 + c])
+            errors.append(float(M.mae(tf.visual[:, -1], frames.visual[:, t0 + c])))
+    assert rep["checkpoints"]["full"]["result"]["horizons"]["1"]["latent_l1"] == pytest.approx(
+        np.mean(errors), rel=1e-4
+    )
+
+
+def test_camera_or_sensor_mismatch_is_refused(work, tmp_path):
+    wrong_cam = make_checkpoint(tmp_path / "cam", work["ds"], cameras=("cam_high", "cam_right_wrist"))
+    with pytest.raises(SystemExit, match=r"reads cameras .*cam_right_wrist.*missing \['cam_right_wrist'\]"):
+        cli.main(["--policy-path", str(wrong_cam), "--dataset-root", str(work["ds"]), "--repo-id", REPO,
+                  "--out", str(tmp_path / "o"), "--horizons", "1"])  # fmt: skip
+    wrong_sensor = make_checkpoint(tmp_path / "sensor", work["ds"], sensors=("thumb", "left_finger"))
+    with pytest.raises(SystemExit, match=r"tactile sensors .*missing \['thumb'\]"):
+        cli.main(["--policy-path", str(wrong_sensor), "--dataset-root", str(work["ds"]), "--repo-id", REPO,
+                  "--out", str(tmp_path / "o"), "--horizons", "1"])  # fmt: skip
+
+
+def test_horizon_longer_than_the_episodes_is_refused_before_the_run(work, tmp_path):
+    with pytest.raises(
+        SystemExit, match=r"at least n_context \+ 20 = 23 frames.*longest selected episode has 12"
+    ):
+        _eval(work, tmp_path / "o", "--horizons", "20")
+    assert not (tmp_path / "o" / "report.json").exists()
+
+
+def test_checkpoints_with_different_encoders_cannot_share_a_decoder(work, tmp_path):
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    other = make_checkpoint(tmp_path / "seed1", work["ds"], encoder_seed=1)
+    pol = FeelWorldPolicy.from_pretrained(work["full"])
+    dec = VisualDecoder(32, 4, 2, (24, 32), patch=8, dim=16, depth=1, heads=2)
+    cfg = {"latent_dim": 32, "n_tokens": 4, "n_views": 2, "image_hw": [24, 32], "patch": 8, "dim": 16,
+           "depth": 1, "heads": 2, "cameras": list(CAMERAS)}  # fmt: skip
+    path = tmp_path / "dec.safetensors"
+    save_module(dec, path, "feelworld_visual_decoder", cfg, pol.vision_encoder.fingerprint())
+    with pytest.raises(SystemExit, match="different encoders cannot share one decoder"):
+        cli.main(["--policy-path", str(work["full"]), str(other), "--dataset-root", str(work["ds"]),
+                  "--repo-id", REPO, "--out", str(tmp_path / "o"), "--horizons", "1", "--decoder", str(path)])  # fmt: skip
+    # With matching encoders the decoder gives pixel metrics (an untrained decoder: values only
+    # have to be finite and in range).
+    rep = _eval(work, tmp_path / "ok", "--decoder", str(path), ckpts=("full",))
+    t1 = rep["checkpoints"]["full"]["result"]["horizons"]["1"]
+    assert 0 < t1["pixel_mae"] < 1 and np.isfinite(t1["pixel_psnr"]) and -1 <= t1["pixel_ssim"] <= 1
+    assert "frames.png" in rep["figures"]
+
+
+def test_dataset_without_labels_skips_contact_metrics(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "nolabels"
+    feats = F.build_features({c: IMAGE_HW for c in CAMERAS}, {s: N_POINTS for s in SENSORS})
+    feats = {k: v for k, v in feats.items() if k not in F.LABEL_KEYS}
+    ds = LeRobotDataset.create(repo_id=REPO, fps=6, features=feats, root=root, robot_type="imeta_y1")
+    rng = np.random.default_rng(0)
+    try:
+        for _ in range(2):
+            for _t in range(10):
+                frame = {"task": "t", F.STATE_KEY: rng.normal(size=7).astype(np.float32),
+                         F.ACTION_KEY: rng.normal(size=7).astype(np.float32)}  # fmt: skip
+                for c in CAMERAS:
+                    frame[F.image_key(c)] = rng.integers(0, 255, size=(*IMAGE_HW, 3), dtype=np.uint8)
+                for s in SENSORS:
+                    frame[F.tactile_key(s)] = rng.normal(size=(N_POINTS, 3)).astype(np.float32)
+                ds.add_frame(frame)
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    # A model trained elsewhere (with labels) evaluated on this unlabelled dataset.
+    no_gate = make_checkpoint(tmp_path / "ng", root, ablation="no_gate")
+    full = make_checkpoint(tmp_path / "full", root, ablation="full", planner_cost="visual_only")
+    out = tmp_path / "out"
+    cli.main(["--policy-path", str(no_gate), str(full), "--names", "no_gate", "full", "--dataset-root", str(root),
+              "--repo-id", REPO, "--out", str(out), "--horizons", "1", "2"])  # fmt: skip
+    rep = json.loads((out / "report.json").read_text())
+    ng = rep["checkpoints"]["no_gate"]["result"]
+    assert "no 'observation.contact' labels" in ng["skipped"]["contact"]
+    assert "contact" not in ng and "table2" not in ng and ng["horizons"]["1"]["latent_l1"] > 0
+    assert "gates its observed frames with contact labels" in rep["checkpoints"]["full"]["error"]
+    assert any("no 'observation.contact' labels" in s for s in rep["skipped"])
+    assert "not evaluated" in (out / "report.md").read_text()
+
+
+def test_feelworld_eval_runs_as_a_module(work, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "lerobot_feelworld.eval.cli", "--policy-path", str(work["full"]), "--dataset-root",
+         str(work["ds"]), "--repo-id", REPO, "--out", str(tmp_path / "o"), "--horizons", "50"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("feelworld-eval: --horizons up to 50") and "Traceback" not in proc.stderr
+
+
+def test_pretrained_tactile_encoder_loads_into_the_policy_encoder(tmp_path):
+    enc = PointCloudEncoder(16, 32)
+    path = tmp_path / "enc.safetensors"
+    save_module(enc, path, "feelworld_tactile_encoder", {}, None)
+    frozen = TactileEncoder(16, 32, weights=path)  # raises on missing / unexpected keys
+    pts = torch.randn(5, N_POINTS, 3) * 4
+    assert torch.allclose(frozen(pts), enc(pts), atol=1e-6)
+    dec = TactileDecoder(16, N_POINTS, hidden=32)
+    assert dec(enc(pts)).shape == (5, N_POINTS, 3)
+
+
+def test_gated_contribution_is_the_gated_update_norm_per_view():
+    from lerobot_feelworld.world_model.dynamics import Dynamics
+
+    torch.manual_seed(0)
+    dyn = Dynamics(visual_dim=8, n_visual_tokens=8, tactile_dim=4, n_sensors=2, state_dim=7, action_dim=7,
+                   dim=16, depth=2, heads=2, mlp_ratio=2.0, max_frames=8, mode="gated").eval()  # fmt: skip
+    b, t = 2, 3
+    vis, tac = torch.randn(b, t, 8, 8), torch.randn(b, t, 2, 4)
+    state, act = torch.randn(b, t, 7), torch.randn(b, t, 7)
+    gate = torch.tensor([[0.0, 1.0, 1.0], [1.0, 0.0, 1.0]])
+    captured = []
+    hook = dyn.blocks[0].visual_from_tactile.register_forward_hook(
+        lambda m, a, o: captured.append(o.detach())
+    )
+    with torch.no_grad(), GatedContribution(dyn, n_views=2) as probe:
+        y0 = dyn(vis, tac, state, act, gate)
+        contrib = probe.last()
+    hook.remove()
+    assert contrib.shape == (b, t, 2)
+    assert (contrib[gate == 0] == 0).all() and (contrib[gate == 1] > 0).all()
+    # Block 0's share by hand: view 1 is tokens 4..7.
+    upd0 = captured[0].view(b, t, 8, 16)
+    want_v1 = (gate[..., None] * upd0[:, :, 4:].norm(dim=-1)).mean(-1)
+    probe2 = GatedContribution(dyn, n_views=2)
+    probe2.blocks = probe2.blocks[:1]  # block 0 only
+    with torch.no_grad(), probe2:
+        dyn(vis, tac, state, act, gate)
+    assert torch.allclose(probe2.last()[..., 1], want_v1, atol=1e-6)
+    # The hooks are gone afterwards, and they never changed the outputs.
+    assert not dyn.blocks[0].visual_from_tactile._forward_hooks
+    with torch.no_grad():
+        assert torch.equal(dyn(vis, tac, state, act, gate)[0], y0[0])
