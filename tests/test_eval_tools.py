@@ -285,3 +285,43 @@ def test_gated_contribution_is_the_gated_update_norm_per_view():
     assert not dyn.blocks[0].visual_from_tactile._forward_hooks
     with torch.no_grad():
         assert torch.equal(dyn(vis, tac, state, act, gate)[0], y0[0])
+
+
+def test_pretrain_tactile_writes_an_encoder_the_policy_loads(work, tmp_path):
+    from lerobot_feelworld.eval import pretrain_tactile as PT
+    from lerobot_feelworld.eval.decoders import load_tactile_decoder
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    base = ["--dataset-root", str(work["ds"]), "--repo-id", REPO, "--latent-dim", "16", "--hidden", "32"]
+    PT.main([*base, "--out", str(tmp_path / "short"), "--steps", "1"])
+    PT.main([*base, "--out", str(tmp_path / "long"), "--steps", "300"])
+    short = json.loads((tmp_path / "short" / "pretrain_tactile.json").read_text())
+    rep = json.loads((tmp_path / "long" / "pretrain_tactile.json").read_text())
+    # Two episodes: the last is held out; training lowers the held-out reconstruction error.
+    assert rep["train_episodes"] == [0] and rep["heldout_episodes"] == [1]
+    assert rep["heldout_clouds"] == 12 * len(SENSORS)
+    assert rep["chamfer_mm_heldout"] < 0.8 * short["chamfer_mm_heldout"]
+    enc_path = tmp_path / "long" / PT.ENCODER_FILE
+    policy = FeelWorldPolicy(tiny_config(tactile_encoder=str(enc_path)))
+    _, fingerprint = load_tactile_decoder(tmp_path / "long" / PT.DECODER_FILE)
+    assert policy.tactile_encoder.fingerprint() == fingerprint
+    assert policy.tactile_encoder.source == str(enc_path)
+
+
+def test_train_decoder_records_its_encoder_and_size(work, tmp_path):
+    from lerobot_feelworld.eval import train_decoder as TD
+    from lerobot_feelworld.eval.decoders import load_visual_decoder
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    out = tmp_path / "dec.safetensors"
+    TD.main(["--policy-path", str(work["full"]), "--dataset-root", str(work["ds"]), "--repo-id", REPO,
+             "--out", str(out), "--steps", "3", "--dim", "16", "--heads", "2", "--depth", "1",
+             "--image-size", "16x24"])  # fmt: skip
+    dec, cfg, enc = load_visual_decoder(out)
+    assert dec.image_hw == (16, 24) and cfg["cameras"] == list(CAMERAS)
+    assert enc == FeelWorldPolicy.from_pretrained(work["full"]).vision_encoder.fingerprint()
+    rep = json.loads(out.with_suffix(".json").read_text())
+    assert rep["heldout_episodes"] == [1] and np.isfinite(rep["reconstruction_heldout"]["psnr"])
+    with pytest.raises(SystemExit, match="--image-size must be HxW"):
+        TD.main(["--policy-path", str(work["full"]), "--dataset-root", str(work["ds"]), "--repo-id", REPO,
+                 "--out", str(out), "--image-size", "big"])  # fmt: skip
