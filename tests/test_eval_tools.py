@@ -325,3 +325,38 @@ def test_train_decoder_records_its_encoder_and_size(work, tmp_path):
     with pytest.raises(SystemExit, match="--image-size must be HxW"):
         TD.main(["--policy-path", str(work["full"]), "--dataset-root", str(work["ds"]), "--repo-id", REPO,
                  "--out", str(out), "--image-size", "big"])  # fmt: skip
+
+
+def test_injected_backbones_reach_lpips_fid_and_fvd(work, tmp_path, monkeypatch):
+    """Stand-in feature extractors (not real LPIPS / FID / FVD) show the wiring: what each
+    receives and where its number lands."""
+    from lerobot_feelworld.eval import metrics as M
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    pol = FeelWorldPolicy.from_pretrained(work["full"])
+    dec = VisualDecoder(32, 4, 2, (16, 24), patch=8, dim=16, depth=1, heads=2)
+    cfg = {"latent_dim": 32, "n_tokens": 4, "n_views": 2, "image_hw": [16, 24], "patch": 8, "dim": 16,
+           "depth": 1, "heads": 2, "cameras": list(CAMERAS)}  # fmt: skip
+    path = tmp_path / "dec.safetensors"
+    save_module(dec, path, "feelworld_visual_decoder", cfg, pol.vision_encoder.fingerprint())
+    seen = {"fid": [], "fvd": []}
+
+    def feats(kind):
+        def f(x):
+            seen[kind].append(tuple(x.shape))
+            return torch.stack([x.mean(dim=tuple(range(1, x.dim()))), x.std(dim=tuple(range(1, x.dim())))], 1)
+
+        return f
+
+    def fake(args, want_pixels):
+        return E.Backbones(lpips=lambda a, b: M.mae(a, b), fid=feats("fid"), fvd=feats("fvd"))
+
+    monkeypatch.setattr(cli, "load_backbones", fake)
+    rep = _eval(work, tmp_path / "o", "--decoder", str(path), "--table-horizon", "2", ckpts=("full",))
+    t1 = rep["checkpoints"]["full"]["result"]["table1"]
+    assert t1["lpips"] == pytest.approx(t1["pixel_mae"], rel=1e-5)  # the stand-in LPIPS is the MAE
+    assert np.isfinite(t1["fid"]) and t1["fid"] >= 0 and np.isfinite(t1["fvd"]) and t1["fvd"] >= 0
+    assert all(s[1:] == (3, 16, 24) for s in seen["fid"])  # decoded frames at the decoder's size
+    assert all(s[1:] == (4, 3, 16, 24) for s in seen["fvd"])  # clips of max(horizons) = 4 steps
+    # FID features: predicted and real frames, 2 views, 2 episodes, 12 - 3 - 2 + 1 windows at horizon 2.
+    assert sum(s[0] for s in seen["fid"]) == 2 * 2 * 2 * 8
