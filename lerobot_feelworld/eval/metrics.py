@@ -37,11 +37,10 @@ def psnr(pred: Tensor, target: Tensor, data_range: float = 1.0) -> Tensor:
     return 10.0 * torch.log10(torch.as_tensor(data_range, dtype=mse.dtype) ** 2 / mse)
 
 
-def _gaussian_window(size: int, sigma: float, dtype: torch.dtype, device: torch.device) -> Tensor:
+def _gaussian_1d(size: int, sigma: float, dtype: torch.dtype, device: torch.device) -> Tensor:
     x = torch.arange(size, dtype=dtype, device=device) - (size - 1) / 2
     g = torch.exp(-(x**2) / (2 * sigma**2))
-    g = g / g.sum()
-    return g[:, None] * g[None, :]
+    return g / g.sum()
 
 
 def ssim(
@@ -49,31 +48,36 @@ def ssim(
 ) -> Tensor:
     """Structural similarity (Wang et al. 2004) per image: (N, C, H, W) -> (N,).
 
-    Gaussian window of `window` pixels (sigma 1.5), K1 = 0.01, K2 = 0.03, valid positions
-    only, averaged over channels. Images smaller than the window use the largest odd window
-    that fits.
+    Gaussian window of `window` pixels (sigma 1.5, applied as two 1-D passes), K1 = 0.01,
+    K2 = 0.03, valid positions only, averaged over channels. Images smaller than the window
+    use the largest odd window that fits.
     """
     if pred.shape != target.shape or pred.dim() != 4:
         raise ValueError(
             f"ssim needs two (N, C, H, W) tensors of one shape, got {pred.shape} / {target.shape}"
         )
-    # Float64: the variances are differences of nearly equal sums.
-    pred, target = pred.double(), target.double()
+    pred, target = pred.float(), target.float()
     n, c, h, w = pred.shape
     size = min(window, h, w)
     size = size if size % 2 == 1 else size - 1
-    kernel = _gaussian_window(size, sigma, pred.dtype, pred.device).expand(c, 1, size, size)
+    g = _gaussian_1d(size, sigma, pred.dtype, pred.device)
+    kh, kw = g.view(1, 1, size, 1).expand(c, 1, size, 1), g.view(1, 1, 1, size).expand(c, 1, 1, size)
 
     def filt(x: Tensor) -> Tensor:
-        return F.conv2d(x, kernel, groups=c)
+        return F.conv2d(F.conv2d(x, kh, groups=c), kw, groups=c)
 
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     mu_x, mu_y = filt(pred), filt(target)
-    sxx = filt(pred * pred) - mu_x**2
-    syy = filt(target * target) - mu_y**2
-    sxy = filt(pred * target) - mu_x * mu_y
+    # Second moments of the images minus their global means (the variances do not change, and
+    # float32 loses less to cancellation).
+    xc = pred - pred.mean(dim=(2, 3), keepdim=True)
+    yc = target - target.mean(dim=(2, 3), keepdim=True)
+    mxc, myc = filt(xc), filt(yc)
+    sxx = filt(xc * xc) - mxc**2
+    syy = filt(yc * yc) - myc**2
+    sxy = filt(xc * yc) - mxc * myc
     s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x**2 + mu_y**2 + c1) * (sxx + syy + c2))
-    return s.flatten(1).mean(dim=1).float()
+    return s.flatten(1).mean(dim=1)
 
 
 def ssim_global(pred: Tensor, target: Tensor, data_range: float) -> Tensor:
