@@ -3,7 +3,7 @@
 # at the `tiny` size on CPU (random-initialised visual encoder: this exercises the workflow, the
 # numbers carry no meaning). Writes everything under $1 (default: ablations_cpu/).
 #
-#   bash examples/compare_ablations_cpu.sh [OUT]      # STEPS=200 PRESET=tiny by default
+#   bash examples/compare_ablations_cpu.sh [OUT]   # STEPS=200 TAC_STEPS=500 DEC_STEPS=500 PRESET=tiny
 #
 # Steps: synthetic Imeta-Y1 recordings -> LeRobot dataset (6 fps) -> pretrained tactile
 # autoencoder -> lerobot-train x 4 ablations -> one visual decoder -> feelworld-eval.
@@ -22,7 +22,7 @@ feelworld-synth --out "$OUT/raw" --episodes 8 --frames 180 --height 64 --width 6
 feelworld-convert --raw-dir "$OUT/raw" --repo-id "$REPO" --root "$OUT/dataset" --cameras cam_high,cam_left_wrist
 
 feelworld-pretrain-tactile --dataset-root "$OUT/dataset" --repo-id "$REPO" --out "$OUT/tactile" \
-  --latent-dim "$TAC_DIM" --hidden "$TAC_HIDDEN" --steps 1000
+  --latent-dim "$TAC_DIM" --hidden "$TAC_HIDDEN" --steps "${TAC_STEPS:-500}" --batch-size 32
 TAC="$OUT/tactile/tactile_encoder.safetensors"
 
 train() {  # train <ablation> <extra flags...>
@@ -41,7 +41,7 @@ train visual_only --policy.planner_cost=visual_only
 ckpt() { echo "$OUT/train_$1/checkpoints/last/pretrained_model"; }
 # One decoder for all four: they share the visual encoder (the decoder file records which).
 feelworld-train-decoder --policy-path "$(ckpt full)" --dataset-root "$OUT/dataset" --repo-id "$REPO" \
-  --out "$OUT/decoder/visual_decoder.safetensors" --steps 500
+  --out "$OUT/decoder/visual_decoder.safetensors" --steps "${DEC_STEPS:-500}"
 
 feelworld-eval --policy-path "$(ckpt full)" "$(ckpt no_gate)" "$(ckpt no_hierarchical)" "$(ckpt visual_only)" \
   --names full no_gate no_hierarchical visual_only \

@@ -43,12 +43,32 @@ def make_checkpoint(path: Path, ds_root: Path, cameras=CAMERAS, sensors=SENSORS,
     inputs[F.SLIP_KEY] = PolicyFeature(FeatureType.STATE, (1,))
     cfg = tiny_config(input_features=inputs, **overrides)
     stats = {k: {n: torch.as_tensor(v) for n, v in st.items()} for k, st in meta.stats.items()}
-    policy = FeelWorldPolicy(cfg, dataset_stats=stats)
-    policy.save_pretrained(path)
+    policy = FeelWorldPolicy(cfg, dataset_stats=stats).eval()
     pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
+    if policy.model.use_hierarchical and F.CONTACT_KEY in meta.features:
+        _steep_contact_head(policy, pre, ds_root)
+    policy.save_pretrained(path)
     pre.save_pretrained(path)
     post.save_pretrained(path)
     return path
+
+
+def _steep_contact_head(policy, pre, ds_root: Path) -> None:
+    """An untrained contact head says ~0.5 everywhere, always on one side of the threshold. A
+    steep head centred on episode 0's one-step logits makes the thresholded predictions differ
+    from frame to frame, so that tests can tell frames apart."""
+    from lerobot_feelworld.eval import data as D
+
+    ds = D.open_dataset(REPO, ds_root, episodes=[0])
+    raw = D.episode_tensors(ds, list(ds.meta.features))
+    frames, actions = E.episode_frames(policy, pre, E.Episode(0, raw, None, None), "cpu")
+    c = policy.config.n_context
+    head = policy.model.contact_head.net[2]
+    with torch.no_grad():
+        head.weight.mul_(300.0)
+        ctx, past, plan = E.windows(frames, actions, list(range(len(raw[F.STATE_KEY]) - c)), c, 1)
+        logits = policy.model.rollout(ctx, past, plan).contact_logit
+        head.bias.sub_(logits.median())
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +158,7 @@ def test_horizon_one_matches_teacher_forcing(work, tmp_path):
     rep = _eval(work, tmp_path / "out", ckpts=("full",))
     policy = FeelWorldPolicy.from_pretrained(work["full"]).eval()
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(work["full"]))
-    errors = []
+    errors, probs, labels = [], [], []
     for e in (0, 1):
         ds = D.open_dataset(REPO, work["ds"], episodes=[e])
         raw = D.episode_tensors(ds, list(ds.meta.features))
@@ -150,9 +170,17 @@ def test_horizon_one_matches_teacher_forcing(work, tmp_path):
             with torch.no_grad():
                 tf = policy.model.teacher_forcing(sl, actions[:, t0 : t0 + c])
             errors.append(float(M.mae(tf.visual[:, -1], frames.visual[:, t0 + c])))
-    assert rep["checkpoints"]["full"]["result"]["horizons"]["1"]["latent_l1"] == pytest.approx(
-        np.mean(errors), rel=1e-4
-    )
+            probs.append(float(torch.sigmoid(tf.contact_logit[0, -1])))
+            labels.append(int(raw[F.CONTACT_KEY][t0 + c]))
+    res = rep["checkpoints"]["full"]["result"]
+    assert res["horizons"]["1"]["latent_l1"] == pytest.approx(np.mean(errors), rel=1e-4)
+    # The one-step contact predictions of the timelines and Table IV, frame by frame.
+    timeline = res["timelines"]["0"]["contact_pred"] + res["timelines"]["1"]["contact_pred"]
+    assert np.allclose(timeline, probs, atol=1e-5)
+    pred = (np.array(probs) >= 0.5).astype(int)
+    assert 0 < pred.sum() < len(pred) and 0 < sum(labels) < len(labels)
+    want = M.binary_classification(labels, pred)
+    assert {k: res["contact"][k] for k in want} == pytest.approx(want)
 
 
 def test_camera_or_sensor_mismatch_is_refused(work, tmp_path):
