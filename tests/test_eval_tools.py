@@ -45,7 +45,11 @@ def make_checkpoint(path: Path, ds_root: Path, cameras=CAMERAS, sensors=SENSORS,
     stats = {k: {n: torch.as_tensor(v) for n, v in st.items()} for k, st in meta.stats.items()}
     policy = FeelWorldPolicy(cfg, dataset_stats=stats).eval()
     pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
-    if policy.model.use_hierarchical and F.CONTACT_KEY in meta.features:
+    if (
+        policy.model.use_hierarchical
+        and F.CONTACT_KEY in meta.features
+        and (cameras, sensors) == (CAMERAS, SENSORS)
+    ):
         _steep_contact_head(policy, pre, ds_root)
     policy.save_pretrained(path)
     pre.save_pretrained(path)
@@ -68,7 +72,9 @@ def _steep_contact_head(policy, pre, ds_root: Path) -> None:
         head.weight.mul_(300.0)
         ctx, past, plan = E.windows(frames, actions, list(range(len(raw[F.STATE_KEY]) - c)), c, 1)
         logits = policy.model.rollout(ctx, past, plan).contact_logit
-        head.bias.sub_(logits.median())
+        mid = logits.flatten().sort().values
+        k = len(mid) // 2
+        head.bias.sub_((mid[k - 1] + mid[k]) / 2)  # halfway between the middle logits: none sits at 0
 
 
 @pytest.fixture(scope="module")

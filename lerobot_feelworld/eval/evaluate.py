@@ -162,9 +162,9 @@ def episode_frames(policy, pre, ep: Episode, device: str, chunk: int = 32) -> tu
         for k in F.LABEL_KEYS:
             if k in batch:
                 batch[k] = batch[k].reshape(-1, 1)
-        batch = pre(batch)
-        actions.append(batch[F.ACTION_KEY].to(device))
-        batch = {k: v.unsqueeze(0) if isinstance(v, Tensor) else v for k, v in batch.items()}
+        batch = pre(batch)  # the pre-processor moves to the device the checkpoint was trained on
+        batch = {k: v.to(device).unsqueeze(0) if isinstance(v, Tensor) else v for k, v in batch.items()}
+        actions.append(batch[F.ACTION_KEY][0])
         parts.append(policy._frames(batch))
     frames = Frames.cat(parts)
     frames = Frames(
