@@ -292,7 +292,7 @@ def test_gated_contribution_is_the_gated_update_norm_per_view():
 
     torch.manual_seed(0)
     dyn = Dynamics(visual_dim=8, n_visual_tokens=8, tactile_dim=4, n_sensors=2, state_dim=7, action_dim=7,
-                   dim=16, depth=2, heads=2, mlp_ratio=2.0, max_frames=8, mode="gated").eval()  # fmt: skip
+                   dim=16, depth=2, heads=2, mlp_ratio=2.0, window=8, mode="gated").eval()  # fmt: skip
     b, t = 2, 3
     vis, tac = torch.randn(b, t, 8, 8), torch.randn(b, t, 2, 4)
     state, act = torch.randn(b, t, 7), torch.randn(b, t, 7)
