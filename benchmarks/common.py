@@ -6,7 +6,6 @@ import time
 from collections.abc import Callable
 
 import torch
-from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_feelworld import features as F
 
@@ -15,13 +14,7 @@ SENSORS = ("left_finger", "right_finger")
 
 
 def policy_features(image_hw=(240, 320), n_points=256):
-    inputs = {F.image_key(c): PolicyFeature(FeatureType.VISUAL, (3, *image_hw)) for c in CAMERAS}
-    inputs[F.STATE_KEY] = PolicyFeature(FeatureType.STATE, (7,))
-    for s in SENSORS:
-        inputs[F.tactile_key(s)] = PolicyFeature(FeatureType.STATE, (n_points, 3))
-    inputs[F.CONTACT_KEY] = PolicyFeature(FeatureType.STATE, (1,))
-    inputs[F.SLIP_KEY] = PolicyFeature(FeatureType.STATE, (1,))
-    return inputs, {F.ACTION_KEY: PolicyFeature(FeatureType.ACTION, (7,))}
+    return F.policy_features({c: image_hw for c in CAMERAS}, {s: n_points for s in SENSORS})
 
 
 def sync(device: torch.device) -> None:

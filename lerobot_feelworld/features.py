@@ -217,6 +217,30 @@ def build_features(
     return features
 
 
+def policy_features(
+    cameras: Mapping[str, tuple[int, int]],
+    tactile_sensors: Mapping[str, int],
+    *,
+    state_dim: int = STATE_DIM,
+) -> tuple[dict, dict]:
+    """The policy's (input_features, output_features) for a dataset in this contract, as
+    LeRobot's `make_policy` derives them from the dataset: LeRobot `PolicyFeature`s, images as
+    (3, H, W), every other observation as STATE. For tests, benchmarks and tools that build a
+    policy without a dataset at hand."""
+    from lerobot.configs.types import FeatureType, PolicyFeature  # heavy: only when called
+
+    inputs = {
+        image_key(c): PolicyFeature(FeatureType.VISUAL, (3, int(h), int(w))) for c, (h, w) in cameras.items()
+    }
+    inputs[STATE_KEY] = PolicyFeature(FeatureType.STATE, (state_dim,))
+    for sensor, n_points in tactile_sensors.items():
+        inputs[tactile_key(sensor)] = PolicyFeature(FeatureType.STATE, (int(n_points), 3))
+    if tactile_sensors:
+        for key in LABEL_KEYS:
+            inputs[key] = PolicyFeature(FeatureType.STATE, (1,))
+    return inputs, {ACTION_KEY: PolicyFeature(FeatureType.ACTION, (state_dim,))}
+
+
 def latent_feature(shape: Sequence[int]) -> dict:
     """The dataset feature of a precomputed latent (`observation.latent.*`): float32 of `shape`
     ((S, D_v) for the visual latent, (d_tau,) per tactile sensor)."""

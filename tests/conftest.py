@@ -1,7 +1,29 @@
+"""Test layout (where a new test goes):
+
+- `unit/`: pure functions against hand-computed values (losses, CEM, costs, metrics, label rules,
+  the twin's safety and tactile read-out, the writer session). No LeRobot command line.
+- `integration/`: components wired together on tiny data with LeRobot's own classes: the policy
+  contract (factory, processors, save / load, select_action), model and planner wiring, the
+  converter, the twin's env, the evaluation tools. Slow ones are marked `e2e`.
+- `e2e/`: the real command lines (`lerobot-train`, `feelworld-*`, `lerobot-eval`) end to end; every
+  test there is marked `e2e`.
+
+Shared builders live beside this file (`helpers.py`, `tiny_dataset.py`), importable through
+pytest's `pythonpath` setting. `pytest -m "not e2e"` is the fast lane; CI runs everything.
+"""
+
 import os
-import sys
 from pathlib import Path
+
+import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("WANDB_MODE", "disabled")
-sys.path.insert(0, str(Path(__file__).parent))
+
+E2E_DIR = Path(__file__).parent / "e2e"
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if E2E_DIR in Path(str(item.fspath)).parents:
+            item.add_marker(pytest.mark.e2e)

@@ -6,10 +6,10 @@ The `tiny` preset uses random-initialised encoders: these tests check the code, 
 from __future__ import annotations
 
 import torch
-from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
 CAMERAS = ("cam_high", "cam_left_wrist")
 SENSORS = ("left_finger", "right_finger")
@@ -18,12 +18,7 @@ IMAGE_HW = (24, 32)
 
 
 def tiny_config(**overrides) -> FeelWorldConfig:
-    inputs = {F.image_key(c): PolicyFeature(FeatureType.VISUAL, (3, *IMAGE_HW)) for c in CAMERAS}
-    inputs[F.STATE_KEY] = PolicyFeature(FeatureType.STATE, (7,))
-    for s in SENSORS:
-        inputs[F.tactile_key(s)] = PolicyFeature(FeatureType.STATE, (N_POINTS, 3))
-    inputs[F.CONTACT_KEY] = PolicyFeature(FeatureType.STATE, (1,))
-    inputs[F.SLIP_KEY] = PolicyFeature(FeatureType.STATE, (1,))
+    inputs, outputs = F.policy_features({c: IMAGE_HW for c in CAMERAS}, {s: N_POINTS for s in SENSORS})
     kwargs = dict(
         preset="tiny",
         device="cpu",
@@ -34,10 +29,16 @@ def tiny_config(**overrides) -> FeelWorldConfig:
         cem_iterations=2,
         cem_horizon=3,
         input_features=inputs,
-        output_features={F.ACTION_KEY: PolicyFeature(FeatureType.ACTION, (7,))},
+        output_features=outputs,
     )
     kwargs.update(overrides)
     return FeelWorldConfig(**kwargs)
+
+
+def tiny_policy(seed: int = 0, stats: dict | None = None, **overrides) -> FeelWorldPolicy:
+    """A tiny random-initialised policy in eval mode (seeded), optionally with dataset stats."""
+    torch.manual_seed(seed)
+    return FeelWorldPolicy(tiny_config(**overrides), dataset_stats=stats).eval()
 
 
 def training_batch(cfg: FeelWorldConfig, batch: int = 2, seed: int = 0, contact: float | None = None) -> dict:

@@ -241,7 +241,7 @@ def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):
 def test_python_example_runs_on_a_checkpoint(trained, dataset, tmp_path):
     out, _ = trained
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    example = Path(__file__).parents[1] / "examples" / "plan_from_python.py"
+    example = Path(__file__).parents[2] / "examples" / "plan_from_python.py"
     log = _run(
         [
             sys.executable,

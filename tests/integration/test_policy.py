@@ -11,7 +11,7 @@ from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
 
-from helpers import observation, tiny_config, training_batch
+from helpers import observation, tiny_config, tiny_policy, training_batch
 
 
 def test_factory_finds_the_plugin():
@@ -143,9 +143,7 @@ def test_processed_single_observation_drives_select_action(tmp_path, label_shape
 
 
 def _policy(**kw):
-    torch.manual_seed(0)
-    cfg = tiny_config(**kw)
-    return FeelWorldPolicy(cfg, dataset_stats=_stats(cfg)).eval()
+    return tiny_policy(stats=_stats(tiny_config(**kw)), **kw)
 
 
 def test_save_load_bit_identical(tmp_path):

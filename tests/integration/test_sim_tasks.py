@@ -49,6 +49,7 @@ def test_same_seed_same_trajectory(sims, task):
 
 
 @pytest.mark.parametrize("task", ["chip", "fruit", "usb"])
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_unperturbed_expert_succeeds_on_at_least_90_percent_of_seeds(sims, task):
     outcomes = [run(sims[task], seed)[0] for seed in range(100, 110)]
     assert outcomes.count("success") >= 9, outcomes

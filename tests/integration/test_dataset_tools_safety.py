@@ -19,7 +19,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from test_dataset_tools_recorder import write_recorder
 
 from dataset_tools import convert as conv
 from dataset_tools.convert import ConvertConfig, convert
@@ -28,6 +27,8 @@ from dataset_tools.imeta_hdf5 import ImetaHdf5Reader
 from dataset_tools.journal import Journal, SourcesChangedError
 from dataset_tools.synth import SynthConfig, generate
 from lerobot_feelworld.features import STATE_KEY
+
+from raw_files import write_recorder
 
 SYNTH = SynthConfig(frames=30, height=24, width=32, points=16, cameras=("cam_high",))
 FAST = ["--vcodec", "h264", "--no-progress"]
@@ -314,6 +315,7 @@ def test_short_points_stream_blames_the_points(tmp_path):
     assert "expected 20 point clouds (one per contact and slip flag), found 15" in str(e.value)
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_latent_cache_refuses_a_source_converted_anew(raw3, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 

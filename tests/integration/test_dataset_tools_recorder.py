@@ -28,68 +28,12 @@ from dataset_tools.synth import SynthConfig, render, simulate, write_episode
 from lerobot_feelworld import features as F
 from lerobot_feelworld.video import video_backend
 
-RED, BLUE, GREEN = (255, 0, 0), (0, 0, 255), (0, 255, 0)
-TWO_ARM_CAMS = ("cam_right_wrist", "cam_high", "came_left_wrist")  # sic, as the recorder names it
-
-
-def known_colours(h: int = 48, w: int = 64) -> np.ndarray:
-    """RGB frame: left third red, middle green, right third blue."""
-    img = np.zeros((h, w, 3), np.uint8)
-    img[:, : w // 3] = RED
-    img[:, w // 3 : 2 * w // 3] = GREEN
-    img[:, 2 * w // 3 :] = BLUE
-    return img
-
-
-def recorder_jpeg(rgb: np.ndarray) -> np.ndarray:
-    """What the recorder stores: imgmsg_to_cv2(msg, 'rgb8') passed straight to cv2.imencode."""
-    ok, buf = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    assert ok
-    return buf.reshape(-1)
-
-
-def write_recorder(
-    path: Path,
-    T: int = 40,
-    cams=("cam_high", "cam_right_wrist"),
-    dim: int = 7,
-    tactile: bool = True,
-    rest: int = 5,
-    frame=known_colours,
-):
-    """A recorder file; the arm rests (identical states) for the first `rest` frames."""
-    t = np.maximum(np.arange(T) - rest, 0).astype(np.float32)
-    state = (t[:, None] / 100 + np.arange(dim, dtype=np.float32)[None] / 10).astype(np.float32)
-    with h5py.File(path, "w") as f:
-        f.attrs["task"] = "hand over the cup"
-        f.create_dataset("observation/state", data=state)
-        f.create_dataset("action", data=state + 0.01)
-        vlen = h5py.vlen_dtype(np.dtype("uint8"))
-        for cam in cams:
-            ds = f.create_dataset(f"observation/images/{cam}", (T,), dtype=vlen)
-            for i in range(T):
-                ds[i] = recorder_jpeg(frame())
-        if tactile:
-            f.attrs["feelworld_tactile_version"] = "1"
-            for s in ("left_finger", "right_finger"):
-                f.create_dataset(f"observation/tactile/{s}/points", data=np.zeros((T, 16, 3), np.float32))
-                f.create_dataset(
-                    f"observation/tactile/{s}/contact", data=(np.arange(T) > 10).astype(np.uint8)
-                )
-                f.create_dataset(f"observation/tactile/{s}/slip", data=np.zeros(T, np.uint8))
-    return state
-
-
-def assert_known_colours(img: np.ndarray, tol: int = 40):
-    h, w, _ = img.shape
-    for x, want in ((w // 6, RED), (w // 2, GREEN), (5 * w // 6, BLUE)):
-        got = img[h // 2, x].astype(int)
-        assert np.abs(got - np.array(want)).max() < tol, (
-            f"pixel at x={x}: expected {want}, found {got.tolist()}"
-        )
-
-
-# ---------------------------------------------------------------- colour order
+from raw_files import (
+    TWO_ARM_CAMS,
+    assert_known_colours,
+    known_colours,
+    write_recorder,
+)
 
 
 def test_reader_gives_the_recorders_rgb(tmp_path):

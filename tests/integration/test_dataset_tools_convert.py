@@ -16,7 +16,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from test_dataset_tools_raw import _bad_jpeg, _nan_points, write_official
 
 from dataset_tools import convert as conv
 from dataset_tools.convert import ConvertConfig, convert
@@ -33,6 +32,8 @@ from lerobot_feelworld.features import (
     tactile_key,
 )
 from lerobot_feelworld.video import video_backend
+
+from raw_files import bad_jpeg, nan_points, write_official
 
 CAMS = ("cam_high", "cam_left_wrist")
 SYNTH = SynthConfig(frames=60, height=48, width=64, points=64, cameras=CAMS, slip_prob=1.0)
@@ -112,6 +113,7 @@ def test_cli_converts_at_6fps_with_label_stats(raw_dir, converted):
     assert [e["labels_out"]["slip_frames"] for e in state_json["episodes"]] == slip
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_rerun_skips_finished_and_converts_new_episodes(raw_dir, tmp_path):
     raw = tmp_path / "raw"
     raw.mkdir()
@@ -142,6 +144,7 @@ def test_existing_foreign_root_is_refused(raw_dir, tmp_path):
     assert (root / "my_file.txt").read_text() == "keep me"
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_killed_inside_save_episode_leaves_nothing_half_written(raw_dir, converted, tmp_path):
     """SIGKILL after the second episode's data rows are written, before its video and index."""
     root = tmp_path / "ds"
@@ -177,6 +180,7 @@ def test_killed_inside_save_episode_leaves_nothing_half_written(raw_dir, convert
     assert not any(p.name.startswith("tmp") for p in root.iterdir())
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_interrupt_while_adding_frames_keeps_saved_episodes(raw_dir, tmp_path, monkeypatch):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -208,10 +212,10 @@ def _bad_raw(raw_dir: Path, tmp_path: Path) -> Path:
         shutil.copy(p, raw / f"episode_{2 * i}.hdf5")
     shutil.copy(raw / "episode_0.hdf5", raw / "episode_1.hdf5")
     with h5py.File(raw / "episode_1.hdf5", "a") as f:
-        _nan_points(f)
+        nan_points(f)
     shutil.copy(raw / "episode_0.hdf5", raw / "episode_3.hdf5")
     with h5py.File(raw / "episode_3.hdf5", "a") as f:
-        _bad_jpeg(f)
+        bad_jpeg(f)
     (raw / "episode_5.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)  # truncated after the signature
     return raw
 
@@ -402,6 +406,7 @@ def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypa
     assert "| dataset (6 fps) | 36 |" in card and f"| {slip_frames} |" in card
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp_path, monkeypatch):
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata

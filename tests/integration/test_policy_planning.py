@@ -17,7 +17,7 @@ from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.planning.cem import clip_sequences
 from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
 
-from helpers import IMAGE_HW, N_POINTS, observation, tiny_config, training_batch
+from helpers import IMAGE_HW, N_POINTS, observation, tiny_config, tiny_policy, training_batch
 
 Q_MEAN = torch.tensor([0.5, -1.0, 1.5, 0.2, -0.3, 0.1, 40.0])
 Q_STD = torch.tensor([0.4, 0.6, 0.5, 0.3, 0.7, 0.9, 15.0])
@@ -35,9 +35,8 @@ def stats(cfg) -> dict:
 
 
 def make(seed: int = 0, goal: bool = True, **kw):
-    torch.manual_seed(seed)
     cfg = tiny_config(**kw)
-    pol = FeelWorldPolicy(cfg, dataset_stats=stats(cfg)).eval()
+    pol = tiny_policy(seed, stats=stats(cfg), **kw)
     batch = training_batch(cfg, batch=1, seed=seed)
     if goal:
         pol.set_goal(observation(batch, cfg.window - 1))

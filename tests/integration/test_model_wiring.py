@@ -14,15 +14,11 @@ import pytest
 import torch
 
 from lerobot_feelworld import features as F
-from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.world_model.model import Frames
 
-from helpers import tiny_config, training_batch
+from helpers import tiny_config, tiny_policy, training_batch
 
-
-def _policy(seed: int = 0, stats=None, **kw) -> FeelWorldPolicy:
-    torch.manual_seed(seed)
-    return FeelWorldPolicy(tiny_config(**kw), dataset_stats=stats).eval()
+_policy = tiny_policy
 
 
 def _spy_steps(model):

@@ -21,7 +21,7 @@ from dataset_tools import imeta_layout as L  # noqa: E402
 from dataset_tools import sim_demos  # noqa: E402
 from lerobot_feelworld.features import IMETA_Y1_MAX_STEP_DELTA  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _demos(out, task, episodes=2, steps=40, share=0.0, seed=0, size=48):
@@ -76,6 +76,7 @@ def test_commands_are_the_bounded_per_tick_targets(tmp_path):
     assert d[:, 6].max() > 0.1  # the gripper did move
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_failure_share_and_outcomes(tmp_path):
     summaries = _demos(tmp_path, "fruit", episodes=4, steps=60, share=0.5, seed=3)
     kinds = [s["perturbation"] for s in summaries]

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import h5py
 import numpy as np
 import pytest
@@ -18,50 +17,10 @@ from dataset_tools.errors import RawDataError
 from dataset_tools.imeta_hdf5 import ImetaHdf5Reader
 from dataset_tools.synth import SynthConfig, write_episode
 
+from raw_files import bad_jpeg, nan_points, write_official
+
 TINY = SynthConfig(frames=60, height=48, width=64, points=64, slip_prob=1.0)
 READER = ImetaHdf5Reader()
-
-
-def jpeg(rgb: np.ndarray) -> np.ndarray:
-    """As the official recorder encodes: the RGB array straight into cv2.imencode (no BGR swap)."""
-    ok, buf = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    assert ok
-    return buf.reshape(-1)
-
-
-def write_official(path: Path, T: int = 40, cams=("cam_high", "cam_left_wrist"), h=48, w=64, tactile=False):
-    """An Imeta-Y1 recorder file written by hand with h5py, independent of dataset_tools.
-
-    Every path is spelled out here, not taken from dataset_tools.imeta_layout: if the reader's
-    idea of the layout drifted from the recorder's, this file would stop being read.
-    Frame t of camera c is a flat colour (10*t, 100+c, 50) so that decoded pixels identify it.
-    """
-    state = np.stack([np.full(7, t, np.float32) + np.arange(7, dtype=np.float32) / 10 for t in range(T)])
-    action = state + 0.5
-    with h5py.File(path, "w") as f:
-        f.attrs["task"] = "grasp the cup"
-        f.create_dataset("observation/state", data=state)
-        f.create_dataset("observation/velocity", data=np.zeros((T, 7), np.float32))
-        f.create_dataset("observation/effort", data=np.zeros((T, 7), np.float32))
-        f.create_dataset("action", data=action)
-        dt = h5py.vlen_dtype(np.dtype("uint8"))
-        for ci, cam in enumerate(cams):
-            ds = f.create_dataset(f"observation/images/{cam}", (T,), dtype=dt)
-            for t in range(T):
-                ds[t] = jpeg(np.full((h, w, 3), (min(10 * t, 255), 100 + ci, 50), np.uint8))
-        if tactile:
-            f.attrs["feelworld_tactile_version"] = "1"
-            for s in ("left_finger", "right_finger"):
-                pts = np.zeros((T, 16, 3), np.float32)
-                pts[:, :, 2] = -np.arange(T, dtype=np.float32)[:, None] / 100
-                f.create_dataset(f"observation/tactile/{s}/points", data=pts)
-                f.create_dataset(
-                    f"observation/tactile/{s}/contact", data=(np.arange(T) >= 10).astype(np.uint8)
-                )
-                slip = np.zeros(T, np.uint8)
-                slip[17] = s == "right_finger"  # one raw frame, not a kept one (kept: 0, 5, 10, 15, 20 ...)
-                f.create_dataset(f"observation/tactile/{s}/slip", data=slip)
-    return state, action
 
 
 # ---------------------------------------------------------------- pure resampling
@@ -240,22 +199,11 @@ def _short_camera(f):
         ds[i] = d
 
 
-def _nan_points(f):
-    pts = f["observation/tactile/left_finger/points"]
-    arr = pts[()]
-    arr[7, 3, 1] = np.nan
-    pts[...] = arr
-
-
 def _inf_points(f):
     pts = f["observation/tactile/right_finger/points"]
     arr = pts[()]
     arr[2, 0, 2] = np.inf
     pts[...] = arr
-
-
-def _bad_jpeg(f):
-    f["observation/images/cam_left_wrist"][5] = np.frombuffer(b"\xff\xd8garbage-not-a-jpeg", np.uint8)
 
 
 def _empty(f):
@@ -296,9 +244,9 @@ BAD_CASES = {
     "corrupt": (_garbage, "<file>", "readable HDF5"),
     "missing_action": (_drop_action, "/action", "missing"),
     "different_lengths": (_short_camera, "/observation/images/cam_high", "60 samples"),
-    "nan_points": (_nan_points, "/observation/tactile/left_finger/points", "nan at frame 7, point 3"),
+    "nan_points": (nan_points, "/observation/tactile/left_finger/points", "nan at frame 7, point 3"),
     "inf_points": (_inf_points, "/observation/tactile/right_finger/points", "inf at frame 2, point 0"),
-    "bad_jpeg": (_bad_jpeg, "/observation/images/cam_left_wrist[5]", "do not decode"),
+    "bad_jpeg": (bad_jpeg, "/observation/images/cam_left_wrist[5]", "do not decode"),
     "empty": (_empty, "/observation/state", "0 frames"),
     "one_frame": (_one_frame, "/observation/state", "1 frame(s)"),
     "cloud_size_changes": (_changing_cloud, "/observation/tactile/left_finger/points[17]", "60 points"),

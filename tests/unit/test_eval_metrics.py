@@ -149,6 +149,7 @@ def test_missing_weights_never_download(tmp_path, monkeypatch):
     assert M.resolve_weights(M.FID_INCEPTION, None) == cached
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_lpips_loads_the_backbone_from_the_given_file(tmp_path):
     torchvision = pytest.importorskip("torchvision")
     alex = torchvision.models.alexnet(weights=None)  # stands in for the downloaded file

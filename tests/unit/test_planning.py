@@ -3,11 +3,10 @@
 import pytest
 import torch
 
-from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 from lerobot_feelworld.planning.cem import cem
 from lerobot_feelworld.planning.costs import planning_cost
 
-from helpers import observation, tiny_config, training_batch
+from helpers import observation, tiny_policy, training_batch
 
 TARGET = torch.tensor([[0.3, -0.7], [0.1, 0.5], [-0.4, 0.2]])  # (H=3, A=2)
 
@@ -90,8 +89,7 @@ def test_naive_cost_charges_everywhere_and_visual_only_never():
 
 
 def _policy(**kw):
-    torch.manual_seed(0)
-    pol = FeelWorldPolicy(tiny_config(**kw)).eval()
+    pol = tiny_policy(**kw)
     batch = training_batch(pol.config, batch=1)
     pol.set_goal(observation(batch, 4))
     return pol, batch

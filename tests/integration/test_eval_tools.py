@@ -23,7 +23,7 @@ from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS, tiny_config
 from tiny_dataset import write_tiny_dataset
 
 REPO = "local/tiny_feelworld"
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def make_checkpoint(path: Path, ds_root: Path, cameras=CAMERAS, sensors=SENSORS, **overrides) -> Path:
@@ -119,6 +119,7 @@ def test_entry_points_are_declared():
     assert scripts["feelworld-pretrain-tactile"] == "lerobot_feelworld.eval.pretrain_tactile:main"
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_eval_without_decoders_reports_latent_contact_and_skips(work, tmp_path, monkeypatch):
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "empty_hub"))
     rep = _eval(work, tmp_path / "out", "--table-horizon", "2", "--transition-window", "1")
@@ -152,6 +153,7 @@ def test_eval_without_decoders_reports_latent_contact_and_skips(work, tmp_path, 
     assert "gate_contribution" in vis["skipped"]
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_horizon_one_matches_teacher_forcing(work, tmp_path):
     """Step 1 of each rollout window is the prediction of frame t0 + C; the uncached
     teacher-forcing path over the same frames gives the same latent error."""
@@ -208,6 +210,7 @@ def test_horizon_longer_than_the_episodes_is_refused_before_the_run(work, tmp_pa
     assert not (tmp_path / "o" / "report.json").exists()
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_checkpoints_with_different_encoders_cannot_share_a_decoder(work, tmp_path):
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
@@ -229,6 +232,7 @@ def test_checkpoints_with_different_encoders_cannot_share_a_decoder(work, tmp_pa
     assert "frames.png" in rep["figures"]
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_dataset_without_labels_skips_contact_metrics(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -265,6 +269,7 @@ def test_dataset_without_labels_skips_contact_metrics(tmp_path):
     assert "not evaluated" in (out / "report.md").read_text()
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_feelworld_eval_runs_as_a_module(work, tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "lerobot_feelworld.eval.cli", "--policy-path", str(work["full"]), "--dataset-root",
@@ -361,6 +366,7 @@ def test_train_decoder_records_its_encoder_and_size(work, tmp_path):
                  "--out", str(out), "--image-size", "big"])  # fmt: skip
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_injected_backbones_reach_lpips_fid_and_fvd(work, tmp_path, monkeypatch):
     """Stand-in feature extractors (not real LPIPS / FID / FVD) show the wiring: what each
     receives and where its number lands."""

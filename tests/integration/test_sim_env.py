@@ -20,7 +20,7 @@ from lerobot.envs.configs import EnvConfig  # noqa: E402
 import lerobot_policy_feelworld  # noqa: E402,F401  (registers the env, as LeRobot's plugin import does)
 from lerobot_feelworld import features as F  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
 

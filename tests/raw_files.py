@@ -1,0 +1,123 @@
+"""Raw recordings written by hand the way the official IMETA recorder writes them (h5py and cv2,
+independent of `dataset_tools`): every path is spelled out, and JPEGs are made as the recorder
+makes them (the RGB array handed straight to `cv2.imencode`, which assumes BGR). Shared by the
+reader, converter and recorder-convention tests.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+
+RED, BLUE, GREEN = (255, 0, 0), (0, 0, 255), (0, 255, 0)
+TWO_ARM_CAMS = ("cam_right_wrist", "cam_high", "came_left_wrist")  # sic, as the recorder names it
+
+
+def known_colours(h: int = 48, w: int = 64) -> np.ndarray:
+    """RGB frame: left third red, middle green, right third blue."""
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:, : w // 3] = RED
+    img[:, w // 3 : 2 * w // 3] = GREEN
+    img[:, 2 * w // 3 :] = BLUE
+    return img
+
+
+def recorder_jpeg(rgb: np.ndarray) -> np.ndarray:
+    """What the recorder stores: imgmsg_to_cv2(msg, 'rgb8') passed straight to cv2.imencode."""
+    ok, buf = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    assert ok
+    return buf.reshape(-1)
+
+
+def write_recorder(
+    path: Path,
+    T: int = 40,
+    cams=("cam_high", "cam_right_wrist"),
+    dim: int = 7,
+    tactile: bool = True,
+    rest: int = 5,
+    frame=known_colours,
+):
+    """A recorder file; the arm rests (identical states) for the first `rest` frames."""
+    t = np.maximum(np.arange(T) - rest, 0).astype(np.float32)
+    state = (t[:, None] / 100 + np.arange(dim, dtype=np.float32)[None] / 10).astype(np.float32)
+    with h5py.File(path, "w") as f:
+        f.attrs["task"] = "hand over the cup"
+        f.create_dataset("observation/state", data=state)
+        f.create_dataset("action", data=state + 0.01)
+        vlen = h5py.vlen_dtype(np.dtype("uint8"))
+        for cam in cams:
+            ds = f.create_dataset(f"observation/images/{cam}", (T,), dtype=vlen)
+            for i in range(T):
+                ds[i] = recorder_jpeg(frame())
+        if tactile:
+            f.attrs["feelworld_tactile_version"] = "1"
+            for s in ("left_finger", "right_finger"):
+                f.create_dataset(f"observation/tactile/{s}/points", data=np.zeros((T, 16, 3), np.float32))
+                f.create_dataset(
+                    f"observation/tactile/{s}/contact", data=(np.arange(T) > 10).astype(np.uint8)
+                )
+                f.create_dataset(f"observation/tactile/{s}/slip", data=np.zeros(T, np.uint8))
+    return state
+
+
+def assert_known_colours(img: np.ndarray, tol: int = 40):
+    h, w, _ = img.shape
+    for x, want in ((w // 6, RED), (w // 2, GREEN), (5 * w // 6, BLUE)):
+        got = img[h // 2, x].astype(int)
+        assert np.abs(got - np.array(want)).max() < tol, (
+            f"pixel at x={x}: expected {want}, found {got.tolist()}"
+        )
+
+
+# ---------------------------------------------------------------- colour order
+
+
+def write_official(path: Path, T: int = 40, cams=("cam_high", "cam_left_wrist"), h=48, w=64, tactile=False):
+    """An Imeta-Y1 recorder file written by hand with h5py, independent of dataset_tools.
+
+    Every path is spelled out here, not taken from dataset_tools.imeta_layout: if the reader's
+    idea of the layout drifted from the recorder's, this file would stop being read.
+    Frame t of camera c is a flat colour (10*t, 100+c, 50) so that decoded pixels identify it.
+    """
+    state = np.stack([np.full(7, t, np.float32) + np.arange(7, dtype=np.float32) / 10 for t in range(T)])
+    action = state + 0.5
+    with h5py.File(path, "w") as f:
+        f.attrs["task"] = "grasp the cup"
+        f.create_dataset("observation/state", data=state)
+        f.create_dataset("observation/velocity", data=np.zeros((T, 7), np.float32))
+        f.create_dataset("observation/effort", data=np.zeros((T, 7), np.float32))
+        f.create_dataset("action", data=action)
+        dt = h5py.vlen_dtype(np.dtype("uint8"))
+        for ci, cam in enumerate(cams):
+            ds = f.create_dataset(f"observation/images/{cam}", (T,), dtype=dt)
+            for t in range(T):
+                ds[t] = recorder_jpeg(np.full((h, w, 3), (min(10 * t, 255), 100 + ci, 50), np.uint8))
+        if tactile:
+            f.attrs["feelworld_tactile_version"] = "1"
+            for s in ("left_finger", "right_finger"):
+                pts = np.zeros((T, 16, 3), np.float32)
+                pts[:, :, 2] = -np.arange(T, dtype=np.float32)[:, None] / 100
+                f.create_dataset(f"observation/tactile/{s}/points", data=pts)
+                f.create_dataset(
+                    f"observation/tactile/{s}/contact", data=(np.arange(T) >= 10).astype(np.uint8)
+                )
+                slip = np.zeros(T, np.uint8)
+                slip[17] = s == "right_finger"  # one raw frame, not a kept one (kept: 0, 5, 10, 15, 20 ...)
+                f.create_dataset(f"observation/tactile/{s}/slip", data=slip)
+    return state, action
+
+
+# Corruptions of an official file (applied to an open h5py.File)
+def nan_points(f):
+    pts = f["observation/tactile/left_finger/points"]
+    arr = pts[()]
+    arr[7, 3, 1] = np.nan
+    pts[...] = arr
+
+
+def bad_jpeg(f):
+    f["observation/images/cam_left_wrist"][5] = np.frombuffer(b"\xff\xd8garbage-not-a-jpeg", np.uint8)
