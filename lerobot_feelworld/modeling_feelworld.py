@@ -127,6 +127,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
             attention=cfg.attention_mode,
             use_gate=cfg.use_gate,
             hierarchical=cfg.use_hierarchical,
+            # The vision-only baseline keeps a contact head on its visual tokens where the
+            # dataset has contact labels (Table II's visual-only contact-onset error).
+            visual_contact=cfg.attention_mode == "visual" and F.CONTACT_KEY in cfg.input_features,
             gate_threshold=cfg.gate_threshold,
             slip_kernel=cfg.slip_kernel,
             imagined_proprio=cfg.imagined_proprio,

@@ -247,14 +247,16 @@ def evaluate_checkpoint(
     n_views = len(policy.camera_keys)
     h_max = max(settings.horizons)
     h_tab = table_horizon(settings)
-    has_contact_head = model.use_hierarchical
+    has_contact_head = model.use_hierarchical or model.use_visual_contact
     has_tactile = model.use_tactile
     skipped: dict[str, str] = {}
     if not has_contact_head:
-        skipped["contact"] = skipped["slip"] = (
-            f"no contact / slip head (ablation={cfg.ablation!r}); the visual-only contact-onset error of "
-            "Table II needs a contact head on visual tokens, which this model does not have"
+        skipped["contact"] = (
+            f"no contact head (ablation={cfg.ablation!r}, trained without contact labels); the visual-only "
+            "contact-onset error of Table II needs a contact head on visual tokens"
         )
+    if not model.use_hierarchical:
+        skipped["slip"] = f"no slip head (ablation={cfg.ablation!r})"
     labels = episodes[0].contact is not None
     slip_labels = episodes[0].slip is not None
     if not labels:
@@ -307,6 +309,7 @@ def evaluate_checkpoint(
                 pred = model.rollout(ctx, past, plan)
                 if pred.contact_logit is not None:
                     out["contact"].append(torch.sigmoid(pred.contact_logit[:, 0]).cpu())
+                if pred.slip_logit is not None:
                     out["slip"].append(torch.sigmoid(pred.slip_logit[:, 0]).cpu())
                 if probe.available:
                     out["contrib"].append(probe.last()[:, -1].cpu())  # (B, V): the imagined step

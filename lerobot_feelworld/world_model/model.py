@@ -112,6 +112,7 @@ class FeelWorldModel(nn.Module):
         attention: str = "gated",
         use_gate: bool = True,
         hierarchical: bool = True,
+        visual_contact: bool = False,
         gate_threshold: float = 0.5,
         slip_kernel: int = 3,
         imagined_proprio: str = "action",
@@ -132,6 +133,10 @@ class FeelWorldModel(nn.Module):
         self.use_tactile = attention != "visual" and n_sensors > 0
         self.use_gate = use_gate
         self.use_hierarchical = hierarchical and self.use_tactile
+        # Without tactile tokens (the V-JEPA 2 baseline) a contact head can still read the visual
+        # tokens, so that Table II's contact-onset error exists for vision alone. It reads them
+        # through a stop-gradient: the baseline's dynamics is trained on the visual loss only.
+        self.use_visual_contact = visual_contact and not self.use_tactile
         self.gate_threshold = gate_threshold
         self.imagined_proprio = imagined_proprio
         self.slip_kernel = slip_kernel
@@ -153,8 +158,9 @@ class FeelWorldModel(nn.Module):
         self.visual_head = nn.Linear(dim, visual_dim)  # H_v
         if self.use_tactile:
             self.tactile_head = nn.Linear(dim, tactile_dim)  # H_tau (Eq. 3)
-        if self.use_hierarchical:
+        if self.use_hierarchical or self.use_visual_contact:
             self.contact_head = ContactHead(dim)  # H_c (Eq. 4)
+        if self.use_hierarchical:
             self.slip_head = SlipHead(dim, slip_kernel)  # H_s (Eq. 7)
         # q_{t+1} = a_t in normalised units: q = a * scale + shift (set from dataset stats).
         self.register_buffer("action_to_state_scale", torch.ones(state_dim))
@@ -203,6 +209,8 @@ class FeelWorldModel(nn.Module):
                 pred.z_tactile = z_tac
                 pred.contact_logit = self.contact_head(z_tac)
                 pred.slip_logit = self.slip_head(z_tac, slip_past)
+        elif self.use_visual_contact:
+            pred.contact_logit = self.contact_head(zo.mean(dim=2).detach())  # (B, T)
         return pred
 
     def teacher_forcing(self, frames: Frames, actions: Tensor) -> Prediction:
@@ -389,6 +397,7 @@ class FeelWorldModel(nn.Module):
             terms["tis"] = L.l1_latent_loss(pred.tactile, target.tactile, valid)
         if pred.contact_logit is not None:
             terms["contact"] = L.contact_loss(pred.contact_logit, target.contact, valid)
+        if pred.slip_logit is not None:
             slip_valid = valid if slip_window is None else valid & slip_window
             terms["slip"] = L.slip_loss(pred.slip_logit, slip, target.contact, slip_valid, alpha, gamma)
         return terms

@@ -99,7 +99,8 @@ def test_train_two_ablations_and_compare_them(tmp_path):
     # The full model reads the pretrained tactile encoder, so the tactile decoder applies.
     assert f["table1"]["chamfer_mm"] > 0 and "chamfer" not in f["skipped"]
     assert f["contact"]["n"] == EPISODES * (FRAMES - C) and f["slip"]["n"] == EPISODES * (FRAMES - C)
-    assert "tactile" in v["skipped"] and "contact" in v["skipped"]
+    assert "tactile" in v["skipped"] and "slip" in v["skipped"] and "contact" not in v["skipped"]
+    assert v["contact"]["n"] == EPISODES * (FRAMES - C)  # the vision-only contact head (Table II)
     assert f["gate_contribution"]["cam_high"]["mean_free_space"] == 0.0
     assert any("alexnet-owt-7be5be79.pth" in s for s in rep["skipped"])  # LPIPS left out, and why
     md = (out / "report.md").read_text()

@@ -133,17 +133,19 @@ def test_eval_without_decoders_reports_latent_contact_and_skips(work, tmp_path, 
         assert full["horizons"][str(h)]["windows"] == 2 * (12 - 3 - h + 1)
         assert full["horizons"][str(h)]["latent_l1"] > 0
         assert np.isfinite(full["horizons"][str(h)]["latent_psnr"])
-    # Contact metrics for the full model; the visual-only one has no contact head and says so.
+    # Contact metrics for both: the visual-only baseline's contact head reads visual tokens
+    # (Table II's visual-only onset error); it has no slip head and says so.
     assert full["contact"]["n"] == 2 * (12 - 3) and 0 <= full["contact"]["accuracy"] <= 1
-    assert "no contact / slip head" in vis["skipped"]["contact"]
-    assert "contact" not in vis and "tactile_latent_l1" not in vis["horizons"]["1"]
+    assert vis["contact"]["n"] == 2 * (12 - 3) and "contact" not in vis["skipped"]
+    assert "no slip head" in vis["skipped"]["slip"] and "slip" not in vis
+    assert "tactile_latent_l1" not in vis["horizons"]["1"]
     # No decoders, no weights: every skipped metric is named with its reason; nothing is invented.
     text = " ".join(rep["skipped"])
     for what in ("LPIPS", "FID", "FVD", "pixel", "Chamfer"):
         assert what in text
     assert "lpips" not in full["table1"] and "pixel_psnr" not in full["table1"]
     md = (tmp_path / "out" / "report.md").read_text()
-    assert "## Table I" in md and "## Table IV" in md and "no contact / slip head" in md
+    assert "## Table I" in md and "## Table IV" in md and "no slip head" in md
     for fig in rep["figures"]:
         assert (tmp_path / "out" / fig).stat().st_size > 1000
     assert "horizons.png" in rep["figures"] and "timeline_full_ep0.png" in rep["figures"]

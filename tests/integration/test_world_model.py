@@ -74,9 +74,39 @@ def test_no_gate_ablation_always_fuses():
 def test_visual_only_ablation_ignores_touch():
     torch.manual_seed(0)
     pol = FeelWorldPolicy(tiny_config(ablation="visual_only", planner_cost="visual_only")).eval()
-    assert pol.tactile_encoder is None and not hasattr(pol.model, "contact_head")
+    assert pol.tactile_encoder is None and not hasattr(pol.model, "slip_head")
     loss, terms = pol.forward(training_batch(pol.config))
-    assert set(terms) == {"tf_vis", "tf", "roll_vis", "rollout"}
+    # A contact head on the visual tokens (Table II's visual-only contact-onset error), no slip.
+    assert set(terms) == {"tf_vis", "tf_contact", "tf", "roll_vis", "roll_contact", "rollout"}
+
+
+def test_visual_only_contact_head_reads_vision_and_leaves_the_dynamics_alone():
+    """The baseline's contact head is trained through a stop-gradient: its loss changes the head
+    and nothing else, so the V-JEPA 2 baseline's dynamics is trained on vision alone."""
+    batch = training_batch(tiny_config(), contact=None)
+    grads = {}
+    for lam in (0.0, 5.0):
+        torch.manual_seed(0)
+        pol = FeelWorldPolicy(
+            tiny_config(ablation="visual_only", planner_cost="visual_only", lambda_contact=lam)
+        ).train()
+        pol.forward(batch)[0].backward()
+        grads[lam] = {n: p.grad.clone() for n, p in pol.model.named_parameters() if p.grad is not None}
+    head = [n for n in grads[5.0] if n.startswith("contact_head.")]
+    assert head and all(grads[5.0][n].abs().sum() > 0 for n in head)
+    for name, g in grads[5.0].items():
+        if not name.startswith("contact_head."):
+            assert torch.allclose(g, grads[0.0][name], atol=1e-7), name
+    vision_only = FeelWorldPolicy(
+        tiny_config(
+            ablation="visual_only",
+            planner_cost="visual_only",
+            input_features={
+                k: v for k, v in tiny_config().input_features.items() if k not in (F.CONTACT_KEY, F.SLIP_KEY)
+            },
+        )
+    )
+    assert not hasattr(vision_only.model, "contact_head")  # no labels, no head
 
 
 def test_no_hierarchical_has_no_contact_or_slip_heads():
