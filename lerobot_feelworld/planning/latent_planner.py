@@ -1,4 +1,4 @@
-"""Contact-aware CEM through the world model (Algorithm 1): objective = rollout + Eq. 14 cost.
+"""Contact-aware CEM through the world model (Algorithm 1): objective = rollout + Eq. 15 cost.
 
 The context is processed once per replan (`FeelWorldModel.prepare_context`) and shared by all
 candidates and iterations; each iteration imagines all N candidates in one batched call per
@@ -20,16 +20,19 @@ from lerobot_feelworld.world_model.model import FeelWorldModel, Frames, Predicti
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    samples: int = 400
-    horizon: int = 6
-    elites: int = 8
-    iterations: int = 8
-    init_std: float = 1.0
-    min_std: float = 0.05
-    cost: str = "contact_aware"
-    w_tactile: float = 1.0
-    w_slip: float = 1.0
-    threshold: float = 0.5
+    """CEM and cost settings; `FeelWorldConfig.planner_settings()` builds them from the config,
+    which holds the defaults (the paper's values)."""
+
+    samples: int
+    horizon: int
+    elites: int
+    iterations: int
+    init_std: float
+    min_std: float
+    cost: str
+    w_tactile: float
+    w_slip: float
+    threshold: float
 
 
 def candidate_cost(
@@ -69,9 +72,14 @@ def plan(
     high: Tensor | None = None,
     generator: torch.Generator | None = None,
     init_mean: Tensor | None = None,
+    start: Tensor | None = None,
+    max_delta: Tensor | None = None,
     reference: bool = False,
 ) -> CEMResult:
-    """Plan H actions for each of the B context rows (B, C) toward the goal latents."""
+    """Plan H actions for each of the B context rows (B, C) toward the goal latents.
+
+    low / high (A,), start (B, A), max_delta (A,) and init_mean (B, H, A) are in normalised
+    action units (see `cem.cem`)."""
     b = context.visual.shape[0]
     action_dim = past_actions.shape[-1]
     if reference:
@@ -101,6 +109,8 @@ def plan(
         init_mean=init_mean,
         low=low,
         high=high,
+        start=start,
+        max_delta=max_delta,
         generator=generator,
         device=context.visual.device,
         dtype=context.visual.dtype,

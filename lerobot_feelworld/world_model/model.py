@@ -2,7 +2,8 @@
 
 - `step(frames, actions, gate, cache)` -> the next-frame `Prediction` for each input frame;
 - `teacher_forcing(frames, actions)` -> predictions of frames 1..T-1 from ground truth, g_t = c_t;
-- `rollout(context, past_actions, plan)` -> H imagined steps fed with the model's own outputs;
+- `rollout(context, past_actions, plan)` -> H imagined steps fed with the model's own outputs,
+  for any H (open loop, KV cache, constant cost per step; the evaluation's 80-step rollouts);
 - `rollout_reference(...)` -> the same, recomputing the whole sequence at every step (the way
   DINO-WM and V-JEPA 2-AC plan); used to check the cached rollout and as a speed baseline;
 - `losses(frames, actions, valid)` -> every term of L_total = L_tf + lambda_roll L_rollout.
@@ -18,10 +19,8 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_feelworld.world_model import losses as L
-from lerobot_feelworld.world_model.dynamics import Dynamics, KVCache
+from lerobot_feelworld.world_model.dynamics import MODES, Dynamics, KVCache
 from lerobot_feelworld.world_model.heads import ContactHead, SlipHead
-
-ABLATION_MODES = {"full": "gated", "no_gate": "gated", "no_hierarchical": "joint", "visual_only": "visual"}
 
 
 @dataclass
@@ -109,24 +108,30 @@ class FeelWorldModel(nn.Module):
         depth: int,
         heads: int,
         mlp_ratio: float = 4.0,
-        max_frames: int = 64,
-        ablation: str = "full",
+        temporal_window: int = 12,
+        attention: str = "gated",
+        use_gate: bool = True,
+        hierarchical: bool = True,
         gate_threshold: float = 0.5,
         slip_kernel: int = 3,
         imagined_proprio: str = "action",
         dropout: float = 0.0,
     ):
         super().__init__()
-        if ablation not in ABLATION_MODES:
-            raise ValueError(f"ablation must be one of {tuple(ABLATION_MODES)}, got {ablation!r}")
+        if attention not in MODES:
+            raise ValueError(f"attention must be one of {MODES}, got {attention!r}")
         if imagined_proprio == "action" and state_dim != action_dim:
             raise ValueError(
                 f"imagined_proprio='action' takes q_(t+1) = a_t, which needs state_dim == action_dim; "
                 f"got state {state_dim}, action {action_dim} (use imagined_proprio='hold')"
             )
-        self.ablation = ablation
-        self.use_tactile = ablation != "visual_only" and n_sensors > 0
-        self.use_hierarchical = ablation in ("full", "no_gate") and self.use_tactile
+        # Switches (the policy maps the config's Table I ablation onto them):
+        # attention "gated" (Eq. 11-12), "joint" (plain self-attention over all tokens) or
+        # "visual" (no tactile tokens); use_gate False holds g = 1; hierarchical adds the
+        # contact and slip heads and their losses.
+        self.use_tactile = attention != "visual" and n_sensors > 0
+        self.use_gate = use_gate
+        self.use_hierarchical = hierarchical and self.use_tactile
         self.gate_threshold = gate_threshold
         self.imagined_proprio = imagined_proprio
         self.slip_kernel = slip_kernel
@@ -141,16 +146,16 @@ class FeelWorldModel(nn.Module):
             depth=depth,
             heads=heads,
             mlp_ratio=mlp_ratio,
-            max_frames=max_frames,
-            mode=ABLATION_MODES[ablation] if self.use_tactile else "visual",
+            window=temporal_window,
+            mode=attention if self.use_tactile else "visual",
             dropout=dropout,
         )
         self.visual_head = nn.Linear(dim, visual_dim)  # H_v
         if self.use_tactile:
             self.tactile_head = nn.Linear(dim, tactile_dim)  # H_tau (Eq. 3)
         if self.use_hierarchical:
-            self.contact_head = ContactHead(dim)  # H_c (Eq. 3)
-            self.slip_head = SlipHead(dim, slip_kernel)  # H_s (Eq. 8)
+            self.contact_head = ContactHead(dim)  # H_c (Eq. 4)
+            self.slip_head = SlipHead(dim, slip_kernel)  # H_s (Eq. 7)
         # q_{t+1} = a_t in normalised units: q = a * scale + shift (set from dataset stats).
         self.register_buffer("action_to_state_scale", torch.ones(state_dim))
         self.register_buffer("action_to_state_shift", torch.zeros(state_dim))
@@ -161,14 +166,14 @@ class FeelWorldModel(nn.Module):
 
     # Gates
     def gate_from_logits(self, contact_logit: Tensor) -> Tensor:
-        """Hard gate g = 1[c_hat >= threshold] (Eq. 7, rollout and inference)."""
+        """Hard gate g = 1[c_hat >= threshold] (Eq. 12, rollout and inference)."""
         return (torch.sigmoid(contact_logit) >= self.gate_threshold).to(contact_logit.dtype)
 
     def _gate(self, contact: Tensor | None, like: Tensor) -> Tensor | None:
         """The gate the dynamics sees for frames with contact labels / gates `contact`."""
         if self.dynamics.mode != "gated":
             return None
-        if self.ablation == "no_gate":
+        if not self.use_gate:
             return torch.ones(like.shape[:2], dtype=like.dtype, device=like.device)
         if contact is None:
             raise ValueError("the contact-gated model needs contact labels for its observed frames")
@@ -211,7 +216,7 @@ class FeelWorldModel(nn.Module):
         return action * self.action_to_state_scale + self.action_to_state_shift
 
     def _next_frame(self, pred: Prediction, prev: Frames, action: Tensor, noise: _Noise) -> Frames:
-        """Imagined frame from the model's own prediction (Eq. 11: plus context noise)."""
+        """Imagined frame from the model's own prediction (Eq. 13: plus context noise)."""
         contact = None
         if pred.contact_logit is not None:
             contact = self.gate_from_logits(pred.contact_logit)
@@ -244,12 +249,11 @@ class FeelWorldModel(nn.Module):
         plan: Tensor,
         *,
         noise: _Noise | None = None,
-        inputs: list[Frames] | None = None,
     ) -> Prediction:
         """plan (B*r, H, A): r candidates per context row (rows grouped) -> predictions (B*r, H).
 
         Step k feeds the dynamics the frame predicted at step k-1 (the last context frame at
-        k = 0), with its hard contact gate; the frames fed in are appended to `inputs`.
+        k = 0), with its hard contact gate.
         """
         noise = noise or _Noise(0.0)
         b = state.last.visual.shape[0]
@@ -261,8 +265,6 @@ class FeelWorldModel(nn.Module):
         frame = state.last.repeat(r)
         preds = []
         for k in range(plan.shape[1]):
-            if inputs is not None:
-                inputs.append(frame)
             pred = self.step(frame, plan[:, k : k + 1], cache, slip_past)
             preds.append(pred)
             if pred.z_tactile is not None and self.slip_kernel > 1:
@@ -280,17 +282,20 @@ class FeelWorldModel(nn.Module):
         *,
         noise_std: float = 0.0,
         generator: torch.Generator | None = None,
-        inputs: list[Frames] | None = None,
     ) -> Prediction:
-        """Imagine H = plan.shape[1] steps from C observed frames (Sec. III-D).
+        """Imagine H = plan.shape[1] steps from C observed frames (Sec. III-D), open loop.
 
-        Context noise (std `noise_std`, Eq. 11) is added to every latent the dynamics reads,
+        H may be any length (the evaluation's 80-step rollouts): the temporal attention reads a
+        window of at most `temporal_window` frames from its cache, so a step costs the same
+        whatever its index.
+
+        Context noise (std `noise_std`, Eq. 13) is added to every latent the dynamics reads,
         observed or imagined; pass 0 outside training. Returns predictions of frames
-        C..C+H-1, (B*r, H); the frames fed in at each step are appended to `inputs`.
+        C..C+H-1, (B*r, H).
         """
         noise = _Noise(noise_std, generator)
         context = replace(context, visual=noise(context.visual), tactile=noise(context.tactile))
-        return self.imagine(self.prepare_context(context, past_actions), plan, noise=noise, inputs=inputs)
+        return self.imagine(self.prepare_context(context, past_actions), plan, noise=noise)
 
     def rollout_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> Prediction:
         """`rollout` without any cache: the whole sequence is recomputed at every step."""
@@ -324,12 +329,12 @@ class FeelWorldModel(nn.Module):
         n_context: int,
         weights: dict[str, float],
         slip: Tensor | None = None,
-        noise_std: float = 0.0,
-        focal_alpha: float = 0.95,
-        focal_gamma: float = 2.0,
+        noise_std: float,
+        focal_alpha: float,
+        focal_gamma: float,
         generator: torch.Generator | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """L_total = L_tf + lambda_roll * L_rollout (Eq. 9, 12).
+        """L_total = L_tf + lambda_roll * L_rollout (Eq. 10, 14).
 
         frames (B, W) with W = n_context + R; actions (B, W-1, A); valid (B, W) frames that
         are real (not padding); slip (B, W) labels. Returns the total and every term.
@@ -338,7 +343,13 @@ class FeelWorldModel(nn.Module):
         tf = self.teacher_forcing(frames, actions)
         tf_valid = valid[:, 1:] & valid[:, :-1]
         tf_slip = slip[:, 1:] if slip is not None else None
-        tf_terms = self._terms(tf, frames.slice(slice(1, None)), tf_slip, tf_valid, focal_alpha, focal_gamma)
+        # The slip head's window at teacher-forcing output t covers outputs t-K+1 .. t: the first
+        # K-1 outputs of a window would see zero padding, which planning and rollouts never do
+        # (they carry the context's real components). They are left out of the slip loss.
+        full_window = torch.arange(w - 1, device=valid.device) >= self.slip_kernel - 1
+        tf_terms = self._terms(
+            tf, frames.slice(slice(1, None)), tf_slip, tf_valid, focal_alpha, focal_gamma, full_window
+        )
         total = L.combine(tf_terms, weights)  # L_tf (Eq. 10)
         terms = {f"tf_{name}": value for name, value in tf_terms.items()}
         terms["tf"] = total
@@ -356,7 +367,7 @@ class FeelWorldModel(nn.Module):
             target = frames.slice(slice(n_context, None))
             roll_terms = self._terms(roll, target, roll_slip, roll_valid, focal_alpha, focal_gamma)
             terms.update({f"roll_{name}": value for name, value in roll_terms.items()})
-            # Eq. 12: the average over the R steps is the masked mean over the rollout frames.
+            # Eq. 14: the average over the R steps is the masked mean over the rollout frames.
             terms["rollout"] = L.combine(roll_terms, weights)
             total = total + weights["rollout"] * terms["rollout"]
         return total, terms
@@ -369,18 +380,22 @@ class FeelWorldModel(nn.Module):
         valid: Tensor,
         alpha: float,
         gamma: float,
+        slip_window: Tensor | None = None,
     ) -> dict[str, Tensor]:
+        """Loss terms of predictions against targets (B, T); `slip_window` (T,) marks the
+        outputs whose slip head saw a full window (default: all)."""
         terms = {"vis": L.l1_latent_loss(pred.visual, target.visual, valid)}
         if pred.tactile is not None:
             terms["tis"] = L.l1_latent_loss(pred.tactile, target.tactile, valid)
         if pred.contact_logit is not None:
             terms["contact"] = L.contact_loss(pred.contact_logit, target.contact, valid)
-            terms["slip"] = L.slip_loss(pred.slip_logit, slip, target.contact, valid, alpha, gamma)
+            slip_valid = valid if slip_window is None else valid & slip_window
+            terms["slip"] = L.slip_loss(pred.slip_logit, slip, target.contact, slip_valid, alpha, gamma)
         return terms
 
 
 class _Noise:
-    """Gaussian context noise eps ~ N(0, sigma^2 I) (Eq. 11); identity when sigma = 0."""
+    """Gaussian context noise eps ~ N(0, sigma^2 I) (Eq. 13); identity when sigma = 0."""
 
     def __init__(self, std: float, generator: torch.Generator | None = None):
         self.std = std
