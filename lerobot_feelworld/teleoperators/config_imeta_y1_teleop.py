@@ -20,9 +20,9 @@ class ImetaY1ScriptedConfig(TeleoperatorConfig):
     robot_id: str | None = None
     # A known failure of the expert: weak / strong / off_centre (chip, fruit), misaligned (usb).
     perturbation: str | None = None
-    # Actions per episode: after this many, the next action first resets the robot's scene
-    # (a new episode). 0 = never (one scene per connection). With stock `lerobot-record` set it
-    # to fps x --dataset.episode_time_s.
+    # Actions per episode: after this many, the robot resets its scene before its next
+    # observation (a new episode). 0 = never (one scene per connection). With stock
+    # `lerobot-record` set it to fps x --dataset.episode_time_s.
     episode_steps: int = 0
 
     def __post_init__(self):

@@ -67,15 +67,16 @@ class ImetaY1Scripted(Teleoperator):
         from lerobot_feelworld.sim.expert import Expert
 
         robot = self.robot()
-        if self.config.episode_steps and self.steps >= self.config.episode_steps:
-            robot.reset_scene()
         if self.expert is None or self._episode != robot.episode:
             # A new scene (connect or reset_scene): a new expert from its start.
             self.expert = Expert(robot.backend.sim, perturbation=self.config.perturbation)
             self._episode = robot.episode
             self.steps = 0
+        action = self.expert.act()
         self.steps += 1
-        return {k: float(v) for k, v in zip(JOINT_NAMES, self.expert.act(), strict=True)}
+        if self.config.episode_steps and self.steps >= self.config.episode_steps:
+            robot.request_reset()  # the next observation starts a new episode
+        return {k: float(v) for k, v in zip(JOINT_NAMES, action, strict=True)}
 
     def send_feedback(self, feedback: dict) -> None:
         pass

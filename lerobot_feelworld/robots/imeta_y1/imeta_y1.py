@@ -85,6 +85,7 @@ class ImetaY1(Robot):
         self.n_refused = 0  # actions refused (NaN / inf / missing key)
         self.n_actions = 0  # actions executed
         self.episode = 0
+        self._reset_pending = False
 
     # ---------------------------------------------------------------- features
     @cached_property
@@ -152,6 +153,11 @@ class ImetaY1(Robot):
         self._held = self.backend.command()
         self._obs_time = None
 
+    def request_reset(self) -> None:
+        """Reset the scene before the next observation (the current action still runs on the old
+        one): how the scripted teleoperator ends an episode inside stock `lerobot-record`."""
+        self._reset_pending = True
+
     def _require(self) -> None:
         if not self.is_connected:
             raise RuntimeError(f"{self} is not connected; call connect() first")
@@ -159,6 +165,9 @@ class ImetaY1(Robot):
     # ---------------------------------------------------------------- observation
     def get_observation(self) -> dict:
         self._require()
+        if self._reset_pending:
+            self._reset_pending = False
+            self.reset_scene()
         reading = self.backend.read()
         obs: dict = {name: float(v) for name, v in zip(F.JOINT_NAMES, reading.state, strict=True)}
         obs.update(reading.images)
