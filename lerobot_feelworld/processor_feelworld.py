@@ -82,6 +82,67 @@ class FeelWorldTactilePointsStep(ObservationProcessorStep):
         return features
 
 
+@dataclass
+@ProcessorStepRegistry.register(name="feelworld_split_state")
+class FeelWorldSplitStateStep(ObservationProcessorStep):
+    """Splits a folded `observation.state` back into the data contract's keys; a no-op on a
+    `state_dim`-wide state (training, `lerobot-eval`, `feelworld-record`).
+
+    Stock `lerobot-rollout` folds every `.pos` float of the robot into `observation.state`; the
+    `imeta_y1` robot's floats are, in this order: the 7 joints / gripper, each tactile sensor's
+    cloud point-major (x, y, z of point 0, then point 1, ...), `contact.pos`, `slip.pos`
+    (`robots.imeta_y1.imeta_y1.flat_state_layout`). `tactile` maps each tactile key, in the
+    policy's input order, to its N; `labels` lists the label keys the policy takes.
+    """
+
+    state_dim: int = F.STATE_DIM
+    tactile: dict[str, int] | None = None
+    labels: list[str] | None = None
+
+    def observation(self, observation: dict[str, Tensor]) -> dict[str, Tensor]:
+        state = observation.get(F.STATE_KEY)
+        if not isinstance(state, Tensor) or state.shape[-1] == self.state_dim:
+            return observation
+        tactile, labels = dict(self.tactile or {}), list(self.labels or [])
+        widths = [self.state_dim, *(3 * n for n in tactile.values()), *([1] * len(labels))]
+        if state.shape[-1] != sum(widths):
+            raise ValueError(
+                f"'{F.STATE_KEY}' has {state.shape[-1]} values: expected {self.state_dim} (the state) or "
+                f"{sum(widths)} (the state, {', '.join(f'{k} {3 * n}' for k, n in tactile.items()) or 'no tactile'}"
+                f"{', ' + ', '.join(labels) if labels else ''}, as the imeta_y1 robot folds them)"
+            )
+        parts = torch.split(state, widths, dim=-1)
+        out = dict(observation)
+        out[F.STATE_KEY] = parts[0]
+        for (key, n), part in zip(tactile.items(), parts[1 : 1 + len(tactile)], strict=True):
+            out[key] = part.reshape(*part.shape[:-1], n, 3)
+        for key, part in zip(labels, parts[1 + len(tactile) :], strict=True):
+            out[key] = part
+        return out
+
+    def get_config(self) -> dict[str, Any]:
+        return {"state_dim": self.state_dim, "tactile": dict(self.tactile or {}), "labels": list(self.labels or [])}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+def split_state_step(input_features: dict[str, PolicyFeature]) -> FeelWorldSplitStateStep:
+    """The split step for a policy's inputs (see `FeelWorldSplitStateStep`)."""
+    state = input_features.get(F.STATE_KEY)
+    tactile = {}
+    for k, ft in input_features.items():
+        if F.is_tactile_key(k):
+            tactile[k] = F.tactile_points_of({"shape": ft.shape})
+    return FeelWorldSplitStateStep(
+        state_dim=state.shape[0] if state is not None else F.STATE_DIM,
+        tactile=tactile,
+        labels=[k for k in F.LABEL_KEYS if k in input_features],
+    )
+
+
 def flat_tactile_points(input_features: dict[str, PolicyFeature]) -> dict[str, int]:
     """Flat tactile inputs (shape (3N,)) and their N."""
     return {
@@ -106,6 +167,7 @@ def make_feelworld_pre_post_processors(
     return make_policy_processor_pipelines(
         input_steps=[
             steps.rename_observations,
+            split_state_step(config.input_features),
             FeelWorldTactilePointsStep(points=flat_tactile_points(config.input_features)),
             steps.add_batch_dim,
             FeelWorldBatchStep(),
