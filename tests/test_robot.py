@@ -155,7 +155,7 @@ def test_missed_deadline_holds_counts_and_never_replays(caplog):
         np.testing.assert_array_equal(list(sent.values()), held)
         np.testing.assert_array_equal(sim.command, held)  # the arm held
         assert sim.time_ticks == ticks + 5  # one control step of holding
-        assert r.n_missed == 1 and "deadline missed" in caplog.text
+        assert r.n_missed == 1 and "planner deadline missed" in caplog.text
         # The late action is not executed later: a fresh observation and a new action move on
         # from the held command, and the same action without a new observation is stale.
         r.get_observation()

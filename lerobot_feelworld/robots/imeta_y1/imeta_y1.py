@@ -223,13 +223,12 @@ class ImetaY1(Robot):
             late = None if self._obs_time is None else self.clock() - self._obs_time
             if late is None or late > deadline:
                 self.n_missed += 1
-                logger.warning(
-                    "planner deadline missed (%s after the observation, deadline %.3f s; %d misses): "
-                    "action dropped, holding",
-                    "no observation" if late is None else f"{late:.3f} s",
-                    deadline,
-                    self.n_missed,
+                why = (
+                    "stale action (no new observation since the last action)"
+                    if late is None
+                    else f"planner deadline missed ({late:.3f} s after the observation > {deadline:.3f} s)"
                 )
+                logger.warning("%s: action dropped, holding (%d so far)", why, self.n_missed)
                 self.backend.hold()
                 return self._as_dict(self._held)
         ticks = self.safety.ticks(self._held, target)
