@@ -170,14 +170,17 @@ def episode_frames(robot, source, *, steps: int, task: str, tactile_storage: str
         if isinstance(source, Policy):
             action, extra = source.act(contract)
         else:
-            action = {k: float(v) for k, v in source.get_action().items()}
+            action = source.get_action()
+        # The stored action (float32) is exactly the one sent: a recorded episode replays bit for bit.
+        stored = np.array([action[k] for k in F.JOINT_NAMES], dtype=np.float32)
+        action = dict(zip(F.JOINT_NAMES, stored.tolist(), strict=True))
         missed = robot.n_missed
         robot.send_action(action)
         outcome = sim.outcome() if sim is not None else None
         robot.last_outcome = outcome
         frame = {
             **contract,
-            F.ACTION_KEY: np.array([action[k] for k in F.JOINT_NAMES], dtype=np.float32),
+            F.ACTION_KEY: stored,
             SUCCESS_KEY: np.array([outcome == "success"]),
             HELD_KEY: np.array([float(robot.n_missed > missed)], np.float32),
             **extra,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
 from lerobot.teleoperators import Teleoperator
 
 from lerobot_feelworld.features import JOINT_NAMES
@@ -76,7 +77,9 @@ class ImetaY1Scripted(Teleoperator):
         self.steps += 1
         if self.config.episode_steps and self.steps >= self.config.episode_steps:
             robot.request_reset()  # the next observation starts a new episode
-        return {k: float(v) for k, v in zip(JOINT_NAMES, action, strict=True)}
+        # Rounded to float32, the dataset's dtype: what a recorder stores is exactly what was sent,
+        # so a recorded episode replays bit for bit.
+        return {k: float(v) for k, v in zip(JOINT_NAMES, np.asarray(action, np.float32), strict=True)}
 
     def send_feedback(self, feedback: dict) -> None:
         pass

@@ -1,0 +1,214 @@
+"""End to end on the `imeta_y1` sim backend with the real command lines:
+
+1. `feelworld-record` and stock `lerobot-record` record two demonstrations each with the scripted
+   teleoperator;
+2. stock `lerobot-train --policy.type=feelworld` trains a `tiny` policy for two steps on the first;
+3. stock `lerobot-rollout --strategy.type=episodic` runs one short episode with it (the folded
+   state is split back by the pre-processor), and `feelworld-record --policy.path` records one
+   rollout with the planner fields;
+4. every dataset is reopened with `LeRobotDataset` and checked against the twin: the recorded
+   actions are replayed on a fresh robot with the same seed, and state, tactile, contact, slip
+   and the success flag must equal what the twin produces, bit for bit; images above 25 dB PSNR
+   (video is lossy).
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lerobot_feelworld.sim  # noqa: F401
+
+pytest.importorskip("mujoco")
+
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+
+from dataset_tools.record import HELD_KEY, PLANNER_KEYS, REPLANNED_KEY, SUCCESS_KEY, contract_observation  # noqa: E402
+from lerobot_feelworld import features as F  # noqa: E402
+from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config  # noqa: E402
+from lerobot_feelworld.robots.imeta_y1.imeta_y1 import flat_state_layout  # noqa: E402
+from lerobot_feelworld.video import video_backend  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+BIN = Path(sys.executable).parent
+SIZE = 32
+GRID = [4, 8]
+N = 32
+CAMS = ["cam_high", "cam_right_wrist"]
+ROBOT = [
+    "--robot.type=imeta_y1",
+    "--robot.backend=sim",
+    "--robot.task=chip",
+    f"--robot.image_height={SIZE}",
+    f"--robot.image_width={SIZE}",
+    f"--robot.tactile_grid=[{GRID[0]},{GRID[1]}]",
+]
+DATASET = [
+    "--dataset.fps=6",
+    "--dataset.push_to_hub=false",
+    "--dataset.single_task=pick up the chip",
+    "--dataset.rgb_encoder.vcodec=h264",
+]
+PLAN = ["--policy.device=cpu", "--policy.cem_samples=8", "--policy.cem_iterations=1"]
+PSNR_DB = 25.0  # h264 on 32 x 32 images: about 30 dB seen
+
+
+def _run(args, log: Path, timeout=600) -> str:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    with open(log, "w") as f:
+        proc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent)
+    text = log.read_text()
+    assert proc.returncode == 0, text[-4000:]
+    return text
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("robot_e2e")
+
+
+@pytest.fixture(scope="module")
+def demos(work):
+    root = work / "demos"
+    _run(
+        [sys.executable, "-m", "dataset_tools.record", *ROBOT, "--teleop.type=imeta_y1_scripted",
+         "--dataset.repo_id=local/chip_demos", f"--dataset.root={root}", "--dataset.num_episodes=2",
+         "--dataset.episode_time_s=8", *DATASET, "--progress=false"],
+        work / "demos.log",
+    )
+    return root
+
+
+@pytest.fixture(scope="module")
+def checkpoint(work, demos):
+    out = work / "train"
+    _run(
+        [str(BIN / "lerobot-train"), "--policy.type=feelworld", "--policy.preset=tiny",
+         f"--policy.cameras={json.dumps(CAMS)}", "--policy.n_context=3", "--policy.rollout_steps=2",
+         "--policy.cem_samples=8", "--policy.cem_elites=4", "--policy.cem_iterations=1",
+         "--policy.device=cpu", "--policy.push_to_hub=false", "--dataset.repo_id=local/chip_demos",
+         f"--dataset.root={demos}", f"--output_dir={out}", "--steps=2", "--save_freq=2", "--batch_size=2",
+         "--num_workers=0", "--wandb.enable=false", "--log_freq=1"],
+        work / "train.log",
+    )
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def _episodes(ds: LeRobotDataset) -> dict[int, list[dict]]:
+    out: dict[int, list[dict]] = {}
+    for i in range(len(ds)):
+        item = ds[i]
+        out.setdefault(int(item["episode_index"]), []).append(item)
+    return out
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
+
+
+def _replay(frames: list[dict], seed: int, check) -> str:
+    """Replay the recorded actions on a fresh sim robot; `check(i, frame, contract, obs)` per frame."""
+    r = ImetaY1(ImetaY1Config(image_height=SIZE, image_width=SIZE, tactile_grid=GRID, planner_deadline_s=None))
+    r.connect()
+    try:
+        r.reset_scene(seed=seed)
+        for i, frame in enumerate(frames):
+            obs = r.get_observation()
+            check(i, frame, contract_observation(r, obs), obs)
+            if HELD_KEY in frame and float(frame[HELD_KEY].reshape(-1)[0]) == 1.0:
+                r.hold()  # the recording robot held here (deadline missed)
+            else:
+                r.send_action(dict(zip(F.JOINT_NAMES, frame[F.ACTION_KEY].tolist(), strict=True)))
+            if SUCCESS_KEY in frame:
+                assert bool(frame[SUCCESS_KEY].reshape(-1)[0]) == (r.backend.sim.outcome() == "success"), i
+        return r.backend.sim.outcome()
+    finally:
+        r.disconnect()
+
+
+def _check_contract(i, frame, want, obs):
+    for key in (F.STATE_KEY, F.tactile_key("left_finger"), F.tactile_key("right_finger"), F.CONTACT_KEY, F.SLIP_KEY):
+        np.testing.assert_array_equal(frame[key].numpy(), want[key], err_msg=f"frame {i} {key}")
+    for cam in CAMS:
+        img = (frame[F.image_key(cam)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        assert _psnr(img, want[F.image_key(cam)]) > PSNR_DB, (i, cam)
+
+
+def test_feelworld_record_demos_reopen_equal_to_the_twin(demos):
+    ds = LeRobotDataset("local/chip_demos", root=demos, video_backend=video_backend())
+    assert ds.meta.total_episodes == 2 and ds.meta.total_frames == 2 * 48
+    assert ds.features[F.tactile_key("left_finger")]["shape"] == (N, 3)
+    records = [json.loads(x) for x in (demos / "meta" / "feelworld_episodes.jsonl").read_text().splitlines()]
+    for ep, frames in _episodes(ds).items():
+        outcome = _replay(frames, records[ep]["seed"], _check_contract)
+        assert outcome == records[ep]["outcome"]
+    # The pads touched the chip in these demos: the tactile comparison is not of flat grids only.
+    assert any(float(f[F.CONTACT_KEY].reshape(-1)[0]) == 1.0 for f in (ds[i] for i in range(len(ds))))
+
+
+def test_stock_lerobot_record_with_the_scripted_teleop(work):
+    root = work / "stock_demos"
+    _run(
+        [str(BIN / "lerobot-record"), *ROBOT, "--teleop.type=imeta_y1_scripted", "--teleop.episode_steps=12",
+         "--dataset.repo_id=local/stock_demos", f"--dataset.root={root}", "--dataset.num_episodes=2",
+         "--dataset.episode_time_s=2", "--dataset.reset_time_s=0", "--dataset.no_stamp=true", *DATASET,
+         "--play_sounds=false", "--robot.planner_deadline_s=5"],
+        work / "stock_demos.log",
+    )
+    ds = LeRobotDataset("local/stock_demos", root=root, video_backend=video_backend())
+    assert ds.meta.total_episodes == 2
+    names = ds.features[F.STATE_KEY]["names"]
+    assert names == flat_state_layout(list(F.DEFAULT_TACTILE_SENSORS), N)
+    frames = _episodes(ds)[0]
+
+    def check(i, frame, want, obs):
+        folded = np.array([obs[k] for k in names], np.float32)
+        np.testing.assert_array_equal(frame[F.STATE_KEY].numpy(), folded, err_msg=f"frame {i}")
+
+    _replay(frames, 0, check)
+
+
+def test_lerobot_rollout_one_episode(work, demos, checkpoint):
+    root = work / "rollout_stock"
+    log = _run(
+        [str(BIN / "lerobot-rollout"), *ROBOT, "--robot.planner_deadline_s=60", f"--policy.path={checkpoint}",
+         *PLAN, f"--policy.goal_dataset_root={demos}", "--policy.goal_dataset_repo_id=local/chip_demos",
+         "--strategy.type=episodic", "--dataset.repo_id=local/rollout_chip", f"--dataset.root={root}",
+         "--dataset.num_episodes=1", "--dataset.episode_time_s=6", "--dataset.no_stamp=true", "--fps=6",
+         *DATASET, "--play_sounds=false", "--return_to_initial_position=false"],
+        work / "rollout_stock.log",
+    )
+    ds = LeRobotDataset("local/rollout_chip", root=root, video_backend=video_backend())
+    assert ds.meta.total_episodes == 1 and ds.meta.total_frames >= 2
+    acts = np.stack([ds[i][F.ACTION_KEY].numpy() for i in range(len(ds))])
+    assert np.all(np.isfinite(acts))
+    assert np.all(acts >= np.asarray(F.IMETA_Y1_ACTION_LOW) - 1e-5)
+    assert np.all(acts <= np.asarray(F.IMETA_Y1_ACTION_HIGH) + 1e-5)
+    assert "0 refused" in log and "deadline misses" in log
+
+
+def test_feelworld_record_rollout_with_planner_fields(work, demos, checkpoint):
+    root = work / "rollout_fw"
+    _run(
+        [sys.executable, "-m", "dataset_tools.record", *ROBOT, f"--policy.path={checkpoint}", *PLAN,
+         f"--policy.goal_dataset_root={demos}", "--policy.goal_dataset_repo_id=local/chip_demos",
+         "--dataset.repo_id=local/rollout_fw", f"--dataset.root={root}", "--dataset.num_episodes=1",
+         "--dataset.episode_time_s=1", *DATASET, "--progress=false", "--robot.planner_deadline_s=60"],
+        work / "rollout_fw.log",
+    )
+    ds = LeRobotDataset("local/rollout_fw", root=root, video_backend=video_backend())
+    assert ds.meta.total_frames == 6
+    frames = _episodes(ds)[0]
+    replanned = [float(f[REPLANNED_KEY].reshape(-1)[0]) for f in frames]
+    assert replanned[0] == 1.0 and 0.0 in replanned  # a plan every n_action_steps frames
+    for f in frames:
+        for key in PLANNER_KEYS:
+            assert np.isfinite(f[key].numpy()).all(), key
+    record = json.loads((root / "meta" / "feelworld_episodes.jsonl").read_text().splitlines()[0])
+    assert record["outcome"] == _replay(frames, record["seed"], _check_contract)
