@@ -84,9 +84,8 @@ class DMSensor:
 
 
 class SdkBackend(Backend):
-    def __init__(self, config: ImetaY1Config, sleep=time.sleep):
+    def __init__(self, config: ImetaY1Config):
         self.config = config
-        self.sleep = sleep
         y1 = import_vendor("y1_sdk")
         dm = import_vendor("dmrobotics") if config.tactile_sensors else None
         missing = [s for s in config.tactile_sensors if s not in config.dm_devices]
@@ -145,7 +144,7 @@ class SdkBackend(Backend):
     def execute(self, ticks: np.ndarray) -> None:
         for i, cmd in enumerate(ticks):
             if i:
-                self.sleep(TICK_S)
+                time.sleep(TICK_S)
             self._send(cmd)
 
     def hold(self) -> None:
