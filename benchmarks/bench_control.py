@@ -104,7 +104,9 @@ def run(args, preset: str) -> dict:
     finally:
         robot.disconnect()
     rows = rows[1:]  # the first tick includes one-off set-up (lazy allocations)
-    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("observation", "preprocess", "planning", "action")}
+    mean = {
+        k: float(np.mean([r[k] for r in rows])) for k in ("observation", "preprocess", "planning", "action")
+    }
     replan = [r["planning"] for r in rows if r["replanned"]]
     return {
         "preset": preset,
@@ -125,8 +127,12 @@ def main() -> None:
     ap.add_argument("--cem-samples", type=int, default=0, help="0: the preset's default")
     ap.add_argument("--cem-iterations", type=int, default=0, help="0: the preset's default")
     args = ap.parse_args()
-    print(f"device: {describe_device(torch.device('cpu'))}; images {args.size}x{args.size}, 2 cameras, 2 x 256 taxels")
-    print(f"{'preset':8} {'N,H,K,I':16} {'obs ms':>8} {'pre ms':>8} {'plan ms':>8} {'act ms':>8} {'replan ms':>10} {'missed':>7}")
+    print(
+        f"device: {describe_device(torch.device('cpu'))}; images {args.size}x{args.size}, 2 cameras, 2 x 256 taxels"
+    )
+    print(
+        f"{'preset':8} {'N,H,K,I':16} {'obs ms':>8} {'pre ms':>8} {'plan ms':>8} {'act ms':>8} {'replan ms':>10} {'missed':>7}"
+    )
     results = []
     for preset in args.presets:
         r = run(args, preset)

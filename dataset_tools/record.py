@@ -65,7 +65,10 @@ def record_features(robot, *, use_videos: bool, tactile_storage: str, with_polic
     c = robot.config
     cams = {cam: robot.observation_features[cam][:2] for cam in c.camera_names}
     feats = F.build_features(
-        cams, dict.fromkeys(c.tactile_sensors, c.n_points), use_videos=use_videos, tactile_storage=tactile_storage
+        cams,
+        dict.fromkeys(c.tactile_sensors, c.n_points),
+        use_videos=use_videos,
+        tactile_storage=tactile_storage,
     )
     feats[SUCCESS_KEY] = {"dtype": "bool", "shape": (1,), "names": None}
     feats[HELD_KEY] = {"dtype": "float32", "shape": (1,), "names": None}
@@ -83,7 +86,9 @@ def contract_observation(robot, obs: dict, tactile_storage: str = "points") -> d
     out = {F.image_key(cam): np.asarray(obs[cam]) for cam in c.camera_names}
     out[F.STATE_KEY] = np.array([obs[k] for k in F.JOINT_NAMES], dtype=np.float32)
     for s in c.tactile_sensors:
-        pts = np.array([obs[k] for k in tactile_names(s, c.n_points)], dtype=np.float32).reshape(c.n_points, 3)
+        pts = np.array([obs[k] for k in tactile_names(s, c.n_points)], dtype=np.float32).reshape(
+            c.n_points, 3
+        )
         out[F.tactile_key(s)] = pts.reshape(-1) if tactile_storage == "flat" else pts
     out[F.CONTACT_KEY] = np.array([obs[CONTACT_NAME]], dtype=np.float32)
     out[F.SLIP_KEY] = np.array([obs[SLIP_NAME]], dtype=np.float32)
@@ -207,7 +212,9 @@ def record(cfg) -> list[dict]:
     if cfg.policy is not None and not ds.repo_id.split("/")[-1].startswith("rollout_"):
         raise ValueError(f"--dataset.repo_id={ds.repo_id}: policy rollouts go to a repo named rollout_<name>")
     if cfg.tactile_storage not in F.TACTILE_STORAGES:
-        raise ValueError(f"--tactile_storage must be one of {F.TACTILE_STORAGES}, got {cfg.tactile_storage!r}")
+        raise ValueError(
+            f"--tactile_storage must be one of {F.TACTILE_STORAGES}, got {cfg.tactile_storage!r}"
+        )
     steps = int(round(ds.episode_time_s * ds.fps))
     if steps < 2:
         raise ValueError(f"--dataset.episode_time_s x --dataset.fps gives {steps} steps; need >= 2")
@@ -217,7 +224,12 @@ def record(cfg) -> list[dict]:
     )
     root = Path(ds.root)
     writer_kw = dict(video_backend=video_backend(), rgb_encoder=ds.rgb_encoder)
-    settings = {"robot": cfg.robot.type, "backend": cfg.robot.backend, "fps": ds.fps, "storage": cfg.tactile_storage}
+    settings = {
+        "robot": cfg.robot.type,
+        "backend": cfg.robot.backend,
+        "fps": ds.fps,
+        "storage": cfg.tactile_storage,
+    }
     session = WriterSession(
         root,
         tool=TOOL,
@@ -247,14 +259,16 @@ def record(cfg) -> list[dict]:
                     source.reset()
                 missed0 = robot.n_missed
                 # The whole episode first: its record (outcome, misses) is complete when written.
-                frames = list(episode_frames(
-                    robot,
-                    source,
-                    steps=steps,
-                    task=ds.single_task,
-                    tactile_storage=cfg.tactile_storage,
-                    paced_fps=None if cfg.robot.backend == "sim" else ds.fps,
-                ))
+                frames = list(
+                    episode_frames(
+                        robot,
+                        source,
+                        steps=steps,
+                        task=ds.single_task,
+                        tactile_storage=cfg.tactile_storage,
+                        paced_fps=None if cfg.robot.backend == "sim" else ds.fps,
+                    )
+                )
                 rec = {
                     "name": f"episode_{k:06d}",
                     "frames": steps,
@@ -312,7 +326,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     sys.argv = [sys.argv[0], *argv]  # LeRobot's path-argument helpers read sys.argv
     try:
-        cfg = draccus.parse(config_class=FeelWorldRecordConfig, args=parser.filter_path_args(["policy"], argv))
+        cfg = draccus.parse(
+            config_class=FeelWorldRecordConfig, args=parser.filter_path_args(["policy"], argv)
+        )
         records = record(cfg)
     except (ValueError, FileExistsError, FileNotFoundError, ImportError, RuntimeError) as e:
         print(f"{TOOL}: error: {e}", file=sys.stderr)

@@ -121,7 +121,11 @@ class FeelWorldSplitStateStep(ObservationProcessorStep):
         return out
 
     def get_config(self) -> dict[str, Any]:
-        return {"state_dim": self.state_dim, "tactile": dict(self.tactile or {}), "labels": list(self.labels or [])}
+        return {
+            "state_dim": self.state_dim,
+            "tactile": dict(self.tactile or {}),
+            "labels": list(self.labels or []),
+        }
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

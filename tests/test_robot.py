@@ -13,12 +13,12 @@ import lerobot_feelworld.sim  # noqa: F401  (chooses the GL backend before mujoc
 
 pytest.importorskip("mujoco")
 
-import lerobot_policy_feelworld  # noqa: E402,F401  (registers the robot like LeRobot does)
 from lerobot.robots import RobotConfig  # noqa: E402
 from lerobot.robots.utils import make_robot_from_config  # noqa: E402
 from lerobot.teleoperators import TeleoperatorConfig  # noqa: E402
 from lerobot.teleoperators.utils import make_teleoperator_from_config  # noqa: E402
 
+import lerobot_policy_feelworld  # noqa: E402,F401  (registers the robot like LeRobot does)
 from lerobot_feelworld import features as F  # noqa: E402
 from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config  # noqa: E402
 from lerobot_feelworld.robots.imeta_y1.imeta_y1 import flat_state_layout, tactile_names  # noqa: E402
@@ -245,7 +245,9 @@ def _policy_error():
     raise RuntimeError("policy failed")
 
 
-@pytest.mark.parametrize("event", [_interrupt, _policy_error, lambda: None], ids=["ctrl_c", "exception", "exit"])
+@pytest.mark.parametrize(
+    "event", [_interrupt, _policy_error, lambda: None], ids=["ctrl_c", "exception", "exit"]
+)
 def test_disconnect_ctrl_c_and_policy_exception_leave_the_arm_holding(event, monkeypatch):
     r = make()
     monkeypatch.setattr(ImetaY1, "connect", _connect_once(ImetaY1.connect))

@@ -61,7 +61,9 @@ PSNR_DB = 25.0  # h264 on 32 x 32 images: about 30 dB seen
 def _run(args, log: Path, timeout=600) -> str:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
     with open(log, "w") as f:
-        proc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent)
+        proc = subprocess.run(
+            args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent
+        )
     text = log.read_text()
     assert proc.returncode == 0, text[-4000:]
     return text
@@ -76,9 +78,19 @@ def work(tmp_path_factory):
 def demos(work):
     root = work / "demos"
     _run(
-        [sys.executable, "-m", "dataset_tools.record", *ROBOT, "--teleop.type=imeta_y1_scripted",
-         "--dataset.repo_id=local/chip_demos", f"--dataset.root={root}", "--dataset.num_episodes=2",
-         "--dataset.episode_time_s=8", *DATASET, "--progress=false"],
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.record",
+            *ROBOT,
+            "--teleop.type=imeta_y1_scripted",
+            "--dataset.repo_id=local/chip_demos",
+            f"--dataset.root={root}",
+            "--dataset.num_episodes=2",
+            "--dataset.episode_time_s=8",
+            *DATASET,
+            "--progress=false",
+        ],
         work / "demos.log",
     )
     return root
@@ -88,12 +100,28 @@ def demos(work):
 def checkpoint(work, demos):
     out = work / "train"
     _run(
-        [str(BIN / "lerobot-train"), "--policy.type=feelworld", "--policy.preset=tiny",
-         f"--policy.cameras={json.dumps(CAMS)}", "--policy.n_context=3", "--policy.rollout_steps=2",
-         "--policy.cem_samples=8", "--policy.cem_elites=4", "--policy.cem_iterations=1",
-         "--policy.device=cpu", "--policy.push_to_hub=false", "--dataset.repo_id=local/chip_demos",
-         f"--dataset.root={demos}", f"--output_dir={out}", "--steps=2", "--save_freq=2", "--batch_size=2",
-         "--num_workers=0", "--wandb.enable=false", "--log_freq=1"],
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=feelworld",
+            "--policy.preset=tiny",
+            f"--policy.cameras={json.dumps(CAMS)}",
+            "--policy.n_context=3",
+            "--policy.rollout_steps=2",
+            "--policy.cem_samples=8",
+            "--policy.cem_elites=4",
+            "--policy.cem_iterations=1",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--dataset.repo_id=local/chip_demos",
+            f"--dataset.root={demos}",
+            f"--output_dir={out}",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            "--log_freq=1",
+        ],
         work / "train.log",
     )
     return out / "checkpoints" / "last" / "pretrained_model"
@@ -114,7 +142,9 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def _replay(frames: list[dict], seed: int, check) -> str:
     """Replay the recorded actions on a fresh sim robot; `check(i, frame, contract, obs)` per frame."""
-    r = ImetaY1(ImetaY1Config(image_height=SIZE, image_width=SIZE, tactile_grid=GRID, planner_deadline_s=None))
+    r = ImetaY1(
+        ImetaY1Config(image_height=SIZE, image_width=SIZE, tactile_grid=GRID, planner_deadline_s=None)
+    )
     r.connect()
     try:
         r.reset_scene(seed=seed)
@@ -133,7 +163,13 @@ def _replay(frames: list[dict], seed: int, check) -> str:
 
 
 def _check_contract(i, frame, want, obs):
-    for key in (F.STATE_KEY, F.tactile_key("left_finger"), F.tactile_key("right_finger"), F.CONTACT_KEY, F.SLIP_KEY):
+    for key in (
+        F.STATE_KEY,
+        F.tactile_key("left_finger"),
+        F.tactile_key("right_finger"),
+        F.CONTACT_KEY,
+        F.SLIP_KEY,
+    ):
         np.testing.assert_array_equal(frame[key].numpy(), want[key], err_msg=f"frame {i} {key}")
     for cam in CAMS:
         img = (frame[F.image_key(cam)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
@@ -155,10 +191,21 @@ def test_feelworld_record_demos_reopen_equal_to_the_twin(demos):
 def test_stock_lerobot_record_with_the_scripted_teleop(work):
     root = work / "stock_demos"
     _run(
-        [str(BIN / "lerobot-record"), *ROBOT, "--teleop.type=imeta_y1_scripted", "--teleop.episode_steps=12",
-         "--dataset.repo_id=local/stock_demos", f"--dataset.root={root}", "--dataset.num_episodes=2",
-         "--dataset.episode_time_s=2", "--dataset.reset_time_s=0", "--dataset.no_stamp=true", *DATASET,
-         "--play_sounds=false", "--robot.planner_deadline_s=5"],
+        [
+            str(BIN / "lerobot-record"),
+            *ROBOT,
+            "--teleop.type=imeta_y1_scripted",
+            "--teleop.episode_steps=12",
+            "--dataset.repo_id=local/stock_demos",
+            f"--dataset.root={root}",
+            "--dataset.num_episodes=2",
+            "--dataset.episode_time_s=2",
+            "--dataset.reset_time_s=0",
+            "--dataset.no_stamp=true",
+            *DATASET,
+            "--play_sounds=false",
+            "--robot.planner_deadline_s=5",
+        ],
         work / "stock_demos.log",
     )
     ds = LeRobotDataset("local/stock_demos", root=root, video_backend=video_backend())
@@ -177,11 +224,25 @@ def test_stock_lerobot_record_with_the_scripted_teleop(work):
 def test_lerobot_rollout_one_episode(work, demos, checkpoint):
     root = work / "rollout_stock"
     log = _run(
-        [str(BIN / "lerobot-rollout"), *ROBOT, "--robot.planner_deadline_s=60", f"--policy.path={checkpoint}",
-         *PLAN, f"--policy.goal_dataset_root={demos}", "--policy.goal_dataset_repo_id=local/chip_demos",
-         "--strategy.type=episodic", "--dataset.repo_id=local/rollout_chip", f"--dataset.root={root}",
-         "--dataset.num_episodes=1", "--dataset.episode_time_s=6", "--dataset.no_stamp=true", "--fps=6",
-         *DATASET, "--play_sounds=false", "--return_to_initial_position=false"],
+        [
+            str(BIN / "lerobot-rollout"),
+            *ROBOT,
+            "--robot.planner_deadline_s=60",
+            f"--policy.path={checkpoint}",
+            *PLAN,
+            f"--policy.goal_dataset_root={demos}",
+            "--policy.goal_dataset_repo_id=local/chip_demos",
+            "--strategy.type=episodic",
+            "--dataset.repo_id=local/rollout_chip",
+            f"--dataset.root={root}",
+            "--dataset.num_episodes=1",
+            "--dataset.episode_time_s=6",
+            "--dataset.no_stamp=true",
+            "--fps=6",
+            *DATASET,
+            "--play_sounds=false",
+            "--return_to_initial_position=false",
+        ],
         work / "rollout_stock.log",
     )
     ds = LeRobotDataset("local/rollout_chip", root=root, video_backend=video_backend())
@@ -196,10 +257,23 @@ def test_lerobot_rollout_one_episode(work, demos, checkpoint):
 def test_feelworld_record_rollout_with_planner_fields(work, demos, checkpoint):
     root = work / "rollout_fw"
     _run(
-        [sys.executable, "-m", "dataset_tools.record", *ROBOT, f"--policy.path={checkpoint}", *PLAN,
-         f"--policy.goal_dataset_root={demos}", "--policy.goal_dataset_repo_id=local/chip_demos",
-         "--dataset.repo_id=local/rollout_fw", f"--dataset.root={root}", "--dataset.num_episodes=1",
-         "--dataset.episode_time_s=1", *DATASET, "--progress=false", "--robot.planner_deadline_s=60"],
+        [
+            sys.executable,
+            "-m",
+            "dataset_tools.record",
+            *ROBOT,
+            f"--policy.path={checkpoint}",
+            *PLAN,
+            f"--policy.goal_dataset_root={demos}",
+            "--policy.goal_dataset_repo_id=local/chip_demos",
+            "--dataset.repo_id=local/rollout_fw",
+            f"--dataset.root={root}",
+            "--dataset.num_episodes=1",
+            "--dataset.episode_time_s=1",
+            *DATASET,
+            "--progress=false",
+            "--robot.planner_deadline_s=60",
+        ],
         work / "rollout_fw.log",
     )
     ds = LeRobotDataset("local/rollout_fw", root=root, video_backend=video_backend())

@@ -11,10 +11,10 @@ import lerobot_feelworld.sim  # noqa: F401
 
 pytest.importorskip("mujoco")
 
-import lerobot_policy_feelworld  # noqa: E402,F401
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.utils.feature_utils import build_dataset_frame, hw_to_dataset_features  # noqa: E402
 
+import lerobot_policy_feelworld  # noqa: E402,F401
 from dataset_tools.record import contract_observation  # noqa: E402
 from lerobot_feelworld import features as F  # noqa: E402
 from lerobot_feelworld.processor_feelworld import (  # noqa: E402
@@ -59,7 +59,13 @@ def test_stock_fold_then_split_gives_the_contract(robot_obs):
     step = split_state_step(cfg.input_features)
     out = step.observation({F.STATE_KEY: folded.unsqueeze(0)})
     want = contract_observation(robot, obs)
-    for key in (F.STATE_KEY, F.tactile_key("left_finger"), F.tactile_key("right_finger"), F.CONTACT_KEY, F.SLIP_KEY):
+    for key in (
+        F.STATE_KEY,
+        F.tactile_key("left_finger"),
+        F.tactile_key("right_finger"),
+        F.CONTACT_KEY,
+        F.SLIP_KEY,
+    ):
         np.testing.assert_array_equal(out[key][0].numpy(), want[key], err_msg=key)
 
 
@@ -73,7 +79,10 @@ def test_seven_wide_state_is_untouched_and_bad_width_named():
 
 def test_split_step_is_first_in_the_policy_preprocessor_and_saved(tmp_path):
     cfg = tiny_config()
-    stats = {F.STATE_KEY: {"mean": torch.zeros(7), "std": torch.ones(7)}, F.ACTION_KEY: {"mean": torch.zeros(7), "std": torch.ones(7)}}
+    stats = {
+        F.STATE_KEY: {"mean": torch.zeros(7), "std": torch.ones(7)},
+        F.ACTION_KEY: {"mean": torch.zeros(7), "std": torch.ones(7)},
+    }
     pre, _ = make_feelworld_pre_post_processors(cfg, stats)
     names = [type(s).__name__ for s in pre.steps]
     assert names.index("FeelWorldSplitStateStep") < names.index("FeelWorldTactilePointsStep")

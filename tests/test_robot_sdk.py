@@ -10,8 +10,7 @@ import pytest
 
 import lerobot_policy_feelworld  # noqa: F401
 from lerobot_feelworld import features as F
-from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config
-from lerobot_feelworld.robots.imeta_y1 import sdk_backend
+from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config, sdk_backend
 from lerobot_feelworld.sim.safety import UnsafeActionError
 from lerobot_feelworld.teleoperators import ImetaY1Leader, ImetaY1LeaderConfig
 
@@ -106,7 +105,10 @@ def test_connect_reads_and_sends_through_the_sdk(vendor):
     t = [0.0]
     r = sdk_robot(clock=lambda: t[0])
     r.connect()
-    assert log[0] == ("Y1SDKInterface", {"can_id": "can3", "urdf_path": None, "arm_end_type": 1, "enable_arm": True})
+    assert log[0] == (
+        "Y1SDKInterface",
+        {"can_id": "can3", "urdf_path": None, "arm_end_type": 1, "enable_arm": True},
+    )
     assert ("SetArmControlMode", "NRT_JOINT_POSITION") in log
     obs = r.get_observation()
     assert [obs[k] for k in F.JOINT_NAMES] == pytest.approx(START)

@@ -116,7 +116,9 @@ class SdkBackend(Backend):
     def _joint_positions(self) -> np.ndarray:
         q = np.asarray(self.arm.GetJointPosition(), dtype=np.float64)
         if q.shape != (7,):
-            raise RuntimeError(f"y1_sdk: GetJointPosition() gave {q.shape[0]} values, expected 7 (with gripper)")
+            raise RuntimeError(
+                f"y1_sdk: GetJointPosition() gave {q.shape[0]} values, expected 7 (with gripper)"
+            )
         return q
 
     def read(self) -> Reading:
