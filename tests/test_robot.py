@@ -317,7 +317,7 @@ def test_scripted_teleop_drives_the_twin_like_its_own_loop():
                 obs = r.get_observation()
                 np.testing.assert_array_equal(state(obs), ref.state().astype(np.float64))
                 a = t.get_action()
-                np.testing.assert_array_equal(list(a.values()), expert.act())
+                np.testing.assert_array_equal(list(a.values()), expert.act().astype(np.float32))
                 r.send_action(a)
                 ref.step(np.array(list(a.values())))
         assert r.episode == 1
