@@ -97,6 +97,9 @@ def test_observation_holds_the_twins_values():
         np.testing.assert_array_equal(state(obs), sim.state().astype(np.float64))
         pts = np.array([obs[k] for k in tactile_names("left_finger", N)], np.float32).reshape(N, 3)
         np.testing.assert_array_equal(pts, sim.tactile()["left_finger"].points)
+        right = sim.tactile()["right_finger"].points
+        for i, axis in ((0, 0), (5, 1), (N - 1, 2)):  # point i's coordinate by its own name
+            assert obs[f"tactile.right_finger.p{i:03d}.{'xyz'[axis]}.pos"] == float(right[i, axis])
         assert obs["contact.pos"] == float(sim.contact()) and obs["slip.pos"] == float(sim.slip())
         np.testing.assert_array_equal(obs["cam_high"], sim.render("cam_high"))
     finally:

@@ -69,6 +69,25 @@ def test_stock_fold_then_split_gives_the_contract(robot_obs):
         np.testing.assert_array_equal(out[key][0].numpy(), want[key], err_msg=key)
 
 
+def test_every_float_lands_in_its_contract_slot(robot_obs):
+    """Distinct values for every float (contact 0.25, slip 0.75): a swapped or shifted split fails."""
+    robot, obs = robot_obs
+    fake = dict(obs)
+    for i, k in enumerate(k for k, v in robot.observation_features.items() if v is float):
+        fake[k] = float(i)
+    fake["contact.pos"], fake["slip.pos"] = 0.25, 0.75
+    out = split_state_step(tiny_config().input_features).observation(
+        {F.STATE_KEY: _stock_state(robot, fake)[None]}
+    )
+    assert out[F.CONTACT_KEY].item() == 0.25 and out[F.SLIP_KEY].item() == 0.75
+    np.testing.assert_array_equal(out[F.STATE_KEY][0].numpy(), np.arange(7))
+    left = out[F.tactile_key("left_finger")][0].numpy()
+    assert left[1, 0] == 7 + 3 and left[1, 2] == 7 + 5  # point-major: p001.x, p001.z
+    want = contract_observation(robot, fake)
+    for key in (F.tactile_key("left_finger"), F.tactile_key("right_finger")):
+        np.testing.assert_array_equal(out[key][0].numpy(), want[key])
+
+
 def test_seven_wide_state_is_untouched_and_bad_width_named():
     step = FeelWorldSplitStateStep(tactile={F.tactile_key("a"): 2}, labels=list(F.LABEL_KEYS))
     s = torch.randn(3, 7)
