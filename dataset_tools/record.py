@@ -23,7 +23,8 @@ What stock `lerobot-record` / `lerobot-rollout` cannot store, and this writes:
 
 Episodes are `episode_time_s * fps` control steps. On the sim backend the clock is the twin's
 (one step per action, no waiting) and the scene is reset (seed `robot.seed + k`) before episode
-k; on the sdk backend each step is paced at `--dataset.fps` on the wall clock. The per-episode
+k; on the sdk backend each step is paced at `--dataset.fps` on the wall clock, and the arm holds
+for `--dataset.reset_time_s` between episodes while a person resets the scene. The per-episode
 record (outcome, seed, deadline misses) is kept in the writer's journal and in
 `<root>/meta/feelworld_episodes.jsonl`.
 """
@@ -254,6 +255,10 @@ def record(cfg) -> list[dict]:
         robot.connect()
         try:
             for k in tqdm(range(first, first + ds.num_episodes), desc=TOOL, disable=not cfg.progress):
+                if cfg.robot.backend != "sim" and k > first and ds.reset_time_s > 0:
+                    # A person resets the real scene; the arm holds its last command meanwhile.
+                    logger.info("reset the scene: %.0f s before episode %d", ds.reset_time_s, k)
+                    time.sleep(ds.reset_time_s)
                 robot.reset_scene(seed=robot.config.seed + k)
                 if isinstance(source, Policy):
                     source.reset()
@@ -333,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileExistsError, FileNotFoundError, ImportError, RuntimeError) as e:
         print(f"{TOOL}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{TOOL}: interrupted; the arm holds, committed episodes are kept", file=sys.stderr)
+        return 130
     ok = sum(bool(r["success"]) for r in records)
     print(f"{TOOL}: {len(records)} episode(s) written to {cfg.dataset.root} ({ok} successful)")
     return 0
