@@ -243,6 +243,15 @@ def record(cfg) -> list[dict]:
         overwrite=cfg.overwrite,
     )
     source = load_policy(cfg.policy, robot.config.n_points) if cfg.policy is not None else None
+    if cfg.policy is not None and list(cfg.policy.action_max_delta or []) != list(
+        robot.config.max_step_delta
+    ):
+        logger.warning(
+            "--policy.action_max_delta %s differs from the robot's --robot.max_step_delta %s: the robot "
+            "bounds what the planner did not, so what is executed may differ from what was planned",
+            cfg.policy.action_max_delta,
+            robot.config.max_step_delta,
+        )
     teleop = make_teleoperator_from_config(cfg.teleop) if cfg.teleop is not None else None
     records = []
     from tqdm import tqdm
