@@ -290,7 +290,16 @@ def record(cfg) -> list[dict]:
                     "outcome": robot.last_outcome,
                     "success": robot.last_outcome == "success",
                     "deadline_misses": robot.n_missed - missed0,
+                    "origin": "twin" if cfg.robot.backend == "sim" else "real",
                 }
+                # Label counts, as the converter records them (the card reads them); recorded at
+                # the dataset's rate, so the raw and the written labels are the same.
+                labels = {
+                    "frames": steps,
+                    "contact_frames": int(sum(f[F.CONTACT_KEY][0] > 0 for f in frames)),
+                    "slip_frames": int(sum(f[F.SLIP_KEY][0] > 0 for f in frames)),
+                }
+                rec["labels_raw"] = rec["labels_out"] = labels
                 session.add_episode(frames, rec, features=features)
                 records.append(rec)
                 with open(root / EPISODES_FILE, "a") as f:
@@ -301,8 +310,33 @@ def record(cfg) -> list[dict]:
             if teleop is not None:
                 teleop.disconnect()
     if ds.push_to_hub:
-        LeRobotDataset(ds.repo_id, root=root).push_to_hub(tags=ds.tags, private=ds.private)
+        push_recorded(root, ds.repo_id, private=bool(ds.private), tags=ds.tags)
     return records
+
+
+def push_recorded(root: Path, repo_id: str, *, private: bool = False, tags: list[str] | None = None) -> None:
+    """Upload with LeRobot's `push_to_hub`: data, videos and meta (episode records included), not
+    the writer's journal; the card's tags say tactile / simulation as the converter's do."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_feelworld.video import video_backend
+
+    from .hub import UPLOAD_PATTERNS, card_tags, origins
+
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
+    origin = origins(root)
+    where = "the MuJoCo twin of the Imeta-Y1" if origin.get("twin") else "an Imeta-Y1 arm"
+    dataset.push_to_hub(
+        tags=[*card_tags(dataset.meta.features, origin), *(tags or [])],
+        private=private,
+        allow_patterns=UPLOAD_PATTERNS,
+        dataset_description=(
+            f"Episodes recorded on {where} with DM tactile sensors by `feelworld-record` (lerobot-feelworld) "
+            f"at {dataset.fps} fps, in the FeelWorld data contract (tactile point clouds (N, 3) in mm), "
+            "with per-frame `next.success` and, for policy rollouts, the planner's cost, tactile cost and "
+            "gate. Per-episode records (seed, outcome, deadline misses): `meta/feelworld_episodes.jsonl`."
+        ),
+    )
 
 
 @dataclass

@@ -286,3 +286,29 @@ def test_feelworld_record_rollout_with_planner_fields(work, demos, checkpoint):
             assert np.isfinite(f[key].numpy()).all(), key
     record = json.loads((root / "meta" / "feelworld_episodes.jsonl").read_text().splitlines()[0])
     assert record["outcome"] == _replay(frames, record["seed"], _check_contract)
+
+
+def test_recorded_demos_push_to_the_hub(demos, monkeypatch):
+    """The recorder's push (LeRobot's `push_to_hub`, HfApi recorded, nothing uploaded): the data,
+    the episode records, not the writer's journal; the card says the episodes come from the twin."""
+    from huggingface_hub import repocard
+    from lerobot.datasets import lerobot_dataset
+
+    from dataset_tools.record import push_recorded
+
+    calls, cards = [], []
+
+    class Api:
+        def __init__(self, *a, **k):
+            pass
+
+        def __getattr__(self, name):
+            return lambda *a, **kw: calls.append((name, kw))
+
+    monkeypatch.setattr(lerobot_dataset, "HfApi", Api)
+    monkeypatch.setattr(repocard.RepoCard, "push_to_hub", lambda self, **kw: cards.append(str(self)))
+    push_recorded(demos, "me/chip_demos")
+    upload = dict(calls)["upload_folder"]
+    assert upload["repo_id"] == "me/chip_demos" and "meta/" in upload["allow_patterns"]
+    assert not any(p.startswith(".feelworld") for p in upload["allow_patterns"])
+    assert "simulation" in cards[0] and "tactile" in cards[0] and "feelworld-record" in cards[0]
