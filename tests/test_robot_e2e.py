@@ -9,7 +9,8 @@
 4. every dataset is reopened with `LeRobotDataset` and checked against the twin: the recorded
    actions are replayed on a fresh robot with the same seed, and state, tactile, contact, slip
    and the success flag must equal what the twin produces, bit for bit; images above 25 dB PSNR
-   (video is lossy).
+   (video is lossy); the stock datasets' folded `observation.state` too;
+5. a recorded dataset pushes to the Hub (HfApi recorded, nothing uploaded).
 """
 
 import json
@@ -252,6 +253,13 @@ def test_lerobot_rollout_one_episode(work, demos, checkpoint):
     assert np.all(acts >= np.asarray(F.IMETA_Y1_ACTION_LOW) - 1e-5)
     assert np.all(acts <= np.asarray(F.IMETA_Y1_ACTION_HIGH) + 1e-5)
     assert "0 refused" in log and "deadline misses" in log
+    names = ds.features[F.STATE_KEY]["names"]
+
+    def check(i, frame, want, obs):
+        folded = np.array([obs[k] for k in names], np.float32)
+        np.testing.assert_array_equal(frame[F.STATE_KEY].numpy(), folded, err_msg=f"frame {i}")
+
+    _replay(_episodes(ds)[0], 0, check)  # the rollout's scene is the connect scene (seed 0)
 
 
 def test_feelworld_record_rollout_with_planner_fields(work, demos, checkpoint):
