@@ -114,6 +114,7 @@ def run(args, preset: str) -> dict:
         "ticks": len(rows),
         "mean_s": mean,
         "replan_s": float(np.median(replan)) if replan else None,
+        "replans_s": [round(x, 3) for x in replan],  # in order: the context fills up over the first ticks
         "missed_share": float(np.mean([r["missed"] for r in rows])),
         "deadline_s": DEADLINE_S,
     }
