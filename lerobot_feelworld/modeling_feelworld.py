@@ -413,11 +413,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 obs[key] = obs[key].unsqueeze(0)
         for sensor in self.sensors:
             key = F.tactile_key(sensor)
-            if key in obs and key in self.config.input_features:
-                obs[key] = F.as_points(obs[key], self.n_points(sensor))
-            if key in obs and obs[key].ndim == 2:
+            if key in obs and obs[key].ndim == 2 and obs[key].shape[-1] == 3:
                 obs[key] = obs[key].unsqueeze(0)
-        latents = self.encode_observations(obs)
+        latents = self.encode_observations(obs)  # reads flat (3N,) clouds as (N, 3) too
         if latents[F.VISUAL_LATENT_KEY].shape[0] != 1:
             raise ValueError(
                 f"set_goal takes one observation, got a batch of {latents[F.VISUAL_LATENT_KEY].shape[0]}"
