@@ -84,7 +84,7 @@ n_eval = info["n_episodes"]
 names = [f"demos: {k}" for k in outcomes] + ["eval: success", "eval: other"]
 wins = round(info["pc_success"] * n_eval / 100)
 ax[4].barh(names, [*outcomes.values(), wins, n_eval - wins], color=["tab:gray"] * len(outcomes) + ["tab:green", "tab:red"])
-ax[4].set(title=f"episodes (eval success {info['pc_success']:.0f}%)", xlabel="episodes")
+ax[4].set(title=f"success: eval {info['pc_success']:.0f}%", xlabel="episodes")
 fig.tight_layout()
 fig.savefig(out / "sim_demo.png", dpi=80)
 PY
