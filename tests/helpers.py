@@ -5,6 +5,10 @@ The `tiny` preset uses random-initialised encoders: these tests check the code, 
 
 from __future__ import annotations
 
+import os
+import subprocess
+from pathlib import Path
+
 import torch
 
 from lerobot_feelworld import features as F
@@ -65,3 +69,16 @@ def observation(batch_item: dict, t: int) -> dict:
         for k, v in batch_item.items()
         if k.startswith(F.OBS_PREFIX) and not k.endswith(F.PAD_SUFFIX)
     }
+
+
+def run_logged(args: list[str], log: Path, env_extra: dict | None = None, timeout: int = 600) -> str:
+    """Run a command line offline in `log`'s folder, its output into `log`; assert it succeeds
+    (the message carries the log's tail) and return the log."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **(env_extra or {})}
+    with open(log, "w") as f:
+        proc = subprocess.run(
+            args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent
+        )
+    text = log.read_text()
+    assert proc.returncode == 0, text[-4000:]
+    return text

@@ -30,14 +30,7 @@ class PointCloudEncoder(nn.Module):
 
     def __init__(self, latent_dim: int, hidden: int):
         super().__init__()
-        self.point_mlp = nn.Sequential(
-            nn.Linear(3, hidden),
-            nn.GELU(),
-            nn.Linear(hidden, hidden),
-            nn.GELU(),
-            nn.Linear(hidden, hidden),
-        )
-        self.proj = nn.Linear(hidden, latent_dim)
+        self.point_mlp, self.proj = TactileEncoder.layers(latent_dim, hidden)
 
     def forward(self, points: Tensor) -> Tensor:
         feats = self.point_mlp(points / TactileEncoder.POINT_SCALE_MM)  # (B, N, hidden)

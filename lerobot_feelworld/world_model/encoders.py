@@ -138,14 +138,7 @@ class TactileEncoder(nn.Module):
         self.latent_dim = latent_dim
         self.source = str(weights) if weights is not None else None
         with seeded(seed):
-            self.point_mlp = nn.Sequential(
-                nn.Linear(3, hidden),
-                nn.GELU(),
-                nn.Linear(hidden, hidden),
-                nn.GELU(),
-                nn.Linear(hidden, hidden),
-            )
-            self.proj = nn.Linear(hidden, latent_dim)
+            self.point_mlp, self.proj = self.layers(latent_dim, hidden)
         if weights is not None:
             from safetensors.torch import load_file
 
@@ -163,6 +156,15 @@ class TactileEncoder(nn.Module):
         else:
             logger.info("Tactile encoder is RANDOM-INITIALISED (seed %d): no pretrained features", seed)
         freeze(self)
+
+    @staticmethod
+    def layers(latent_dim: int, hidden: int) -> tuple[nn.Sequential, nn.Linear]:
+        """The PointNet's layers: the per-point MLP and the projection. Also built, trainable,
+        by the tactile pretraining (`eval.decoders.PointCloudEncoder`), whose weights this loads."""
+        point_mlp = nn.Sequential(
+            nn.Linear(3, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, hidden)
+        )
+        return point_mlp, nn.Linear(hidden, latent_dim)
 
     def train(self, mode: bool = True) -> TactileEncoder:  # frozen: always in eval mode
         return super().train(False)

@@ -13,7 +13,7 @@ import torch
 
 from lerobot_feelworld import features as F
 
-from helpers import observation
+from helpers import observation, run_logged
 from tiny_dataset import write_tiny_dataset
 
 pytestmark = pytest.mark.e2e
@@ -37,15 +37,8 @@ COMMON = [
 ]
 
 
-def _run(args, log: Path, timeout=600):
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
-    with open(log, "w") as f:
-        proc = subprocess.run(
-            args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent
-        )
-    text = log.read_text()
-    assert proc.returncode == 0, text[-4000:]
-    return text
+def _run(args, log: Path, env_extra=None, timeout=600) -> str:
+    return run_logged(args, log, env_extra, timeout)
 
 
 @pytest.fixture(scope="module")

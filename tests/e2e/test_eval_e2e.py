@@ -3,14 +3,13 @@
 visual decoder, and compare both checkpoints with `feelworld-eval`."""
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers import run_logged
 from tiny_dataset import write_tiny_dataset
 
 pytestmark = pytest.mark.e2e
@@ -20,15 +19,8 @@ REPO = "local/tiny_feelworld"
 FRAMES, EPISODES, C = 16, 3, 3
 
 
-def _run(args, log: Path, env_extra=None, timeout=900):
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **(env_extra or {})}
-    with open(log, "w") as f:
-        proc = subprocess.run(
-            args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent
-        )
-    text = log.read_text()
-    assert proc.returncode == 0, text[-4000:]
-    return text
+def _run(args, log: Path, env_extra=None, timeout=900) -> str:
+    return run_logged(args, log, env_extra, timeout)
 
 
 def _train(ds: Path, out: Path, *extra):

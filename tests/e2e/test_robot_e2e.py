@@ -14,8 +14,6 @@
 """
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -33,6 +31,8 @@ from lerobot_feelworld import features as F  # noqa: E402
 from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config  # noqa: E402
 from lerobot_feelworld.robots.imeta_y1.imeta_y1 import flat_state_layout  # noqa: E402
 from lerobot_feelworld.video import video_backend  # noqa: E402
+
+from helpers import run_logged
 
 pytestmark = pytest.mark.e2e
 
@@ -59,15 +59,8 @@ PLAN = ["--policy.device=cpu", "--policy.cem_samples=8", "--policy.cem_iteration
 PSNR_DB = 25.0  # h264 on 32 x 32 images: about 30 dB seen
 
 
-def _run(args, log: Path, timeout=600) -> str:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
-    with open(log, "w") as f:
-        proc = subprocess.run(
-            args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=log.parent
-        )
-    text = log.read_text()
-    assert proc.returncode == 0, text[-4000:]
-    return text
+def _run(args, log: Path, env_extra=None, timeout=600) -> str:
+    return run_logged(args, log, env_extra, timeout)
 
 
 @pytest.fixture(scope="module")
