@@ -14,7 +14,33 @@ from .config_imeta_y1_teleop import ImetaY1LeaderConfig, ImetaY1ScriptedConfig
 logger = logging.getLogger(__name__)
 
 
-class ImetaY1Scripted(Teleoperator):
+class _ImetaY1Teleop(Teleoperator):
+    """What both teleoperators share: the seven joint / gripper `.pos` actions of the data
+    contract, no feedback, nothing to calibrate or configure."""
+
+    @property
+    def action_features(self) -> dict:
+        return dict.fromkeys(JOINT_NAMES, float)
+
+    @property
+    def feedback_features(self) -> dict:
+        return {}
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    def calibrate(self) -> None:
+        pass
+
+    def configure(self) -> None:
+        pass
+
+    def send_feedback(self, feedback: dict) -> None:
+        pass
+
+
+class ImetaY1Scripted(_ImetaY1Teleop):
     """The twin's expert as a teleoperator: each `get_action` is the expert's next action."""
 
     config_class = ImetaY1ScriptedConfig
@@ -29,29 +55,11 @@ class ImetaY1Scripted(Teleoperator):
         self._episode = None
 
     @property
-    def action_features(self) -> dict:
-        return dict.fromkeys(JOINT_NAMES, float)
-
-    @property
-    def feedback_features(self) -> dict:
-        return {}
-
-    @property
     def is_connected(self) -> bool:
         return self._connected
 
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
     def connect(self, calibrate: bool = True) -> None:
         self._connected = True
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     def robot(self):
         from lerobot_feelworld.robots.imeta_y1.sim_backend import LIVE
@@ -81,14 +89,11 @@ class ImetaY1Scripted(Teleoperator):
         # so a recorded episode replays bit for bit.
         return {k: float(v) for k, v in zip(JOINT_NAMES, np.asarray(action, np.float32), strict=True)}
 
-    def send_feedback(self, feedback: dict) -> None:
-        pass
-
     def disconnect(self) -> None:
         self._connected = False
 
 
-class ImetaY1Leader(Teleoperator):
+class ImetaY1Leader(_ImetaY1Teleop):
     """A Y1 leader arm in gravity-compensation mode (`y1_sdk`, imported on connect)."""
 
     config_class = ImetaY1LeaderConfig
@@ -100,20 +105,8 @@ class ImetaY1Leader(Teleoperator):
         self.arm = None
 
     @property
-    def action_features(self) -> dict:
-        return dict.fromkeys(JOINT_NAMES, float)
-
-    @property
-    def feedback_features(self) -> dict:
-        return {}
-
-    @property
     def is_connected(self) -> bool:
         return self.arm is not None
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
 
     def connect(self, calibrate: bool = True) -> None:
         from lerobot_feelworld.robots.imeta_y1.sdk_backend import import_vendor
@@ -130,20 +123,11 @@ class ImetaY1Leader(Teleoperator):
         arm.SetArmControlMode(y1.ControlMode.GRAVITY_COMPENSATION)
         self.arm = arm
 
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
-
     def get_action(self) -> dict:
         q = [float(v) for v in self.arm.GetJointPosition()]
         if len(q) != len(JOINT_NAMES):
             raise RuntimeError(f"y1_sdk leader: GetJointPosition() gave {len(q)} values, expected 7")
         return dict(zip(JOINT_NAMES, q, strict=True))
-
-    def send_feedback(self, feedback: dict) -> None:
-        pass
 
     def disconnect(self) -> None:
         self.arm = None  # left in gravity compensation: the operator holds it
