@@ -221,6 +221,10 @@ class FeelWorldConfig(PreTrainedConfig):
     goal_dataset_repo_id: str | None = None
     goal_episode: int = 0
     goal_frame: int = -1
+    # Opt-in per-replan trace (Fig. 6): path of a JSON-lines file to which every replan appends
+    # the executed plan's cost, its tactile part and the predicted contact / gate over the
+    # horizon (`lerobot_feelworld.plan_trace`); None = off.
+    plan_trace_path: str | None = None
 
     # Normalisation: only the state and the action are mean/std normalised (see
     # `features.is_normalised_key`); images go to the encoder's own normalisation, tactile

@@ -235,6 +235,12 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self._past_actions: deque[Tensor] = deque(maxlen=max(self.config.n_context - 1, 1))
         self._warm_mean: Tensor | None = None
         self.last_plan: CEMResult | None = None
+        if self.config.plan_trace_path is not None:
+            if getattr(self, "_plan_trace", None) is None:
+                from lerobot_feelworld.plan_trace import PlanTrace
+
+                self._plan_trace = PlanTrace(self.config.plan_trace_path, self.config.n_action_steps)
+            self._plan_trace.new_episode()
 
     # Save / load: frozen encoders loaded from a Hub id or a file are not copied into the
     # checkpoint (they load from their source again); random-initialised ones are.
@@ -534,6 +540,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
             tail = result.mean[:, -1:].expand(-1, cfg.n_action_steps, -1)
             self._warm_mean = torch.cat([shifted, tail], dim=1)
         self.last_plan = result
+        if cfg.plan_trace_path is not None:
+            goal_tactile = self.goal_tactile if self.sensors else None
+            self._plan_trace.record(
+                self.model, context, past_actions, result, self.goal_visual, goal_tactile, self.planner_settings()
+            )
         return result
 
     def _context(self) -> tuple[Frames, Tensor]:

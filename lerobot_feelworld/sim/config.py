@@ -22,6 +22,8 @@ from lerobot_feelworld import features as F
 from .tasks import TASKS
 
 ENV_TYPE = "imeta_y1_sim"
+# The scripted expert's next action (privileged state), only with `expert_action=True`.
+EXPERT_ACTION_KEY = "observation.expert_action"
 GYM_NAMESPACE = "feelworld"
 
 
@@ -58,6 +60,10 @@ class ImetaY1SimEnvConfig(EnvConfig):
     action_low: list[float] = field(default_factory=lambda: list(F.IMETA_Y1_ACTION_LOW))
     action_high: list[float] = field(default_factory=lambda: list(F.IMETA_Y1_ACTION_HIGH))
     max_step_delta: list[float] | None = field(default_factory=lambda: list(F.IMETA_Y1_MAX_STEP_DELTA))
+    # Closed-loop benchmark (see `env.ImetaY1SimEnv`): a JSON-lines file with one line per step
+    # (seed, step, outcome, contact), and the scripted expert's next action as an observation.
+    episode_log: str | None = None
+    expert_action: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -84,6 +90,9 @@ class ImetaY1SimEnvConfig(EnvConfig):
             "contact": F.CONTACT_KEY,
             "slip": F.SLIP_KEY,
         }
+        if self.expert_action:
+            self.features["expert_action"] = PolicyFeature(type=FeatureType.STATE, shape=(F.ACTION_DIM,))
+            self.features_map["expert_action"] = EXPERT_ACTION_KEY
         for cam in self.cameras:
             self.features[f"pixels/{cam}"] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(self.image_height, self.image_width, 3)
@@ -113,6 +122,8 @@ class ImetaY1SimEnvConfig(EnvConfig):
             "action_high": tuple(self.action_high),
             "max_step_delta": None if self.max_step_delta is None else tuple(self.max_step_delta),
             "max_episode_steps": self.episode_length,
+            "episode_log": self.episode_log,
+            "expert_action": self.expert_action,
         }
 
 

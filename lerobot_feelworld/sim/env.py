@@ -13,9 +13,21 @@ Observation (what LeRobot's `preprocess_observation` turns into the data contrac
 
 `info` holds `outcome` (success, broken, bruised, dropped, jammed, missed), `is_success`, the
 grip force in N. The episode terminates on success and on broken, bruised or jammed.
+
+Two options serve the closed-loop benchmark (both off by default):
+
+    episode_log     path of a JSON-lines file: one line per step with the twin's seed, the step,
+                    the outcome, contact, slip and grip force (LeRobot's eval_info.json keeps only
+                    success, not the kind of failure)
+    expert_action   adds `expert_action` float32 (7,) -> observation.expert_action: the scripted
+                    expert's next action, computed from the privileged simulation state (poses,
+                    contact forces). Only the `twin_expert` reference policy reads it; a learned
+                    policy's features never include it.
 """
 
 from __future__ import annotations
+
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -46,6 +58,8 @@ class ImetaY1SimEnv(gym.Env):
         action_high: tuple[float, ...] = IMETA_Y1_ACTION_HIGH,
         max_step_delta: tuple[float, ...] | None = None,
         render_mode: str = "rgb_array",
+        episode_log: str | None = None,
+        expert_action: bool = False,
     ):
         limits = SafetyLimits(
             tuple(action_low), tuple(action_high), None if max_step_delta is None else tuple(max_step_delta)
@@ -58,6 +72,11 @@ class ImetaY1SimEnv(gym.Env):
         self.render_mode = render_mode
         self.task = task
         self.task_description = self.sim.task.description
+        self.episode_log = episode_log
+        self.expert_action = bool(expert_action)
+        self._expert = None
+        self._seed: int | None = None
+        self._step = 0
         n = int(taxels[0]) * int(taxels[1])
         img = spaces.Box(0, 255, (image_height, image_width, 3), np.uint8)
         obs = {
@@ -68,6 +87,8 @@ class ImetaY1SimEnv(gym.Env):
         }
         for sensor in DEFAULT_TACTILE_SENSORS:
             obs[f"tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
+        if self.expert_action:
+            obs["expert_action"] = spaces.Box(-np.inf, np.inf, (7,), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Box(
             np.asarray(action_low, np.float32), np.asarray(action_high, np.float32), dtype=np.float32
@@ -83,6 +104,9 @@ class ImetaY1SimEnv(gym.Env):
         }
         for sensor, r in sim.tactile().items():
             obs[f"tactile.{sensor}"] = r.points
+        if self._expert is not None:
+            # The expert plans its next command from the state it sees now (as in feelworld-sim-demos).
+            obs["expert_action"] = np.asarray(self._expert.act(), np.float32)
         return obs
 
     def _info(self) -> dict:
@@ -96,14 +120,36 @@ class ImetaY1SimEnv(gym.Env):
     def reset(self, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         # The twin's own seed: from `seed` when given, else drawn from the env's generator.
-        self.sim.reset(int(seed) if seed is not None else int(self.np_random.integers(2**31)))
+        self._seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+        self.sim.reset(self._seed)
+        self._step = 0
+        if self.expert_action:
+            from .expert import Expert
+
+            self._expert = Expert(self.sim, None, np.random.default_rng(self._seed))
         return self._observation(), self._info()
 
     def step(self, action):
         self.sim.step(action)  # raises UnsafeActionError before any tick: the arm holds
+        self._step += 1
         info = self._info()
         terminated = info["outcome"] in TERMINAL
+        if self.episode_log is not None:
+            self._log_step(info, terminated)
         return self._observation(), float(info["is_success"]), terminated, False, info
+
+    def _log_step(self, info: dict, terminated: bool) -> None:
+        line = {
+            "seed": self._seed,
+            "step": self._step,
+            "outcome": info["outcome"],
+            "terminated": bool(terminated),
+            "contact": bool(self.sim.contact()),
+            "slip": bool(self.sim.slip()),
+            "grip_force_n": round(float(info["grip_force_n"]), 4),
+        }
+        with open(self.episode_log, "a") as f:
+            f.write(json.dumps(line) + "\n")
 
     def render(self):
         return self.sim.render(self.render_camera)

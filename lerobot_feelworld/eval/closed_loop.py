@@ -1,0 +1,356 @@
+"""`feelworld-closed-loop`: the closed-loop benchmark in the twin (Table III, Fig. 6), one stage per
+stock command, all into one output folder.
+
+    feelworld-closed-loop --task chip --out runs/chip            # the CPU recipe (defaults)
+    feelworld-closed-loop --task chip --out runs/chip --recipe gpu   # the paper-size recipe
+
+Stages (each one stock command; its output folder is written as `<name>.tmp` and renamed when the
+command succeeds, so a rerun skips every finished stage and redoes an interrupted one):
+
+    raw              feelworld-sim-demos: scripted demonstrations (30 % perturbed, failed attempts)
+    dataset          feelworld-convert: LeRobot dataset at 6 fps
+    tactile          feelworld-pretrain-tactile: tactile autoencoder on the training episodes' clouds
+    latents          feelworld-cache-latents: frozen-encoder latents (with the pretrained tactile encoder)
+    train_<ablation> lerobot-train --policy.type=feelworld for full, no_gate, no_hierarchical, visual_only,
+                     same episodes and seed (visual_only reads the image dataset: the latent cache
+                     records a tactile encoder that the vision-only policy does not have)
+    offline          feelworld-eval on the held-out demonstrations: Tables I, II, IV, Fig. 4
+    eval_<planner>   lerobot-eval --env.type=imeta_y1_sim, fixed seeds, 50 control steps, for
+                     contact_aware and naive on the full model, visual_only on the visual_only
+                     ablation, the scripted expert (twin_expert) and random actions (random_actions)
+    report           report.md / report.json / report.png (`closed_loop_report`)
+
+Evaluation seeds start at `--eval-seed` (consecutive, one per episode); the demonstrations use
+the twin seeds `feelworld-sim-demos` derives from `--demo-seed`, and the report checks that the
+two sets do not meet. Nothing here is tuned on the evaluation seeds.
+
+Tiny and small presets use random-initialised visual encoders (no pretrained features); the
+report says so in every table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from lerobot_feelworld import features as F
+
+logger = logging.getLogger(__name__)
+
+CAMERAS = ("cam_high", "cam_right_wrist")
+ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
+# Table III's planners: name -> (checkpoint ablation, planner cost); the references have no model.
+PLANNERS = {
+    "contact_aware": ("full", "contact_aware"),
+    "naive": ("full", "naive"),
+    "visual_only": ("visual_only", "visual_only"),
+    "expert": (None, None),
+    "random": (None, None),
+}
+# Training cost of each ablation's checkpoint config (no_hierarchical has no contact head).
+TRAIN_COST = {"full": "contact_aware", "no_gate": "contact_aware", "no_hierarchical": "naive", "visual_only": "visual_only"}
+DONE = "stage.json"  # the marker of a finished stage, inside its folder
+STAGE_TIMEOUT_S = 6 * 3600
+
+
+@dataclass
+class Recipe:
+    """Sizes of one run. `cpu` fits the 2-core machine in well under 90 minutes for one task;
+    `gpu` is the paper's size (base preset: V-JEPA 2 ViT-L, 40 episodes per planner)."""
+
+    preset: str = "tiny"
+    demo_episodes: int = 24
+    demo_steps: int = 60  # control steps per demonstration (6 fps)
+    image_size: int = 96
+    val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
+    tactile_steps: int = 400
+    train_steps: int = 300
+    batch_size: int = 16
+    n_context: int = 9
+    rollout_steps: int = 4
+    eval_episodes: int = 20
+    episode_length: int = 50  # control steps per closed-loop episode, as in the paper
+    cem_samples: int = 64
+    cem_iterations: int = 3
+    cem_elites: int = 8
+    cem_horizon: int = 6
+    demo_seed: int = 0
+    train_seed: int = 1000
+    eval_seed: int = 500_000
+    device: str = "cpu"
+
+
+RECIPES = {
+    "cpu": Recipe(),
+    # The paper's setting, for a GPU; the commands are the same, only the sizes change.
+    "gpu": Recipe(
+        preset="base",
+        demo_episodes=200,
+        demo_steps=96,
+        image_size=224,
+        val_fraction=0.1,
+        tactile_steps=4000,
+        train_steps=30000,
+        batch_size=32,
+        eval_episodes=40,
+        cem_samples=400,
+        cem_iterations=8,
+        cem_elites=8,
+        device="cuda",
+    ),
+    # The smallest sizes that still run every stage (tests).
+    "smoke": Recipe(
+        demo_episodes=4,
+        demo_steps=24,
+        image_size=48,
+        val_fraction=0.25,
+        tactile_steps=5,
+        train_steps=2,
+        batch_size=4,
+        n_context=3,
+        rollout_steps=1,
+        eval_episodes=2,
+        episode_length=4,
+        cem_samples=8,
+        cem_iterations=1,
+        cem_elites=2,
+        cem_horizon=2,
+    ),
+}
+# The preset's tactile sizes (`configuration_feelworld.PRESETS`), which the pretrained encoder must match.
+TACTILE_SIZES = {"tiny": (16, 32), "small": (64, 64), "base": (256, 256)}
+
+
+def held_out(episodes: int, val_fraction: float) -> tuple[list[int], list[int]]:
+    """Training and held-out demonstrations: the same split `feelworld-pretrain-tactile` makes."""
+    from lerobot_feelworld.eval.data import split_episodes
+
+    return split_episodes(list(range(episodes)), val_fraction)
+
+
+class Pipeline:
+    def __init__(self, task: str, out: Path, recipe: Recipe, planners: list[str], env: dict | None = None):
+        self.task, self.out, self.r, self.planners = task, out, recipe, planners
+        self.repo = f"local/feelworld_closed_loop_{task}"
+        self.env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **(env or {})}
+        self.train_eps, self.val_eps = held_out(recipe.demo_episodes, recipe.val_fraction)
+        self.timings: dict[str, float] = {}
+
+    # Paths
+    def path(self, stage: str) -> Path:
+        return self.out / stage
+
+    def ckpt(self, ablation: str) -> Path:
+        return self.path(f"train_{ablation}") / "checkpoints" / "last" / "pretrained_model"
+
+    @property
+    def tactile_encoder(self) -> Path:
+        return self.path("tactile") / "tactile_encoder.safetensors"
+
+    # Running
+    def done(self, stage: str) -> bool:
+        return (self.path(stage) / DONE).is_file()
+
+    def stage(self, stage: str, build) -> None:
+        """Run `build(tmp) -> argv` into `<stage>.tmp` unless the stage is done; rename on success."""
+        final = self.path(stage)
+        if self.done(stage):
+            logger.info("stage %s: done, reused (%s)", stage, final)
+            return
+        if final.exists():
+            raise RuntimeError(
+                f"{final} exists without its marker {DONE}: not written by this tool, or by an older run; "
+                "move it away to rerun the stage"
+            )
+        tmp = self.path(f"{stage}.tmp")
+        if tmp.exists():
+            shutil.rmtree(tmp)  # an interrupted attempt of this tool's own stage, redone from scratch
+        argv = build(tmp)
+        # Commands that want to create their output folder themselves get its parent.
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        log = self.out / "logs" / f"{stage}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        logger.info("stage %s: %s", stage, " ".join(str(a) for a in argv))
+        t0 = time.time()
+        with open(log, "w") as f:
+            proc = subprocess.run(
+                [str(a) for a in argv],
+                stdout=f,
+                stderr=subprocess.STDOUT,
+                env=self.env,
+                cwd=self.out,
+                timeout=STAGE_TIMEOUT_S,
+            )
+        wall = time.time() - t0
+        if proc.returncode != 0:
+            tail = log.read_text(errors="replace").splitlines()[-15:]
+            raise RuntimeError(
+                f"stage {stage} failed (exit {proc.returncode}) after {wall:.0f} s; log {log}:\n" + "\n".join(tail)
+            )
+        tmp.mkdir(parents=True, exist_ok=True)
+        (tmp / DONE).write_text(
+            json.dumps({"stage": stage, "argv": [str(a) for a in argv], "wall_s": round(wall, 1)}, indent=1)
+        )
+        tmp.rename(final)
+        self.timings[stage] = wall
+        logger.info("stage %s: finished in %.0f s", stage, wall)
+
+    # The stages
+    def run(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "recipe.json").write_text(
+            json.dumps({"task": self.task, "planners": self.planners, **asdict(self.r)}, indent=1)
+        )
+        r, py = self.r, sys.executable
+        cams = ",".join(CAMERAS)
+        self.stage(
+            "raw",
+            lambda tmp: [py, "-m", "dataset_tools.sim_demos", "--task", self.task,
+                         "--episodes", r.demo_episodes, "--steps", r.demo_steps, "--failure-share", 0.3,
+                         "--seed", r.demo_seed, "--height", r.image_size, "--width", r.image_size,
+                         "--cameras", cams, "--out", tmp, "--no-progress"],
+        )  # fmt: skip
+        self.stage(
+            "dataset",
+            lambda tmp: [py, "-m", "dataset_tools.convert", "--raw-dir", self.path("raw"), "--repo-id", self.repo,
+                         "--root", tmp, "--vcodec", "h264", "--no-progress"],
+        )  # fmt: skip
+        tdim, thidden = TACTILE_SIZES[r.preset]
+        self.stage(
+            "tactile",
+            lambda tmp: [py, "-m", "lerobot_feelworld.eval.pretrain_tactile", "--dataset-root", self.path("dataset"),
+                         "--repo-id", self.repo, "--out", tmp, "--latent-dim", tdim, "--hidden", thidden,
+                         "--steps", r.tactile_steps, "--val-fraction", r.val_fraction, "--seed", r.demo_seed,
+                         "--device", r.device],
+        )  # fmt: skip
+        self.stage(
+            "latents",
+            lambda tmp: [py, "-m", "dataset_tools.cache_latents", "--repo-id", self.repo,
+                         "--root", self.path("dataset"), "--out-root", tmp, "--out-repo-id", self.repo + "_latents",
+                         "--preset", r.preset, "--tactile-encoder", self.tactile_encoder, "--cameras", cams,
+                         "--device", r.device, "--no-progress"],
+        )  # fmt: skip
+        for ablation in ABLATIONS:
+            self.stage(f"train_{ablation}", lambda tmp, a=ablation: self.train_argv(a, tmp))
+        self.stage("offline", self.offline_argv)
+        for planner in self.planners:
+            self.stage(f"eval_{planner}", lambda tmp, p=planner: self.eval_argv(p, tmp))
+        self.report()
+
+    def train_argv(self, ablation: str, tmp: Path) -> list:
+        r = self.r
+        latent = ablation != "visual_only"
+        root, repo = (self.path("latents"), self.repo + "_latents") if latent else (self.path("dataset"), self.repo)
+        argv = [
+            sys.executable, "-m", "lerobot.scripts.lerobot_train",
+            "--policy.type=feelworld", f"--policy.preset={r.preset}",
+            f"--policy.cameras={json.dumps(list(CAMERAS))}", f"--policy.ablation={ablation}",
+            f"--policy.planner_cost={TRAIN_COST[ablation]}", f"--policy.n_context={r.n_context}",
+            f"--policy.rollout_steps={r.rollout_steps}", f"--policy.device={r.device}",
+            "--policy.push_to_hub=false",
+            f"--dataset.repo_id={repo}", f"--dataset.root={root}",
+            f"--dataset.episodes={json.dumps(self.train_eps)}",
+            f"--output_dir={tmp}", f"--steps={r.train_steps}", f"--save_freq={r.train_steps}",
+            f"--batch_size={r.batch_size}", "--num_workers=0", f"--log_freq={max(1, r.train_steps // 10)}",
+            f"--seed={r.train_seed}", "--wandb.enable=false",
+        ]  # fmt: skip
+        if ablation != "visual_only":
+            argv.append(f"--policy.tactile_encoder={self.tactile_encoder}")
+        return argv
+
+    def offline_argv(self, tmp: Path) -> list:
+        return [
+            sys.executable, "-m", "lerobot_feelworld.eval.cli",
+            "--policy-path", *(self.ckpt(a) for a in ABLATIONS), "--names", *ABLATIONS,
+            "--dataset-root", self.path("dataset"), "--repo-id", self.repo, "--out", tmp,
+            "--episodes", *self.val_eps, "--horizons", 1, max(2, self.r.rollout_steps),
+            "--table-horizon", max(2, self.r.rollout_steps),
+            "--tactile-decoder", self.path("tactile") / "tactile_decoder.safetensors", "--device", self.r.device,
+        ]  # fmt: skip
+
+    def goal_episode(self) -> int:
+        """The first successful training demonstration: its last frame is the planning goal."""
+        summary = json.loads((self.path("raw") / "sim_demos.json").read_text())["episodes"]
+        for s in summary:
+            if s["outcome"] == "success" and s["episode"] in self.train_eps:
+                return int(s["episode"])
+        raise RuntimeError(f"no successful training demonstration in {self.path('raw')} to take a goal from")
+
+    def eval_argv(self, planner: str, tmp: Path) -> list:
+        r = self.r
+        ablation, cost = PLANNERS[planner]
+        argv = [
+            sys.executable, "-m", "lerobot.scripts.lerobot_eval",
+            "--env.type=imeta_y1_sim", f"--env.task={self.task}",
+            f"--env.image_height={r.image_size}", f"--env.image_width={r.image_size}",
+            f"--env.episode_length={r.episode_length}", f"--env.episode_log={tmp / 'episodes.jsonl'}",
+            f"--eval.n_episodes={r.eval_episodes}", "--eval.batch_size=1",
+            f"--seed={r.eval_seed}", f"--output_dir={tmp}", f"--policy.device={r.device}",
+        ]  # fmt: skip
+        if planner == "expert":
+            return [*argv, "--policy.type=twin_expert", "--env.expert_action=true"]
+        if planner == "random":
+            return [*argv, "--policy.type=random_actions", f"--policy.seed={r.eval_seed}"]
+        delta = json.dumps(list(F.IMETA_Y1_MAX_STEP_DELTA))
+        return [
+            *argv,
+            f"--policy.path={self.ckpt(ablation)}", f"--policy.planner_cost={cost}",
+            f"--policy.goal_dataset_root={self.path('dataset')}", f"--policy.goal_dataset_repo_id={self.repo}",
+            f"--policy.goal_episode={self.goal_episode()}", "--policy.goal_frame=-1",
+            f"--policy.cem_samples={r.cem_samples}", f"--policy.cem_iterations={r.cem_iterations}",
+            f"--policy.cem_elites={r.cem_elites}", f"--policy.cem_horizon={r.cem_horizon}",
+            f"--policy.action_max_delta={delta}", f"--policy.plan_trace_path={tmp / 'plan_trace.jsonl'}",
+        ]  # fmt: skip
+
+    def report(self) -> None:
+        from lerobot_feelworld.eval import closed_loop_report as R
+
+        t0 = time.time()
+        R.write_report(self.out)
+        self.timings["report"] = time.time() - t0
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="feelworld-closed-loop", description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", required=True, help="chip, fruit or usb")
+    p.add_argument("--out", type=Path, required=True, help="output folder of the run (rerun to resume)")
+    p.add_argument("--recipe", choices=sorted(RECIPES), default="cpu", help="size recipe (default: cpu)")
+    p.add_argument("--planners", nargs="+", default=list(PLANNERS), choices=list(PLANNERS))
+    for f in fields(Recipe):
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(Recipe(), f.name)), default=None,
+                       help=f"override the recipe's {f.name}")  # fmt: skip
+    return p.parse_args(argv)
+
+
+def recipe_from_args(args: argparse.Namespace) -> Recipe:
+    base = RECIPES[args.recipe]
+    overrides = {f.name: getattr(args, f.name) for f in fields(Recipe) if getattr(args, f.name) is not None}
+    return Recipe(**{**asdict(base), **overrides})
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot_feelworld.sim.tasks import TASKS
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    args = parse_args(argv)
+    if args.task not in TASKS:
+        raise SystemExit(f"feelworld-closed-loop: unknown task {args.task!r}; known: {', '.join(sorted(TASKS))}")
+    recipe = recipe_from_args(args)
+    pipe = Pipeline(args.task, args.out.resolve(), recipe, args.planners)
+    try:
+        pipe.run()
+    except RuntimeError as e:
+        raise SystemExit(f"feelworld-closed-loop: {e}") from None
+    logger.info("Report: %s", args.out / "report.md")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,12 @@
+"""Reference policies of the closed-loop benchmark, run by stock `lerobot-eval` like any policy.
+
+    --policy.type=twin_expert     the twin's scripted expert (upper reference); needs the env's
+                                  privileged `--env.expert_action=true`
+    --policy.type=random_actions  uniformly random absolute joint / gripper targets (lower reference)
+
+Neither has weights or learns anything: `forward` refuses to train.
+"""
+
+from .configuration_reference import RandomActionsConfig, TwinExpertConfig
+
+__all__ = ["RandomActionsConfig", "TwinExpertConfig"]

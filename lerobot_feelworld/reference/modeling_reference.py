@@ -1,0 +1,74 @@
+"""The reference policies: the twin's scripted expert and uniformly random actions."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor
+
+from lerobot_feelworld import features as F
+
+from .configuration_reference import EXPERT_ACTION_KEY, RandomActionsConfig, TwinExpertConfig
+
+
+class _ReferencePolicy(PreTrainedPolicy):
+    # LeRobot requires both on every subclass; the concrete policies below set their own.
+    config_class = PreTrainedConfig
+    name = "reference"
+
+    def __init__(self, config, dataset_stats: Any = None, dataset_meta: Any = None, **kwargs: Any):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        # A parameter-free module still needs a device to report; this buffer carries it.
+        self.register_buffer("_anchor", torch.zeros(()), persistent=False)
+
+    def get_optim_params(self) -> list:
+        return []
+
+    def reset(self) -> None:
+        pass
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict | None]:
+        raise NotImplementedError(f"{self.name} is a reference policy with nothing to train")
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        return self.select_action(batch).unsqueeze(1)
+
+
+class TwinExpertPolicy(_ReferencePolicy):
+    config_class = TwinExpertConfig
+    name = "twin_expert"
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        if EXPERT_ACTION_KEY not in batch:
+            raise KeyError(
+                f"observation has no '{EXPERT_ACTION_KEY}' (have {sorted(batch)}): run the env with "
+                "--env.expert_action=true"
+            )
+        action = batch[EXPERT_ACTION_KEY].float()
+        if not torch.isfinite(action).all():
+            raise ValueError(f"'{EXPERT_ACTION_KEY}' holds non-finite values; refusing to act")
+        return action.reshape(action.shape[0], -1)
+
+
+class RandomActionsPolicy(_ReferencePolicy):
+    config_class = RandomActionsConfig
+    name = "random_actions"
+
+    def __init__(self, config: RandomActionsConfig, **kwargs: Any):
+        super().__init__(config, **kwargs)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.low = torch.tensor(config.action_low, dtype=torch.float32)
+        self.high = torch.tensor(config.action_high, dtype=torch.float32)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        b = batch[F.STATE_KEY].shape[0]
+        u = torch.rand(b, self.low.shape[0], generator=self.generator)
+        return (self.low + u * (self.high - self.low)).to(self._anchor.device)
