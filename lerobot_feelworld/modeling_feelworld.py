@@ -336,7 +336,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
             if lkey in batch:
                 out[lkey] = batch[lkey]
             elif pkey in batch:
-                pts = F.as_points(batch[pkey], self.n_points(sensor))  # (3N,) storage -> (N, 3)
+                pts = batch[pkey]
+                if pts.shape[-1] != 3:  # the flat (3N,) storage -> (N, 3); a latent-trained checkpoint
+                    pts = F.as_points(pts, self.n_points(sensor))  # gets (N, 3) clouds only
                 lead = pts.shape[:-2]
                 out[lkey] = self.tactile_encoder(pts.reshape(-1, *pts.shape[-2:])).view(*lead, -1)
             else:

@@ -56,7 +56,12 @@ PLANNERS = {
     "random": (None, None),
 }
 # Training cost of each ablation's checkpoint config (no_hierarchical has no contact head).
-TRAIN_COST = {"full": "contact_aware", "no_gate": "contact_aware", "no_hierarchical": "naive", "visual_only": "visual_only"}
+TRAIN_COST = {
+    "full": "contact_aware",
+    "no_gate": "contact_aware",
+    "no_hierarchical": "naive",
+    "visual_only": "visual_only",
+}
 DONE = "stage.json"  # the marker of a finished stage, inside its folder
 STAGE_TIMEOUT_S = 6 * 3600
 
@@ -109,7 +114,7 @@ RECIPES = {
     # The smallest sizes that still run every stage (tests).
     "smoke": Recipe(
         demo_episodes=4,
-        demo_steps=24,
+        demo_steps=36,  # the expert lifts the chip after about 32 steps: a goal frame needs a success
         image_size=48,
         val_fraction=0.25,
         tactile_steps=5,
@@ -193,7 +198,8 @@ class Pipeline:
         if proc.returncode != 0:
             tail = log.read_text(errors="replace").splitlines()[-15:]
             raise RuntimeError(
-                f"stage {stage} failed (exit {proc.returncode}) after {wall:.0f} s; log {log}:\n" + "\n".join(tail)
+                f"stage {stage} failed (exit {proc.returncode}) after {wall:.0f} s; log {log}:\n"
+                + "\n".join(tail)
             )
         tmp.mkdir(parents=True, exist_ok=True)
         (tmp / DONE).write_text(
@@ -206,9 +212,17 @@ class Pipeline:
     # The stages
     def run(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "recipe.json").write_text(
-            json.dumps({"task": self.task, "planners": self.planners, **asdict(self.r)}, indent=1)
-        )
+        recipe = {"task": self.task, **asdict(self.r)}
+        path = self.out / "recipe.json"
+        if path.is_file():
+            before = json.loads(path.read_text())
+            changed = sorted(k for k in recipe if before.get(k) != recipe[k])
+            if changed:
+                raise RuntimeError(
+                    f"{self.out} holds a run with other settings ({', '.join(f'{k}: {before.get(k)} -> {recipe[k]}' for k in changed)}); "
+                    "finished stages would not match: use a new --out"
+                )
+        path.write_text(json.dumps(recipe, indent=1))
         r, py = self.r, sys.executable
         cams = ",".join(CAMERAS)
         self.stage(
@@ -248,7 +262,9 @@ class Pipeline:
     def train_argv(self, ablation: str, tmp: Path) -> list:
         r = self.r
         latent = ablation != "visual_only"
-        root, repo = (self.path("latents"), self.repo + "_latents") if latent else (self.path("dataset"), self.repo)
+        root, repo = (
+            (self.path("latents"), self.repo + "_latents") if latent else (self.path("dataset"), self.repo)
+        )
         argv = [
             sys.executable, "-m", "lerobot.scripts.lerobot_train",
             "--policy.type=feelworld", f"--policy.preset={r.preset}",
@@ -342,7 +358,9 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     args = parse_args(argv)
     if args.task not in TASKS:
-        raise SystemExit(f"feelworld-closed-loop: unknown task {args.task!r}; known: {', '.join(sorted(TASKS))}")
+        raise SystemExit(
+            f"feelworld-closed-loop: unknown task {args.task!r}; known: {', '.join(sorted(TASKS))}"
+        )
     recipe = recipe_from_args(args)
     pipe = Pipeline(args.task, args.out.resolve(), recipe, args.planners)
     try:

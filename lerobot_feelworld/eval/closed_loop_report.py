@@ -76,7 +76,9 @@ def episode_outcome(lines: list[dict]) -> str:
     for line in lines:
         if line["terminated"]:
             if line["outcome"] not in TERMINAL:
-                raise ValueError(f"step {line['step']} terminated with non-terminal outcome {line['outcome']!r}")
+                raise ValueError(
+                    f"step {line['step']} terminated with non-terminal outcome {line['outcome']!r}"
+                )
             return line["outcome"]
     return "dropped" if lines[-1]["outcome"] == "dropped" else "timeout"
 
@@ -201,7 +203,9 @@ def read_trace(lines: list[dict], n_episodes: int) -> dict[str, Any]:
     by_ep: dict[int, list[dict]] = {}
     for line in lines:
         if line.get("row", 0) != 0:
-            raise ReportInputError("plan traces of batched evaluation (row > 0) are not supported; use batch_size=1")
+            raise ReportInputError(
+                "plan traces of batched evaluation (row > 0) are not supported; use batch_size=1"
+            )
         by_ep.setdefault(line["episode"], []).append(line)
     if len(by_ep) != n_episodes:
         raise ReportInputError(f"the plan trace holds {len(by_ep)} episodes, lerobot-eval ran {n_episodes}")
@@ -218,7 +222,9 @@ def read_trace(lines: list[dict], n_episodes: int) -> dict[str, Any]:
                 "cost": quartiles([r["cost"] for r in rows]),
                 "tactile_cost": quartiles([r["tactile_cost"] for r in rows]),
                 "gate_activation": quartiles(activation),
-                "contact_prob": quartiles([float(np.mean(r["contact_prob"])) if r["contact_prob"] else 0.0 for r in rows]),
+                "contact_prob": quartiles(
+                    [float(np.mean(r["contact_prob"])) if r["contact_prob"] else 0.0 for r in rows]
+                ),
             }
         )
     timelines = {
@@ -299,12 +305,16 @@ def verdict(planners: dict[str, dict]) -> list[str]:
         text = " > ".join(f"{p} {100 * planners[p]['success_rate']:.0f}%" for p in ranked)
         paper = ranked == [p for p in MODEL_PLANNERS if p in present]
         ties = any(
-            planners[a]["success_rate"] == planners[b]["success_rate"] for a, b in zip(ranked, ranked[1:], strict=False)
+            planners[a]["success_rate"] == planners[b]["success_rate"]
+            for a, b in zip(ranked, ranked[1:], strict=False)
         )
         out.append(
             f"Measured ordering of the model planners: {text}"
             + (" (ties present)" if ties else "")
-            + ("; the paper's ordering is contact_aware > naive > visual_only" + (", matched." if paper and not ties else ", not matched."))
+            + (
+                "; the paper's ordering is contact_aware > naive > visual_only"
+                + (", matched." if paper and not ties else ", not matched.")
+            )
         )
     ex = planners.get("expert")
     if ex is not None:
@@ -335,10 +345,15 @@ def build_report(run: Path) -> dict[str, Any]:
     eval_seeds = {e["seed"] for res in planners.values() for e in res["episodes"]}
     overlap = sorted(demo_seeds & eval_seeds)
     if overlap:
-        raise ReportInputError(f"evaluation seeds {overlap} are also demonstration seeds: the evaluation is not held out")
+        raise ReportInputError(
+            f"evaluation seeds {overlap} are also demonstration seeds: the evaluation is not held out"
+        )
     offline = None
     if (run / "offline" / "report.json").is_file():
-        offline = {"md": (run / "offline" / "report.md").read_text(), "json": _read_json(run / "offline" / "report.json")}
+        offline = {
+            "md": (run / "offline" / "report.md").read_text(),
+            "json": _read_json(run / "offline" / "report.json"),
+        }
     return {
         "task": recipe["task"],
         "recipe": recipe,
@@ -406,7 +421,9 @@ def markdown(rep: dict[str, Any]) -> str:
     for p, res in P.items():
         o = res["outcomes"]
         lines.append(
-            f"| {p} | {o['success']} | " + " | ".join(str(o[k]) for k in FAILURE_KINDS) + f" | {encoder_note(res['encoders'])} |"
+            f"| {p} | {o['success']} | "
+            + " | ".join(str(o[k]) for k in FAILURE_KINDS)
+            + f" | {encoder_note(res['encoders'])} |"
         )
     traced = [p for p in MODEL_PLANNERS if p in P and "trace" in P[p]]
     if traced:
@@ -462,7 +479,9 @@ def figure(rep: dict[str, Any], path: Path, n_timelines: int = 3) -> Path:
     fig, ax = plt.subplots(2, 3, figsize=(16, 8))
     names = list(P)
     rates = [P[p]["success_rate"] for p in names]
-    err = np.array([[P[p]["success_rate"] - P[p]["ci95"][0], P[p]["ci95"][1] - P[p]["success_rate"]] for p in names]).T
+    err = np.array(
+        [[P[p]["success_rate"] - P[p]["ci95"][0], P[p]["ci95"][1] - P[p]["success_rate"]] for p in names]
+    ).T
     ax[0, 0].bar(names, rates, yerr=err, capsize=4, color="tab:blue", label="twin")
     paper = [PAPER_TABLE_III.get(p, {}).get(rep["task"], np.nan) for p in names]
     ax[0, 0].scatter(names, paper, color="tab:red", zorder=3, label="paper (real robot)")
@@ -479,7 +498,11 @@ def figure(rep: dict[str, Any], path: Path, n_timelines: int = 3) -> Path:
     ax[0, 1].tick_params(axis="x", rotation=20)
     traced = [p for p in MODEL_PLANNERS if p in P and "trace" in P[p]]
     for col, (key, title) in enumerate(
-        [("cost", "total cost per replan"), ("tactile_cost", "tactile cost per replan"), ("gate_activation", "gate activation")]
+        [
+            ("cost", "total cost per replan"),
+            ("tactile_cost", "tactile cost per replan"),
+            ("gate_activation", "gate activation"),
+        ]
     ):
         a = ax[1, col]
         for p in traced:
@@ -497,10 +520,16 @@ def figure(rep: dict[str, Any], path: Path, n_timelines: int = 3) -> Path:
         for i, (ep, t) in enumerate(list(tl.items())[:n_timelines]):
             e = P["contact_aware"]["episodes"][int(ep)]
             off = 1.5 * i
-            a.step(range(1, len(e["contact"]) + 1), np.array(e["contact"]) + off, where="post", color="tab:gray")
+            a.step(
+                range(1, len(e["contact"]) + 1), np.array(e["contact"]) + off, where="post", color="tab:gray"
+            )
             a.step(t["step"], np.array(t["gate_first"]) * 0.8 + off, where="post", color="tab:orange")
             a.text(0, off + 1.05, f"ep {ep} (seed {e['seed']}): {e['outcome']}", fontsize=7)
-        a.set(title="contact_aware: sensor contact (grey), predicted gate (orange)", xlabel="control step", yticks=[])
+        a.set(
+            title="contact_aware: sensor contact (grey), predicted gate (orange)",
+            xlabel="control step",
+            yticks=[],
+        )
     else:
         a.axis("off")
     fig.tight_layout()
