@@ -35,9 +35,14 @@ def write_info(root: str | Path, info: dict[str, Any]) -> None:
 
 
 def check_encoders(root: str | Path, fingerprint: dict[str, Any]) -> None:
-    """Refuse a cache whose recorded encoders differ from `fingerprint` in any part."""
+    """Refuse a cache whose recorded encoders differ from `fingerprint` in any part the policy
+    reads. A policy without tactile input (no tactile encoder, no sensors: the visual_only
+    ablation) reads only the visual latents, so the cache's tactile parts do not concern it."""
     made_by = read_info(root)["encoders"]
+    vision_only = fingerprint.get("tactile") is None and not fingerprint.get("sensors")
     for part in FINGERPRINT_PARTS:
+        if vision_only and part in ("tactile", "sensors"):
+            continue
         if made_by.get(part) != fingerprint[part]:
             raise ValueError(
                 f"latent cache {root} was made with {part} = {made_by.get(part)}, but this policy uses "

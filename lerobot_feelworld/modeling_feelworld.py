@@ -545,7 +545,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if cfg.plan_trace_path is not None:
             goal_tactile = self.goal_tactile if self.sensors else None
             self._plan_trace.record(
-                self.model, context, past_actions, result, self.goal_visual, goal_tactile, self.planner_settings()
+                self.model,
+                context,
+                past_actions,
+                result,
+                self.goal_visual,
+                goal_tactile,
+                self.planner_settings(),
             )
         return result
 

@@ -13,7 +13,7 @@
 #   tactile          feelworld-pretrain-tactile --latent-dim 16 --hidden 32 --steps 400 (held-out: the last episodes)
 #   latents          feelworld-cache-latents --preset tiny --tactile-encoder tactile/tactile_encoder.safetensors
 #   train_<ablation> lerobot-train --policy.type=feelworld --policy.ablation={full,no_gate,no_hierarchical,visual_only}
-#                    on the training episodes, same seed (visual_only on the image dataset)
+#                    on the latent cache's training episodes, same seed
 #   offline          feelworld-eval on the held-out demonstrations (Tables I, II, IV, Fig. 4)
 #   eval_<planner>   lerobot-eval --env.type=imeta_y1_sim --env.task=T --eval.n_episodes=20 --seed 500000
 #                    (episodes on the twin seeds 500000..500019, 50 control steps each) for

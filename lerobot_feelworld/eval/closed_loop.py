@@ -12,8 +12,7 @@ command succeeds, so a rerun skips every finished stage and redoes an interrupte
     tactile          feelworld-pretrain-tactile: tactile autoencoder on the training episodes' clouds
     latents          feelworld-cache-latents: frozen-encoder latents (with the pretrained tactile encoder)
     train_<ablation> lerobot-train --policy.type=feelworld for full, no_gate, no_hierarchical, visual_only,
-                     same episodes and seed (visual_only reads the image dataset: the latent cache
-                     records a tactile encoder that the vision-only policy does not have)
+                     on the latent cache, same training episodes and seed
     offline          feelworld-eval on the held-out demonstrations: Tables I, II, IV, Fig. 4
     eval_<planner>   lerobot-eval --env.type=imeta_y1_sim, fixed seeds, 50 control steps, for
                      contact_aware and naive on the full model, visual_only on the visual_only
@@ -261,10 +260,7 @@ class Pipeline:
 
     def train_argv(self, ablation: str, tmp: Path) -> list:
         r = self.r
-        latent = ablation != "visual_only"
-        root, repo = (
-            (self.path("latents"), self.repo + "_latents") if latent else (self.path("dataset"), self.repo)
-        )
+        root, repo = self.path("latents"), self.repo + "_latents"
         argv = [
             sys.executable, "-m", "lerobot.scripts.lerobot_train",
             "--policy.type=feelworld", f"--policy.preset={r.preset}",

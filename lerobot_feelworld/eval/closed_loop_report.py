@@ -316,6 +316,19 @@ def verdict(planners: dict[str, dict]) -> list[str]:
                 + (", matched." if paper and not ties else ", not matched.")
             )
         )
+    overlapping = [
+        f"{a} / {b}"
+        for i, a in enumerate(present)
+        for b in present[i + 1 :]
+        if planners[a]["ci95"][0] <= planners[b]["ci95"][1]
+        and planners[b]["ci95"][0] <= planners[a]["ci95"][1]
+    ]
+    if overlapping:
+        n = max(planners[p]["n"] for p in present)
+        out.append(
+            f"The 95% intervals overlap for {', '.join(overlapping)}: at {n} episodes per planner this run does "
+            "not resolve the ordering of those planners."
+        )
     ex = planners.get("expert")
     if ex is not None:
         out.append(

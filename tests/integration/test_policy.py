@@ -234,6 +234,26 @@ def test_latent_cache_from_another_encoder_is_refused(tmp_path):
         pol.check_latent_cache(tmp_path)
 
 
+def test_latent_cache_tactile_parts_do_not_concern_a_vision_only_policy(tmp_path):
+    full = _policy()
+    meta = tmp_path / "meta"
+    meta.mkdir()
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": full.encoder_fingerprint()}))
+    vis = _policy(ablation="visual_only", planner_cost="visual_only")
+    assert vis.encoder_fingerprint()["tactile"] is None
+    vis.check_latent_cache(tmp_path)  # same visual encoder and cameras: accepted
+    fp = full.encoder_fingerprint()
+    fp["cameras"] = fp["cameras"][::-1]
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
+    with pytest.raises(ValueError, match="cameras"):
+        vis.check_latent_cache(tmp_path)
+    fp = full.encoder_fingerprint()
+    fp["tactile"] = {**fp["tactile"], "weights_sha256_16": "0" * 16}
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
+    with pytest.raises(ValueError, match="tactile"):
+        full.check_latent_cache(tmp_path)  # the tactile policy still refuses another tactile encoder
+
+
 def test_select_action_replans_every_n_action_steps():
     pol = _policy(n_action_steps=2)
     batch = training_batch(pol.config)
