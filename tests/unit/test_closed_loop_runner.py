@@ -1,0 +1,83 @@
+"""`feelworld-closed-loop`'s commands: each recipe value reaches the stock command that uses it,
+the planners get the right checkpoint and cost, and stages are skipped only when finished."""
+
+import json
+import sys
+
+import pytest
+
+from lerobot_feelworld.eval import closed_loop as CL
+
+
+def _pipe(tmp_path, **kw):
+    recipe = CL.Recipe(**{**vars(CL.RECIPES["smoke"]), **kw})
+    return CL.Pipeline("chip", tmp_path, recipe, list(CL.PLANNERS))
+
+
+def _flags(argv):
+    return dict(str(a).split("=", 1) for a in argv if str(a).startswith("--") and "=" in str(a))
+
+
+def test_held_out_split_is_feelworld_pretrain_tactiles():
+    assert CL.held_out(24, 0.17) == (list(range(20)), [20, 21, 22, 23])
+
+
+def test_train_commands_share_data_and_seed_and_differ_in_ablation(tmp_path):
+    pipe = _pipe(tmp_path, train_seed=77, train_steps=9, demo_episodes=8, val_fraction=0.25)
+    flags = {a: _flags(pipe.train_argv(a, tmp_path / a)) for a in CL.ABLATIONS}
+    for a, f in flags.items():
+        assert f["--policy.ablation"] == a
+        assert f["--seed"] == "77" and f["--steps"] == "9"
+        assert json.loads(f["--dataset.episodes"]) == list(range(6))
+        assert f["--dataset.root"] == str(tmp_path / "latents")
+        assert f["--policy.planner_cost"] == CL.TRAIN_COST[a]
+    assert (
+        "--policy.tactile_encoder" in flags["full"] and "--policy.tactile_encoder" not in flags["visual_only"]
+    )
+
+
+def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
+    pipe = _pipe(tmp_path, eval_seed=4321, eval_episodes=7, cem_samples=33, episode_length=50)
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "sim_demos.json").write_text(
+        json.dumps({"episodes": [{"episode": 0, "outcome": "missed"}, {"episode": 1, "outcome": "success"}]})
+    )
+    for planner, (ablation, cost) in CL.PLANNERS.items():
+        argv = pipe.eval_argv(planner, tmp_path / f"eval_{planner}.tmp")
+        f = _flags(argv)
+        assert argv[:3] == [sys.executable, "-m", "lerobot.scripts.lerobot_eval"]
+        assert f["--seed"] == "4321" and f["--eval.n_episodes"] == "7" and f["--env.episode_length"] == "50"
+        assert f["--env.episode_log"].endswith("episodes.jsonl")
+        if ablation is None:
+            assert "--policy.path" not in f
+            continue
+        assert f["--policy.path"] == str(pipe.ckpt(ablation))
+        assert f["--policy.planner_cost"] == cost
+        assert f["--policy.cem_samples"] == "33"
+        assert f["--policy.goal_episode"] == "1"  # the first successful training demonstration
+        assert f["--policy.plan_trace_path"].endswith("plan_trace.jsonl")
+    assert _flags(pipe.eval_argv("expert", tmp_path))["--policy.type"] == "twin_expert"
+    assert _flags(pipe.eval_argv("expert", tmp_path))["--env.expert_action"] == "true"
+    assert _flags(pipe.eval_argv("random", tmp_path))["--policy.type"] == "random_actions"
+
+
+def test_stage_runs_once_and_a_failed_stage_leaves_no_marker(tmp_path):
+    pipe = _pipe(tmp_path)
+    calls = []
+
+    def build(tmp):
+        calls.append(tmp)
+        return [sys.executable, "-c", f"import pathlib; pathlib.Path({str(tmp)!r}).mkdir(); print('ran')"]
+
+    pipe.stage("demo", build)
+    pipe.stage("demo", build)
+    assert len(calls) == 1 and (tmp_path / "demo" / CL.DONE).is_file()
+    assert json.loads((tmp_path / "demo" / CL.DONE).read_text())["wall_s"] >= 0
+    with pytest.raises(RuntimeError, match="stage bad failed"):
+        pipe.stage("bad", lambda tmp: [sys.executable, "-c", "raise SystemExit(3)"])
+    assert not (tmp_path / "bad").exists()
+    # An interrupted attempt's leftovers are redone, not reused.
+    (tmp_path / "again.tmp").mkdir()
+    (tmp_path / "again.tmp" / "partial").write_text("x")
+    pipe.stage("again", build)
+    assert not (tmp_path / "again" / "partial").exists()
