@@ -59,7 +59,7 @@ def candidate_cost(
     )
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def plan(
     model: FeelWorldModel,
     context: Frames,

@@ -37,7 +37,7 @@ once and shared by every candidate (`KVCache.share`); frames that leave the wind
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 import torch.nn.functional as F
@@ -46,8 +46,26 @@ from torch import Tensor, nn
 MODES = ("gated", "joint", "visual")
 
 
+# Below this many keys, PyTorch's CPU softmax over the last dimension takes a slow
+# non-vectorised path (about x10 at 8 keys on the benchmark machine, `benchmarks/bench_plan.py`'s
+# notes); `softmax_last` then computes it from exp and sum instead.
+SMALL_SOFTMAX = 16
+
+
+def softmax_last(x: Tensor) -> Tensor:
+    """Softmax over the last dimension; the same values as `x.softmax(-1)`, fast for few keys."""
+    if x.shape[-1] >= SMALL_SOFTMAX or x.is_cuda:
+        return x.softmax(dim=-1)
+    e = (x - x.amax(dim=-1, keepdim=True)).exp()
+    return e / e.sum(dim=-1, keepdim=True)
+
+
 class Attention(nn.Module):
-    """Multi-head attention of `xq` (B, Lq, D) over `xkv` (B, Lk, D)."""
+    """Multi-head attention of `xq` (B, Lq, D) over `xkv` (B, Lk, D).
+
+    `scaled_dot_product_attention`, except with `fast` (default), gradients off and fewer than
+    `SMALL_SOFTMAX` keys on CPU, where explicit matmuls and `softmax_last` are faster (the
+    tiny presets' 8-token frames)."""
 
     def __init__(self, dim: int, heads: int, dropout: float = 0.0):
         super().__init__()
@@ -56,36 +74,66 @@ class Attention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
         self.dropout = dropout
+        self.fast = True
 
     def forward(self, xq: Tensor, xkv: Tensor) -> Tensor:
         b, lq, d = xq.shape
         hd = d // self.heads
         q = self.q(xq).view(b, lq, self.heads, hd).transpose(1, 2)
         k, v = self.kv(xkv).view(b, -1, 2, self.heads, hd).permute(2, 0, 3, 1, 4)
-        y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        small = self.fast and k.shape[2] < SMALL_SOFTMAX and not xq.is_cuda and not torch.is_grad_enabled()
+        if small:
+            y = softmax_last((q * (1.0 / math.sqrt(hd))) @ k.transpose(-1, -2)) @ v
+        else:
+            y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
         return self.out(y.transpose(1, 2).reshape(b, lq, d))
 
 
 @dataclass
 class LayerCache:
-    """Keys / values of past frames for one layer, shaped (B, P, heads, T, head_dim).
+    """Keys / values of past frames for one layer.
 
-    `shared` holds frames common to a group of rows (batch Bs); `own` holds each row's frames,
-    which follow the shared ones in time. A query batch B must be a multiple of Bs, rows
-    grouped as [row0 x r, row1 x r, ...]. Keys are stored already rotated (RoPE) by their
-    absolute frame index.
+    `shared_k/v` (Bs, P, heads, T, head_dim) hold frames common to a group of rows; `own_k/v`
+    (B, P, heads, T, head_dim) each row's frames, which follow the shared ones in time. A query
+    batch B must be a multiple of Bs, rows grouped as [row0 x r, row1 x r, ...]. Keys are
+    stored already rotated (RoPE) by their absolute frame index.
+
+    Single-frame steps (imagined steps) keep a row's own frames in a ring of window - 1 slots
+    instead (`ring_k` (B, P, heads, head_dim, slots), `ring_v` (B, P, heads, slots, head_dim)):
+    one in-place write per step, no concatenation. The ring's frames are not kept in time
+    order; a single query needs no order (every key carries its own rotation and every held
+    frame is inside the window).
     """
 
     shared_k: Tensor | None = None
     shared_v: Tensor | None = None
     own_k: Tensor | None = None
     own_v: Tensor | None = None
+    ring_k: Tensor | None = None
+    ring_v: Tensor | None = None
+    ring_n: int = 0  # ring slots filled
+    ring_next: int = 0  # slot of the oldest ring frame once the ring is full
 
     def held(self) -> tuple[int, int]:
         """Number of (shared, own) frames held."""
         ns = 0 if self.shared_k is None else self.shared_k.shape[3]
-        no = 0 if self.own_k is None else self.own_k.shape[3]
+        no = (0 if self.own_k is None else self.own_k.shape[3]) + self.ring_n
         return ns, no
+
+    def unring(self) -> None:
+        """Move the ring's frames, in time order, to `own_k/v` (before a multi-frame step)."""
+        if not self.ring_n:
+            self.ring_k = self.ring_v = None
+            return
+        slots = self.ring_k.shape[-1]
+        start = self.ring_next if self.ring_n == slots else 0
+        order = [(start + i) % slots for i in range(self.ring_n)]
+        k = self.ring_k[..., order].transpose(-1, -2)
+        v = self.ring_v[..., order, :]
+        self.own_k = k if self.own_k is None else torch.cat([self.own_k, k], dim=3)
+        self.own_v = v if self.own_v is None else torch.cat([self.own_v, v], dim=3)
+        self.ring_k = self.ring_v = None
+        self.ring_n = self.ring_next = 0
 
 
 @dataclass
@@ -105,6 +153,8 @@ class KVCache:
         """A cache whose frames are all shared: its rows can be broadcast to many candidates."""
         layers = []
         for lc in self.layers:
+            lc = replace(lc)
+            lc.unring()
             ks = [t for t in (lc.shared_k, lc.own_k) if t is not None]
             vs = [t for t in (lc.shared_v, lc.own_v) if t is not None]
             if len({t.shape[0] for t in ks}) > 1:
@@ -118,11 +168,15 @@ class KVCache:
         return KVCache(layers=layers, length=self.length)
 
     def fork(self) -> KVCache:
-        """A shallow copy that can be extended without changing this cache."""
-        return KVCache(
-            layers=[LayerCache(lc.shared_k, lc.shared_v, lc.own_k, lc.own_v) for lc in self.layers],
-            length=self.length,
-        )
+        """A copy that can be extended without changing this cache (rings, written in place,
+        are copied; the rest is shared)."""
+        layers = []
+        for lc in self.layers:
+            lc = replace(lc)
+            if lc.ring_k is not None:
+                lc.ring_k, lc.ring_v = lc.ring_k.clone(), lc.ring_v.clone()
+            layers.append(lc)
+        return KVCache(layers=layers, length=self.length)
 
 
 def _fold(q: Tensor, bs: int) -> Tensor:
@@ -143,18 +197,37 @@ def _unfold(x: Tensor, b: int) -> Tensor:
 ROPE_BASE = 10000.0
 
 
+def _rope_angles(positions: Tensor, hd: int) -> Tensor:
+    """(T, hd/2) angles positions * theta_i, theta_i = ROPE_BASE^(-2i/hd), in float64 (exact
+    for long rollouts)."""
+    half = hd // 2
+    inv_freq = ROPE_BASE ** (-torch.arange(half, dtype=torch.float64, device=positions.device) / half)
+    return positions.to(torch.float64)[:, None] * inv_freq[None]
+
+
 def rotate(x: Tensor, positions: Tensor) -> Tensor:
-    """RoPE: x (..., T, hd) with feature pairs (i, i + hd/2) rotated by positions (T,) * theta_i,
-    theta_i = ROPE_BASE^(-2i/hd). The dot product of a rotated query and key then depends on
-    their positions only through the difference."""
+    """RoPE: x (..., T, hd) with feature pairs (i, i + hd/2) rotated by positions (T,) * theta_i.
+    The dot product of a rotated query and key then depends on their positions only through
+    the difference."""
     hd = x.shape[-1]
     half = hd // 2
-    inv_freq = ROPE_BASE ** (-torch.arange(half, dtype=torch.float64, device=x.device) / half)
-    angles = positions.to(torch.float64)[:, None] * inv_freq[None]  # (T, hd/2), exact for long rollouts
+    angles = _rope_angles(positions, hd)
     cos, sin = angles.cos().to(x.dtype), angles.sin().to(x.dtype)
     x1, x2 = x[..., :half], x[..., half : 2 * half]
     rotated = torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
     return rotated if 2 * half == hd else torch.cat([rotated, x[..., 2 * half :]], dim=-1)
+
+
+def rope_matrix(position: int, hd: int, *, device=None, dtype=torch.float32) -> Tensor:
+    """(hd, hd) M with rotate(x, [position]) == x @ M for row vectors x (..., hd)."""
+    half = hd // 2
+    angles = _rope_angles(torch.tensor([position], device=device), hd)[0]
+    cos, sin = angles.cos(), angles.sin()
+    m = torch.eye(hd, dtype=torch.float64, device=device)
+    i = torch.arange(half, device=device)
+    m[i, i], m[i + half, i + half] = cos, cos
+    m[i + half, i], m[i, i + half] = -sin, sin
+    return m.to(dtype)
 
 
 def _window_mask(q_pos: Tensor, k_pos: Tensor, window: int) -> Tensor:
@@ -165,13 +238,26 @@ def _window_mask(q_pos: Tensor, k_pos: Tensor, window: int) -> Tensor:
 
 class TemporalAttention(nn.Module):
     """Causal self-attention of each token position over the last `window` frames, with RoPE
-    time and a key/value cache."""
+    time and a key/value cache.
+
+    Two paths give the same result (tested): the plain one (any number of frames, RoPE applied
+    to the projected queries and keys, explicit window mask) and, with `fast` (default), for
+    single-frame steps with a cache and gradients off (every imagined step of a plan or an
+    evaluation rollout; training rollouts take the plain path, the ring is written in place): the rotation
+    folded into the projection weights of that frame index, the frame's own keys in a ring
+    written in place, no mask (every held frame is inside the window by construction), and
+    `scaled_dot_product_attention` for multi-frame calls without a shared cache (training,
+    the context prefix).
+    """
 
     def __init__(self, dim: int, heads: int):
         super().__init__()
         self.heads = heads
         self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
+        self.fast = True
+        self._rotated: dict[int, tuple[Tensor, Tensor]] = {}
+        self._rotated_for: tuple | None = None
 
     def forward(self, x: Tensor, cache: LayerCache | None, start: int, window: int) -> Tensor:
         """x (B, T, P, D), frames start .. start+T-1 -> (B, T, P, D).
@@ -179,11 +265,14 @@ class TemporalAttention(nn.Module):
         With a cache, the frames it holds are the ones just before `start`; this call's keys and
         values are appended and frames that no later query can reach (offset >= window) dropped.
         """
+        if self.fast and cache is not None and x.shape[1] == 1 and not torch.is_grad_enabled():
+            return self._single_frame(x, cache, start, window)
+        if cache is not None:
+            cache.unring()
         b, t, p, d = x.shape
         hd = d // self.heads
         q, k, v = self.qkv(x).view(b, t, p, 3, self.heads, hd).permute(3, 0, 2, 4, 1, 5)  # (B, P, h, T, hd)
         pos = torch.arange(start, start + t, device=x.device)
-        q = rotate(q, pos) * (1.0 / math.sqrt(hd))
         k = rotate(k, pos)
         n_shared, n_own = cache.held() if cache is not None else (0, 0)
         if n_own:
@@ -191,31 +280,130 @@ class TemporalAttention(nn.Module):
         else:
             k_own, v_own = k, v
         own_pos = torch.arange(start - n_own, start + t, device=x.device)
-        scores = q @ k_own.transpose(-1, -2)  # (B, P, h, T, T_own)
-        scores = scores.masked_fill(~_window_mask(pos, own_pos, window), float("-inf"))
-        if n_shared:
-            bs = cache.shared_k.shape[0]
-            shared_pos = torch.arange(start - n_own - n_shared, start - n_own, device=x.device)
-            shared_scores = _unfold(_fold(q, bs) @ cache.shared_k.transpose(-1, -2), b)
-            shared_scores = shared_scores.masked_fill(~_window_mask(pos, shared_pos, window), float("-inf"))
-            scores = torch.cat([shared_scores, scores], dim=-1)
-        attn = scores.softmax(dim=-1)
-        if n_shared:
-            y = _unfold(_fold(attn[..., :n_shared], bs) @ cache.shared_v, b) + attn[..., n_shared:] @ v_own
+        own_mask = _window_mask(pos, own_pos, window)
+        if self.fast and not n_shared:
+            y = F.scaled_dot_product_attention(rotate(q, pos), k_own, v_own, attn_mask=own_mask)
         else:
-            y = attn @ v_own
+            q = rotate(q, pos) * (1.0 / math.sqrt(hd))
+            scores = q @ k_own.transpose(-1, -2)  # (B, P, h, T, T_own)
+            scores = scores.masked_fill(~own_mask, float("-inf"))
+            if n_shared:
+                bs = cache.shared_k.shape[0]
+                shared_pos = torch.arange(start - n_own - n_shared, start - n_own, device=x.device)
+                shared_scores = _unfold(_fold(q, bs) @ cache.shared_k.transpose(-1, -2), b)
+                shared_scores = shared_scores.masked_fill(
+                    ~_window_mask(pos, shared_pos, window), float("-inf")
+                )
+                scores = torch.cat([shared_scores, scores], dim=-1)
+            attn = scores.softmax(dim=-1)
+            if n_shared:
+                y = (
+                    _unfold(_fold(attn[..., :n_shared], bs) @ cache.shared_v, b)
+                    + attn[..., n_shared:] @ v_own
+                )
+            else:
+                y = attn @ v_own
         if cache is not None:
             # Keep the last window - 1 frames: the next query (frame start + t) reaches no further.
             keep = window - 1
             own_keep = min(keep, k_own.shape[3])
             cache.own_k = k_own[:, :, :, k_own.shape[3] - own_keep :] if own_keep else None
             cache.own_v = v_own[:, :, :, v_own.shape[3] - own_keep :] if own_keep else None
-            shared_keep = min(keep - own_keep, n_shared)
-            if shared_keep < n_shared:
-                cache.shared_k = cache.shared_k[:, :, :, n_shared - shared_keep :] if shared_keep else None
-                cache.shared_v = cache.shared_v[:, :, :, n_shared - shared_keep :] if shared_keep else None
+            self._trim_shared(cache, keep - own_keep)
         y = y.permute(0, 3, 1, 2, 4).reshape(b, t, p, d)
         return self.out(y)
+
+    @staticmethod
+    def _trim_shared(cache: LayerCache, keep: int) -> None:
+        n_shared = cache.held()[0]
+        if keep < n_shared:
+            cache.shared_k = cache.shared_k[:, :, :, n_shared - keep :] if keep else None
+            cache.shared_v = cache.shared_v[:, :, :, n_shared - keep :] if keep else None
+
+    def _rotated_qkv(self, position: int, hd: int) -> tuple[Tensor, Tensor]:
+        """qkv weight and bias with the RoPE rotation of `position` (and the 1/sqrt(hd) score
+        scale) folded into their query and key rows; memoised per position until the weights
+        change (gradients are off on this path)."""
+        w, bias = self.qkv.weight, self.qkv.bias
+        weights = (w.data_ptr(), w._version, bias._version, w.dtype, w.device)
+        if self._rotated_for != weights or len(self._rotated) > 512:
+            self._rotated.clear()  # new or changed weights
+            self._rotated_for = weights
+        hit = self._rotated.get(position)
+        if hit is not None:
+            return hit
+        m = rope_matrix(position, hd, device=w.device, dtype=w.dtype)
+        d = w.shape[1]
+        wq, wk, wv = w.view(3, self.heads, hd, d).unbind(0)
+        bq, bk, bv = bias.view(3, self.heads, hd).unbind(0)
+        scale = 1.0 / math.sqrt(hd)
+        # (3, D_in, D_out) and (3, 1, D_out): one batched matmul gives q, k, v each contiguous.
+        w_rot = torch.stack(
+            [torch.einsum("ji,hjd->hid", m, wq) * scale, torch.einsum("ji,hjd->hid", m, wk), wv]
+        )
+        w_rot = w_rot.reshape(3, d, d).transpose(1, 2).contiguous()
+        b_rot = torch.stack([(bq @ m) * scale, bk @ m, bv]).reshape(3, 1, d)
+        self._rotated[position] = (w_rot, b_rot)
+        return w_rot, b_rot
+
+    def _single_frame(self, x: Tensor, cache: LayerCache, start: int, window: int) -> Tensor:
+        b, _, p, d = x.shape
+        h = self.heads
+        hd = d // h
+        w_rot, b_rot = self._rotated_qkv(start, hd)
+        x = x.reshape(1, b * p, d).expand(3, b * p, d)
+        q, k, v = torch.baddbmm(b_rot, x, w_rot).view(3, b, p, h, hd).unbind(0)  # (B, P, h, hd)
+        slots = window - 1
+        if cache.own_k is not None:  # frames of an earlier multi-frame step: into the ring
+            own_k, own_v = cache.own_k[:, :, :, -slots:] if slots else None, cache.own_v[:, :, :, -slots:]
+            cache.own_k = cache.own_v = None
+            if slots:
+                n = own_k.shape[3]
+                cache.ring_k = own_k.new_empty(*own_k.shape[:3], hd, slots)
+                cache.ring_v = own_v.new_empty(*own_v.shape[:3], slots, hd)
+                cache.ring_k[..., :n] = own_k.transpose(-1, -2)
+                cache.ring_v[..., :n, :] = own_v
+                cache.ring_n, cache.ring_next = n, 0
+        n_shared, n_ring = cache.shared_k.shape[3] if cache.shared_k is not None else 0, cache.ring_n
+        parts = []
+        if n_shared:
+            bs = cache.shared_k.shape[0]
+            r = b // bs
+            qf = q.view(bs, r, p, h, hd).permute(0, 2, 3, 1, 4)  # (Bs, P, h, r, hd)
+            s_shared = (qf @ cache.shared_k.transpose(-1, -2)).permute(0, 3, 1, 2, 4)  # (Bs, r, P, h, ns)
+            parts.append(s_shared.reshape(b, p, h, n_shared))
+        if n_ring:
+            qr = q.reshape(b * p * h, 1, hd)
+            ring_k = cache.ring_k.view(b * p * h, hd, slots)[:, :, :n_ring]
+            parts.append(torch.bmm(qr, ring_k).view(b, p, h, n_ring))
+        parts.append((q * k).sum(-1, keepdim=True))  # the frame itself
+        attn = softmax_last(torch.cat(parts, dim=-1)) if len(parts) > 1 else torch.ones_like(parts[0])
+        y = attn[..., -1:] * v
+        if n_shared:
+            a = (
+                attn[..., :n_shared].reshape(bs, r, p, h, n_shared).permute(0, 2, 3, 1, 4)
+            )  # (Bs, P, h, r, ns)
+            y = y + (a @ cache.shared_v).permute(0, 3, 1, 2, 4).reshape(b, p, h, hd)
+        if n_ring:
+            a = attn[..., n_shared : n_shared + n_ring].reshape(b * p * h, 1, n_ring)
+            ring_v = cache.ring_v.view(b * p * h, slots, hd)[:, :n_ring]
+            y = y + torch.bmm(a, ring_v).view(b, p, h, hd)
+        # Append this frame; drop the oldest held frame once window - 1 are held.
+        if slots:
+            if cache.ring_k is None:
+                cache.ring_k = k.new_empty(b, p, h, hd, slots)
+                cache.ring_v = v.new_empty(b, p, h, slots, hd)
+            full = n_shared + n_ring == slots
+            if full and n_shared:
+                self._trim_shared(cache, n_shared - 1)
+            slot = cache.ring_next if n_ring == slots else n_ring
+            cache.ring_k[..., slot] = k
+            cache.ring_v[..., slot, :] = v
+            if n_ring == slots:
+                cache.ring_next = (slot + 1) % slots
+            else:
+                cache.ring_n += 1
+        return self.out(y.reshape(b, 1, p, d))
 
 
 class Block(nn.Module):
@@ -313,6 +501,13 @@ class Dynamics(nn.Module):
         self.condition = nn.Sequential(nn.Linear(state_dim + action_dim, dim), nn.GELU(), nn.Linear(dim, dim))
         self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, mode, dropout) for _ in range(depth))
         self.norm_out = nn.LayerNorm(dim)
+
+    def set_fast(self, enabled: bool) -> None:
+        """Switch the attention fast paths (`Attention`, `TemporalAttention`) on or off; off is
+        the plain reference path. Both compute the same function."""
+        for module in self.modules():
+            if isinstance(module, Attention | TemporalAttention):
+                module.fast = enabled
 
     def forward(
         self,
