@@ -1,15 +1,23 @@
-"""One contact-aware CEM replan per size preset, cached context vs full recompute.
+"""One contact-aware CEM replan per size preset: fast paths, plain path, full recompute.
 
     python benchmarks/bench_plan.py                      # tiny and small on CPU / GPU
     python benchmarks/bench_plan.py --presets base       # add the paper-size predictor
+    python benchmarks/bench_plan.py --presets realtime_cpu --sweep-samples 100 200 400
 
-Prints, per preset: ms per replan at (N, H, K, I), the same for the naive reference that
-recomputes context plus imagined frames at every step (as DINO-WM and V-JEPA 2-AC do), their
-ratio, model FLOPs per replan, achieved FLOP/s against the measured matmul peak, and the replan
-time as N and H grow. Planning starts from encoder latents: the one encoder pass per new frame
-is not included. Weights are random (speed does not depend on them). A reference replan that
-would take longer than --max-reference-seconds is timed over fewer iterations and scaled by
-I (iterations do identical work); the output says so.
+Prints, per preset: ms per replan at (N, H, K, I) with the planning fast paths (the default),
+with the plain attention path (`planner_fast_paths=False`), and for the naive reference that
+recomputes context plus imagined frames at every step (as DINO-WM and V-JEPA 2-AC do); their
+ratios; the largest difference between the fast and the plain plan; model FLOPs per replan,
+achieved FLOP/s against the measured matmul peak; and the replan time as N and H grow.
+Planning starts from encoder latents: the one encoder pass per new frame is not included.
+
+Imports only torch and the project's `presets`, `world_model` and `planning` modules (no
+LeRobot, no MuJoCo), so that it runs on a bare GPU machine. Weights are random, at the
+preset's sizes (for `base`: the V-JEPA 2 ViT-L latent width 1024); speed does not depend on
+the weights. On CUDA the imagined rollouts run under bf16 autocast by default
+(`--precision`), against the measured bf16 matmul peak. A reference replan that would take
+longer than --max-reference-seconds is timed over fewer iterations and scaled by I
+(iterations do identical work); the output says so.
 """
 
 from __future__ import annotations
@@ -17,25 +25,32 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 
 import torch
 
-from lerobot_feelworld.configuration_feelworld import PRESETS, FeelWorldConfig
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
+from lerobot_feelworld.presets import PRESETS
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
 from common import count_flops, describe_device, matmul_peak, sync, timed
 
-ENCODER_DIM = {"tiny": 32, "small": 96, "base": 1024}  # V-JEPA 2 hidden size per preset
+
+def encoder_dim(preset: str) -> int:
+    """The V-JEPA 2 hidden size of a preset (ViT-L: 1024)."""
+    arch = PRESETS[preset]["vision_encoder_arch"]
+    return 1024 if arch is None else arch["hidden_size"]
+
+
 N_VIEWS, N_SENSORS, CONTEXT = 2, 2, 9
 
 
-def build(preset: str, device, dtype):
+def build(preset: str, device, dtype=torch.float32):
     p = PRESETS[preset]
     tokens = N_VIEWS * p["visual_pool_grid"] ** 2
     model = (
         FeelWorldModel(
-            visual_dim=ENCODER_DIM[preset],
+            visual_dim=encoder_dim(preset),
             n_visual_tokens=tokens,
             tactile_dim=p["tactile_dim"],
             n_sensors=N_SENSORS,
@@ -54,18 +69,18 @@ def build(preset: str, device, dtype):
         return torch.randn(*shape, generator=g).to(device, dtype)
 
     ctx = Frames(
-        visual=rnd(1, CONTEXT, tokens, ENCODER_DIM[preset]),
+        visual=rnd(1, CONTEXT, tokens, encoder_dim(preset)),
         tactile=rnd(1, CONTEXT, N_SENSORS, p["tactile_dim"]),
         state=rnd(1, CONTEXT, 7),
         contact=torch.tensor([[0.0] * 6 + [1.0] * 3], device=device, dtype=dtype),
     )
-    goal = (rnd(tokens, ENCODER_DIM[preset]), rnd(N_SENSORS, p["tactile_dim"]))
+    goal = (rnd(tokens, encoder_dim(preset)), rnd(N_SENSORS, p["tactile_dim"]))
     params = sum(t.numel() for t in model.parameters())
     return model, ctx, rnd(1, CONTEXT - 1, 7), goal, params, tokens
 
 
-def bench_preset(preset: str, settings: PlannerSettings, device, dtype, peak: float, args) -> dict:
-    model, ctx, past, goal, params, tokens = build(preset, device, dtype)
+def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, args) -> dict:
+    model, ctx, past, goal, params, tokens = build(preset, device)
 
     def replan(s=settings, reference=False):
         return plan(
@@ -78,51 +93,59 @@ def bench_preset(preset: str, settings: PlannerSettings, device, dtype, peak: fl
             reference=reference,
         )
 
-    one_iter = PlannerSettings(**{**settings.__dict__, "iterations": 1})
+    one_iter = replace(settings, iterations=1)
     replan(one_iter)  # warm-up
     t_iter = timed(lambda: replan(one_iter), device, repeat=1)
     repeat = 3 if t_iter * settings.iterations < 20 else 1
-    t_cached = timed(replan, device, repeat=repeat)
+    t_fast = timed(replan, device, repeat=repeat)
     flops = count_flops(lambda: replan(one_iter)) * settings.iterations
+    # The plain attention path: same plan, no fast paths.
+    plain = replace(settings, fast_paths=False)
+    replan(replace(plain, iterations=1))
+    t_plain = timed(lambda: replan(plain), device, repeat=repeat)
+    fast_plan, plain_plan = replan(), replan(plain)
+    plan_diff = (fast_plan.best - plain_plan.best).abs().max().item()
     # Reference: full recompute of context + imagined frames at every step.
     t_ref_iter = timed(lambda: replan(one_iter, reference=True), device, repeat=1)
     if t_ref_iter * settings.iterations <= args.max_reference_seconds:
         t_ref, ref_note = timed(lambda: replan(reference=True), device, repeat=1), "measured"
     else:
-        t_ref, ref_note = (
-            t_ref_iter * settings.iterations,
-            f"1 iteration measured x {settings.iterations}",
-        )
+        t_ref, ref_note = t_ref_iter * settings.iterations, f"1 iteration measured x {settings.iterations}"
     ref_flops = count_flops(lambda: replan(one_iter, reference=True)) * settings.iterations
     row = {
         "params": params,
         "visual_tokens_per_frame": tokens,
-        "ms_per_replan": t_cached * 1e3,
+        "ms_per_replan": t_fast * 1e3,
+        "plain_ms_per_replan": t_plain * 1e3,
         "reference_ms_per_replan": t_ref * 1e3,
         "reference_timing": ref_note,
-        "speedup_vs_reference": t_ref / t_cached,
+        "speedup_vs_reference": t_ref / t_fast,
+        "speedup_vs_plain": t_plain / t_fast,
+        "max_abs_plan_difference_fast_vs_plain": plan_diff,
         "flops_per_replan": flops,
         "reference_flops_per_replan": ref_flops,
-        "achieved_flops": flops / t_cached,
-        "fraction_of_matmul_peak": flops / t_cached / peak,
-        "meets_333ms": t_cached <= 0.333,
+        "achieved_flops": flops / t_fast,
+        "fraction_of_matmul_peak": flops / t_fast / peak,
+        "meets_333ms": t_fast <= 0.333,
     }
     print(
         f"[{preset}] {params / 1e6:.2f}M params, {tokens}+{N_SENSORS} tokens/frame | "
         f"N={settings.samples} H={settings.horizon} K={settings.elites} I={settings.iterations}: "
-        f"{row['ms_per_replan']:.1f} ms/replan; reference {row['reference_ms_per_replan']:.1f} ms ({ref_note}); "
-        f"speed-up x{row['speedup_vs_reference']:.1f}; {flops / 1e9:.2f} GFLOP/replan "
-        f"(reference {ref_flops / 1e9:.2f}); {row['achieved_flops'] / 1e9:.1f} GFLOP/s = "
-        f"{100 * row['fraction_of_matmul_peak']:.1f}% of peak; 333 ms target {'met' if row['meets_333ms'] else 'missed'}"
+        f"{row['ms_per_replan']:.1f} ms/replan; plain path {row['plain_ms_per_replan']:.1f} ms "
+        f"(x{row['speedup_vs_plain']:.2f}, plans differ by {plan_diff:.1e}); "
+        f"reference {row['reference_ms_per_replan']:.1f} ms ({ref_note}), x{row['speedup_vs_reference']:.1f}; "
+        f"{flops / 1e9:.2f} GFLOP/replan (reference {ref_flops / 1e9:.2f}); "
+        f"{row['achieved_flops'] / 1e9:.1f} GFLOP/s = {100 * row['fraction_of_matmul_peak']:.1f}% of peak; "
+        f"333 ms target {'met' if row['meets_333ms'] else 'missed'}"
     )
     if not args.no_scaling:
         scale = {}
         for n in (50, 100, 200, 400):
-            s = PlannerSettings(**{**settings.__dict__, "samples": n, "iterations": 1})
+            s = replace(settings, samples=n, iterations=1)
             replan(s)
             scale[f"N={n}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
         for h in (2, 4, 6, 8):
-            s = PlannerSettings(**{**settings.__dict__, "horizon": h, "iterations": 1})
+            s = replace(settings, horizon=h, iterations=1)
             replan(s)
             scale[f"H={h}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
         row["scaling_ms_per_replan"] = scale
@@ -130,45 +153,75 @@ def bench_preset(preset: str, settings: PlannerSettings, device, dtype, peak: fl
             f"[{preset}] ms/replan (1 iteration x {settings.iterations}): "
             + ", ".join(f"{k}: {v:.1f}" for k, v in scale.items())
         )
+    if args.sweep_samples:
+        sweep = {}
+        for n in args.sweep_samples:
+            s = replace(settings, samples=n)
+            replan(replace(s, iterations=1))
+            sweep[n] = timed(lambda s=s: replan(s), device) * 1e3
+        row["sweep_ms_per_replan"] = sweep
+        print(
+            f"[{preset}] ms/replan at I={settings.iterations}: "
+            + ", ".join(f"N={n}: {v:.1f}{' (<= 333)' if v <= 333 else ''}" for n, v in sweep.items())
+        )
     sync(device)
     return row
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--presets", nargs="+", default=["tiny", "small"])
+    ap.add_argument("--presets", nargs="+", default=["tiny", "small"], choices=sorted(PRESETS))
+    # Algorithm 1 at the paper's settings (FeelWorldConfig's defaults).
     ap.add_argument("--samples", type=int, default=400)
     ap.add_argument("--horizon", type=int, default=6)
     ap.add_argument("--elites", type=int, default=8)
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--dtype", default=None, help="float32 or bfloat16 (default: bf16 on CUDA, fp32 on CPU)")
+    ap.add_argument(
+        "--precision",
+        choices=["float32", "bfloat16"],
+        default=None,
+        help="planner_precision (default: bfloat16 autocast on CUDA, float32 on CPU)",
+    )
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--max-reference-seconds", type=float, default=60.0)
     ap.add_argument("--no-scaling", action="store_true")
+    ap.add_argument(
+        "--sweep-samples", type=int, nargs="*", default=[], help="also time full replans at these N"
+    )
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    dtype = (
-        getattr(torch, args.dtype)
-        if args.dtype
-        else (torch.bfloat16 if device.type == "cuda" else torch.float32)
+    precision = args.precision or ("bfloat16" if device.type == "cuda" else "float32")
+    peak = matmul_peak(device, getattr(torch, precision))
+    print(
+        f"device: {describe_device(device)}, planner_precision {precision}, measured matmul peak {peak / 1e9:.1f} GFLOP/s"
     )
-    peak = matmul_peak(device, dtype)
-    print(f"device: {describe_device(device)}, dtype {dtype}, measured matmul peak {peak / 1e9:.1f} GFLOP/s")
-    settings = FeelWorldConfig(
-        cem_samples=args.samples,
-        cem_horizon=args.horizon,
-        cem_elites=args.elites,
-        cem_iterations=args.iterations,
-    ).planner_settings()
+    settings = PlannerSettings(
+        samples=args.samples,
+        horizon=args.horizon,
+        elites=args.elites,
+        iterations=args.iterations,
+        init_std=1.0,
+        min_std=0.05,
+        cost="contact_aware",
+        w_tactile=1.0,
+        w_slip=1.0,
+        threshold=0.5,
+        fast_paths=True,
+        precision=precision,
+    )
     results = {
         "device": describe_device(device),
-        "dtype": str(dtype),
+        "precision": precision,
         "matmul_peak_flops": peak,
+        "settings": settings.__dict__,
         "presets": {},
     }
     for preset in args.presets:
-        results["presets"][preset] = bench_preset(preset, settings, device, dtype, peak, args)
+        results["presets"][preset] = bench_preset(preset, settings, device, peak, args)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

@@ -9,96 +9,14 @@ config is never rewritten at run time.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.planning.costs import COSTS
-from lerobot_feelworld.planning.latent_planner import PlannerSettings
-
-# Size presets. `tiny` and `small` use random-initialised encoders (no download, no pretrained
-# features): they exercise the code, they do not reproduce the paper. `base` is the paper's
-# setting: V-JEPA 2 ViT-L at 224x224 (300M parameters, GPU).
-PRESETS: dict[str, dict[str, Any]] = {
-    "tiny": {
-        # Random-initialised 1-layer V-JEPA 2 (32 px, patch 8 -> 16 tokens per view).
-        "vision_encoder": None,
-        "vision_encoder_arch": {
-            "crop_size": 32,
-            "patch_size": 8,
-            "hidden_size": 32,
-            "num_hidden_layers": 1,
-            "num_attention_heads": 2,
-            "mlp_ratio": 2.0,
-            "pred_hidden_size": 16,
-            "pred_num_hidden_layers": 1,
-            "pred_num_attention_heads": 2,
-            "frames_per_clip": 2,
-        },
-        "image_size": 32,
-        "visual_pool_grid": 2,
-        "tactile_dim": 16,
-        "tactile_hidden": 32,
-        "dim": 32,
-        "depth": 2,
-        "heads": 2,
-    },
-    "small": {
-        # Random-initialised 2-layer V-JEPA 2 (64 px, patch 16 -> 16 tokens per view), sized for
-        # the 2-core CPU demo; pass `vision_encoder` to use real weights.
-        "vision_encoder": None,
-        "vision_encoder_arch": {
-            "crop_size": 64,
-            "patch_size": 16,
-            "hidden_size": 96,
-            "num_hidden_layers": 2,
-            "num_attention_heads": 4,
-            "mlp_ratio": 4.0,
-            "pred_hidden_size": 32,
-            "pred_num_hidden_layers": 1,
-            "pred_num_attention_heads": 2,
-            "frames_per_clip": 2,
-        },
-        "image_size": 64,
-        "visual_pool_grid": 4,
-        "tactile_dim": 64,
-        "tactile_hidden": 64,
-        "dim": 128,
-        "depth": 4,
-        "heads": 4,
-    },
-    "base": {
-        # The paper's encoder. 224 px, patch 16 -> 14x14 = 196 tokens per view; pooled to 7x7
-        # (see `visual_pool_grid`) so that planning can reach the data rate.
-        "vision_encoder": "facebook/vjepa2-vitl-fpc64-256",
-        "vision_encoder_arch": None,
-        "image_size": 224,
-        "visual_pool_grid": 7,
-        "tactile_dim": 256,
-        "tactile_hidden": 256,
-        "dim": 512,
-        "depth": 8,
-        "heads": 8,
-    },
-}
-
-
-@dataclass(frozen=True)
-class Sizes:
-    """Resolved sizes of a config (`FeelWorldConfig.sizes`), named as the config's fields."""
-
-    vision_encoder: str | None  # Hub id or local path of V-JEPA 2; None = random initialised
-    vision_encoder_arch: dict[str, Any] | None  # architecture of the random-initialised encoder
-    image_size: int
-    visual_pool_grid: int
-    tactile_dim: int
-    tactile_hidden: int
-    dim: int
-    depth: int
-    heads: int
-
+from lerobot_feelworld.planning.latent_planner import PRECISIONS, PlannerSettings
+from lerobot_feelworld.presets import PRESETS, Sizes
 
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
 IMAGINED_PROPRIO = ("action", "hold")
@@ -207,6 +125,12 @@ class FeelWorldConfig(PreTrainedConfig):
     # shifted by the executed steps, instead of mu_0 = 0.
     cem_warm_start: bool = False
     cem_seed: int = 0
+    # Planning kernels (speed only; `benchmarks/bench_plan.py` measures them):
+    # `planner_fast_paths` False runs the plain reference attention (the same plans, tested);
+    # `planner_precision` "bfloat16" runs the imagined rollouts under bf16 autocast (GPU; costs
+    # and CEM stay in float32), "float32" does not.
+    planner_fast_paths: bool = True
+    planner_precision: str = "float32"
     # Action bounds in the dataset's units; None = the dataset's min / max action.
     action_low: list[float] | None = None
     action_high: list[float] | None = None
@@ -244,6 +168,8 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.ablation not in ABLATIONS:
             raise ValueError(f"ablation must be one of {ABLATIONS}, got {self.ablation!r}")
+        if self.planner_precision not in PRECISIONS:
+            raise ValueError(f"planner_precision must be one of {PRECISIONS}, got {self.planner_precision!r}")
         if self.planner_cost not in COSTS:
             raise ValueError(f"planner_cost must be one of {COSTS}, got {self.planner_cost!r}")
         if self.imagined_proprio not in IMAGINED_PROPRIO:
@@ -393,6 +319,8 @@ class FeelWorldConfig(PreTrainedConfig):
             w_tactile=self.w_tactile,
             w_slip=self.w_slip,
             threshold=self.gate_threshold,
+            fast_paths=self.planner_fast_paths,
+            precision=self.planner_precision,
         )
 
     def get_optimizer_preset(self) -> AdamWConfig:

@@ -8,6 +8,8 @@ DINO-WM and V-JEPA 2-AC do; it gives the same plan and serves as the speed basel
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -33,6 +35,28 @@ class PlannerSettings:
     w_tactile: float
     w_slip: float
     threshold: float
+    fast_paths: bool  # the attention fast paths (`Dynamics.set_fast`); False = plain reference
+    precision: str  # "float32", or "bfloat16": imagined rollouts under bf16 autocast
+
+
+PRECISIONS = ("float32", "bfloat16")
+
+
+@contextmanager
+def kernels(model: FeelWorldModel, settings: PlannerSettings, device_type: str) -> Iterator[None]:
+    """The fast-path switch and the autocast of `settings` for the duration of one plan."""
+    if settings.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {settings.precision!r}")
+    before = model.dynamics.fast
+    model.dynamics.set_fast(settings.fast_paths)
+    try:
+        if settings.precision == "bfloat16":
+            with torch.autocast(device_type, dtype=torch.bfloat16):
+                yield
+        else:
+            yield
+    finally:
+        model.dynamics.set_fast(before)
 
 
 def candidate_cost(
@@ -43,13 +67,16 @@ def candidate_cost(
     def rows(t: Tensor | None) -> Tensor | None:
         return None if t is None else t.view(b, -1, *t.shape[1:])
 
-    contact = None if pred.contact_logit is None else torch.sigmoid(pred.contact_logit)
-    slip = None if pred.slip_logit is None else torch.sigmoid(pred.slip_logit)
+    def f32(t: Tensor | None) -> Tensor | None:  # costs are summed in float32 under autocast too
+        return None if t is None else t.float()
+
+    contact = None if pred.contact_logit is None else torch.sigmoid(f32(pred.contact_logit))
+    slip = None if pred.slip_logit is None else torch.sigmoid(f32(pred.slip_logit))
     return planning_cost(
-        rows(pred.visual),
+        f32(rows(pred.visual)),
         goal_visual,
         mode=s.cost,
-        tactile=rows(pred.tactile),
+        tactile=f32(rows(pred.tactile)),
         goal_tactile=goal_tactile,
         contact_prob=rows(contact),
         slip_prob=rows(slip),
@@ -82,19 +109,23 @@ def plan(
     action units (see `cem.cem`)."""
     b = context.visual.shape[0]
     action_dim = past_actions.shape[-1]
+    device_type = context.visual.device.type
     if reference:
 
         def imagine(flat: Tensor) -> Prediction:
             return model.rollout_reference(context, past_actions, flat)
     else:
-        state = model.prepare_context(context, past_actions)  # once per replan
+        with kernels(model, settings, device_type):
+            state = model.prepare_context(context, past_actions)  # once per replan
 
         def imagine(flat: Tensor) -> Prediction:
             return model.imagine(state, flat)
 
     def objective(cand: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         flat = cand.reshape(b * cand.shape[1], *cand.shape[2:])  # (B*N, H, A), rows grouped
-        return candidate_cost(imagine(flat), b, goal_visual, goal_tactile, settings)
+        with kernels(model, settings, device_type):
+            pred = imagine(flat.to(context.visual.dtype))
+        return candidate_cost(pred, b, goal_visual, goal_tactile, settings)
 
     return cem(
         objective,

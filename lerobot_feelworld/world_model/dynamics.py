@@ -332,6 +332,12 @@ class TemporalAttention(nn.Module):
         hit = self._rotated.get(position)
         if hit is not None:
             return hit
+        with torch.autocast(w.device.type, enabled=False):  # memoised in the weights' dtype
+            self._rotated[position] = self._rotate_qkv_weights(position, hd)
+        return self._rotated[position]
+
+    def _rotate_qkv_weights(self, position: int, hd: int) -> tuple[Tensor, Tensor]:
+        w, bias = self.qkv.weight, self.qkv.bias
         m = rope_matrix(position, hd, device=w.device, dtype=w.dtype)
         d = w.shape[1]
         wq, wk, wv = w.view(3, self.heads, hd, d).unbind(0)
@@ -343,7 +349,6 @@ class TemporalAttention(nn.Module):
         )
         w_rot = w_rot.reshape(3, d, d).transpose(1, 2).contiguous()
         b_rot = torch.stack([(bq @ m) * scale, bk @ m, bv]).reshape(3, 1, d)
-        self._rotated[position] = (w_rot, b_rot)
         return w_rot, b_rot
 
     def _single_frame(self, x: Tensor, cache: LayerCache, start: int, window: int) -> Tensor:
@@ -501,6 +506,11 @@ class Dynamics(nn.Module):
         self.condition = nn.Sequential(nn.Linear(state_dim + action_dim, dim), nn.GELU(), nn.Linear(dim, dim))
         self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, mode, dropout) for _ in range(depth))
         self.norm_out = nn.LayerNorm(dim)
+
+    @property
+    def fast(self) -> bool:
+        """Whether the attention fast paths are on (`set_fast`)."""
+        return all(m.fast for m in self.modules() if isinstance(m, Attention | TemporalAttention))
 
     def set_fast(self, enabled: bool) -> None:
         """Switch the attention fast paths (`Attention`, `TemporalAttention`) on or off; off is

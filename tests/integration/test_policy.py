@@ -268,7 +268,7 @@ def test_vision_encoder_from_a_local_checkpoint(tmp_path):
     checkpoint and load from the source again."""
     from transformers import VJEPA2Config, VJEPA2Model
 
-    from lerobot_feelworld.configuration_feelworld import PRESETS
+    from lerobot_feelworld.presets import PRESETS
 
     src = tmp_path / "vjepa2_tiny"
     torch.manual_seed(7)

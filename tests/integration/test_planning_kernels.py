@@ -1,0 +1,226 @@
+"""The planning fast paths compute what the plain path computes, and the config reaches them.
+
+Fast paths (`Dynamics.set_fast`, `planner_fast_paths`): RoPE folded into the projection weights
+and a ring cache for single-frame steps, small-key attention and softmax from exp/sum, SDPA for
+masked multi-frame temporal attention; `planner_precision="bfloat16"`: the imagined rollouts
+under bf16 autocast. Tiny random-initialised models: these check the arithmetic, not features.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.planning import latent_planner
+from lerobot_feelworld.world_model import dynamics
+from lerobot_feelworld.world_model.dynamics import TemporalAttention, rope_matrix, rotate, softmax_last
+
+from helpers import tiny_policy, training_batch
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _context(pol, seed=0):
+    batch = training_batch(pol.config, batch=2, seed=seed)
+    with torch.no_grad():
+        frames = pol.frames_from_batch(batch)
+    c = pol.config.n_context
+    return frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1], frames, batch
+
+
+def _goal(frames):
+    return frames.visual[0, -1], None if frames.tactile is None else frames.tactile[0, -1]
+
+
+# Pure pieces
+def test_rope_matrix_is_the_rotation():
+    x = torch.randn(5, 16, dtype=torch.float64)
+    for pos in (0, 3, 41):
+        m = rope_matrix(pos, 16, dtype=torch.float64)
+        assert torch.allclose(x @ m, rotate(x, torch.tensor([pos])), atol=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 15, 16, 40])
+def test_softmax_last_equals_softmax(n):
+    x = torch.randn(64, 3, n) * 20
+    if n > 1:
+        x[0, 0, 0] = -float("inf")  # a masked key
+    assert torch.allclose(softmax_last(x), x.softmax(-1), atol=1e-6)
+
+
+# Fast == plain
+@pytest.mark.parametrize(
+    "ablation,cost",
+    [
+        ("full", "contact_aware"),
+        ("full", "naive"),
+        ("no_hierarchical", "naive"),
+        ("visual_only", "visual_only"),
+    ],
+)
+def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost):
+    pol = tiny_policy(ablation=ablation, planner_cost=cost, cem_samples=32, cem_iterations=3, cem_horizon=4)
+    ctx, past, frames, _ = _context(pol)
+    goal = _goal(frames)
+    settings = pol.planner_settings()
+    assert settings.fast_paths is True  # the default
+    out = {}
+    for fast in (True, False):
+        s = replace(settings, fast_paths=fast)
+        out[fast] = latent_planner.plan(
+            pol.model, ctx, past, *goal, s, generator=torch.Generator().manual_seed(1)
+        )
+    assert torch.allclose(out[True].best, out[False].best, atol=1e-5)
+    assert torch.allclose(out[True].best_cost, out[False].best_cost, rtol=1e-5)
+    assert pol.model.dynamics.fast  # restored after the plain plan
+
+
+def test_fast_rollout_equals_plain_over_three_windows():
+    """Past the window the ring overwrites its oldest slot and the shared context is trimmed."""
+    pol = tiny_policy()
+    ctx, past, _, _ = _context(pol)
+    steps = 3 * pol.model.dynamics.window
+    plan = torch.randn(2 * 5, steps, 7, generator=torch.Generator().manual_seed(3))
+    out = {}
+    for fast in (True, False):
+        pol.model.dynamics.set_fast(fast)
+        with torch.no_grad():
+            out[fast] = pol.model.rollout(ctx, past, plan)
+    pol.model.dynamics.set_fast(True)
+    for name in ("visual", "tactile", "contact_logit", "slip_logit"):
+        assert torch.allclose(getattr(out[True], name), getattr(out[False], name), atol=1e-5), name
+
+
+def test_training_loss_and_gradients_are_the_same_on_both_paths():
+    """Training reads the masked SDPA temporal attention on the fast path, the explicit mask on
+    the plain one; the rollout term takes the plain single-frame path either way (gradients)."""
+    pol = tiny_policy(rollout_steps=2)
+    batch = training_batch(pol.config, batch=2, seed=4)
+    pol.train()
+    grads = {}
+    for fast in (True, False):
+        pol.model.dynamics.set_fast(fast)
+        pol.zero_grad()
+        torch.manual_seed(0)  # the same context noise (Eq. 13) on both paths
+        total, _ = pol.forward(batch)
+        total.backward()
+        grads[fast] = (total.detach(), [p.grad.clone() for p in pol.model.parameters() if p.grad is not None])
+    pol.model.dynamics.set_fast(True)
+    assert torch.allclose(grads[True][0], grads[False][0], rtol=1e-5)
+    assert len(grads[True][1]) == len(grads[False][1]) > 0
+    for a, b in zip(grads[True][1], grads[False][1], strict=True):
+        assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_rotated_weights_follow_the_weights():
+    """The per-position memo of the rotated qkv weights is dropped when the weights change."""
+    pol = tiny_policy()
+    ctx, past, _, _ = _context(pol)
+    plan = torch.randn(2, 3, 7, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        before = pol.model.rollout(ctx, past, plan).visual
+        for m in pol.model.modules():
+            if isinstance(m, TemporalAttention):
+                m.qkv.weight.mul_(1.5)
+        after = pol.model.rollout(ctx, past, plan).visual
+        pol.model.dynamics.set_fast(False)
+        plain = pol.model.rollout(ctx, past, plan).visual
+    assert not torch.allclose(before, after, atol=1e-3)
+    assert torch.allclose(after, plain, atol=1e-5)
+
+
+# Wiring: the config's switches reach the kernels
+def test_planner_fast_paths_reaches_the_single_frame_path(monkeypatch):
+    calls = []
+    inner = TemporalAttention._single_frame
+
+    def spy(self, *a, **kw):
+        calls.append(1)
+        return inner(self, *a, **kw)
+
+    monkeypatch.setattr(TemporalAttention, "_single_frame", spy)
+    ran = {}
+    for fast in (True, False):
+        pol = tiny_policy(planner_fast_paths=fast)
+        ctx, past, frames, _ = _context(pol)
+        pol.goal_visual, pol.goal_tactile = _goal(frames)
+        calls.clear()
+        pol.plan(ctx, past)
+        ran[fast] = len(calls)
+    assert ran[True] > 0 and ran[False] == 0
+
+
+def test_planner_precision_bfloat16_runs_the_rollouts_under_autocast(monkeypatch):
+    seen = []
+    inner = latent_planner.candidate_cost
+
+    def spy(pred, *a, **kw):
+        seen.append(pred.visual.dtype)
+        return inner(pred, *a, **kw)
+
+    monkeypatch.setattr(latent_planner, "candidate_cost", spy)
+    results = {}
+    for precision in ("float32", "bfloat16"):
+        pol = tiny_policy(planner_precision=precision, cem_iterations=1, cem_samples=64)
+        ctx, past, frames, _ = _context(pol)
+        pol.goal_visual, pol.goal_tactile = _goal(frames)
+        seen.clear()
+        results[precision] = pol.plan(ctx, past)
+        assert set(seen) == {torch.float32 if precision == "float32" else torch.bfloat16}
+    # Stated tolerance: bf16 keeps 8 bits of mantissa; over a 3-step rollout and Eq. 15 the best
+    # cost stays within 3% of the float32 one (same seed, so the same candidates).
+    a, b = results["float32"].best_cost, results["bfloat16"].best_cost
+    assert torch.isfinite(b).all()
+    assert torch.allclose(a, b, rtol=3e-2)
+
+
+def test_planner_precision_is_validated():
+    with pytest.raises(ValueError, match="planner_precision"):
+        tiny_policy(planner_precision="float16")
+
+
+def test_small_softmax_threshold_decides_the_attention_path(monkeypatch):
+    """Below `SMALL_SOFTMAX` keys the fast attention skips SDPA; at or above it, uses it."""
+    calls = []
+    inner = torch.nn.functional.scaled_dot_product_attention
+    monkeypatch.setattr(
+        dynamics.F, "scaled_dot_product_attention", lambda *a, **k: calls.append(1) or inner(*a, **k)
+    )
+    att = dynamics.Attention(16, 2).eval()
+    with torch.no_grad():
+        att(torch.randn(3, 4, 16), torch.randn(3, dynamics.SMALL_SOFTMAX - 1, 16))
+        assert not calls
+        att(torch.randn(3, 4, 16), torch.randn(3, dynamics.SMALL_SOFTMAX, 16))
+        assert calls
+
+
+# The benchmark's GPU path needs no LeRobot and no MuJoCo
+def test_bench_plan_runs_without_lerobot(tmp_path):
+    code = (
+        "import sys, runpy; sys.modules['lerobot'] = None; sys.modules['mujoco'] = None; "
+        f"sys.argv = ['bench_plan.py', '--presets', 'tiny', '--samples', '16', '--iterations', '1', "
+        f"'--no-scaling', '--threads', '1', '--json', {str(tmp_path / 'out.json')!r}]; "
+        "runpy.run_path('bench_plan.py', run_name='__main__')"
+    )
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT / "benchmarks",
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    import json
+
+    row = json.loads((tmp_path / "out.json").read_text())["presets"]["tiny"]
+    assert row["max_abs_plan_difference_fast_vs_plain"] < 1e-5
+    assert row["ms_per_replan"] > 0 and row["plain_ms_per_replan"] > 0
