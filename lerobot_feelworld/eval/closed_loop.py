@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.presets import PRESETS
 
 logger = logging.getLogger(__name__)
 
@@ -129,8 +130,6 @@ RECIPES = {
         cem_horizon=2,
     ),
 }
-# The preset's tactile sizes (`configuration_feelworld.PRESETS`), which the pretrained encoder must match.
-TACTILE_SIZES = {"tiny": (16, 32), "small": (64, 64), "base": (256, 256)}
 
 
 def held_out(episodes: int, val_fraction: float) -> tuple[list[int], list[int]]:
@@ -236,7 +235,8 @@ class Pipeline:
             lambda tmp: [py, "-m", "dataset_tools.convert", "--raw-dir", self.path("raw"), "--repo-id", self.repo,
                          "--root", tmp, "--vcodec", "h264", "--no-progress"],
         )  # fmt: skip
-        tdim, thidden = TACTILE_SIZES[r.preset]
+        # The pretrained tactile encoder must have the preset's sizes.
+        tdim, thidden = (PRESETS[r.preset][k] for k in ("tactile_dim", "tactile_hidden"))
         self.stage(
             "tactile",
             lambda tmp: [py, "-m", "lerobot_feelworld.eval.pretrain_tactile", "--dataset-root", self.path("dataset"),

@@ -243,7 +243,7 @@ def checkpoint_encoders(run: Path, ablation: str) -> dict[str, Any]:
     """Which encoders a checkpoint carries, from its config.json."""
     path = run / f"train_{ablation}" / "checkpoints" / "last" / "pretrained_model" / "config.json"
     cfg = _read_json(path)
-    from lerobot_feelworld.configuration_feelworld import PRESETS
+    from lerobot_feelworld.presets import PRESETS
 
     vision = cfg.get("vision_encoder") or PRESETS[cfg["preset"]]["vision_encoder"]
     tactile = cfg.get("tactile_encoder")
