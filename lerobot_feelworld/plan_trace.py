@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from lerobot_feelworld.planning.cem import CEMResult
-from lerobot_feelworld.planning.latent_planner import PlannerSettings, candidate_cost
+from lerobot_feelworld.planning.latent_planner import PlannerSettings, candidate_cost, kernels
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
 
@@ -44,7 +44,7 @@ class PlanTrace:
         """Called by the policy's `reset`: the next replan is replan 0 of a new episode."""
         self.replan = 0
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def record(
         self,
         model: FeelWorldModel,
@@ -59,7 +59,9 @@ class PlanTrace:
             self.episode += 1
         best = result.best  # (B, H, A)
         b = best.shape[0]
-        pred = model.imagine(model.prepare_context(context, past_actions), best)
+        # The same kernels and precision as the planner, so that the cost is the one it saw.
+        with kernels(model, settings, context.visual.device.type):
+            pred = model.imagine(model.prepare_context(context, past_actions), best.to(context.visual.dtype))
         total, parts = candidate_cost(pred, b, goal_visual, goal_tactile, settings)  # (B, 1)
         contact = None if pred.contact_logit is None else torch.sigmoid(pred.contact_logit)  # (B, H)
         lines = []

@@ -156,10 +156,11 @@ def test_random_actions_are_uniform_in_the_bounds_and_seeded():
     assert not np.array_equal(draws(1), a)
 
 
-def test_plan_trace_option_reaches_the_file(tmp_path):
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_plan_trace_option_reaches_the_file(tmp_path, precision):
     path = tmp_path / "trace" / "plan_trace.jsonl"
-    cfg = tiny_config(plan_trace_path=str(path))
-    pol = tiny_policy(plan_trace_path=str(path))
+    cfg = tiny_config(plan_trace_path=str(path), planner_precision=precision)
+    pol = tiny_policy(plan_trace_path=str(path), planner_precision=precision)
     batch = training_batch(cfg, batch=1)
     pol.set_goal(observation(batch, cfg.window - 1))
     for t in range(5):  # n_action_steps = 2: replans at steps 0, 2, 4
