@@ -60,7 +60,9 @@ def test_split_episodes_drops_autoreset_and_unknown_seeds():
     a = _lines(10, ["missed"] * 4)
     b = _lines(11, ["missed", "success"], terminated_last=True)
     c = _lines(999, ["missed", "missed"])
-    log = [a[0], b[0], a[1], b[1], a[2], c[0], a[3], c[1]]
+    # A step of seed 11 after its terminal step (an env stepped on without a reset) is dropped too.
+    after = {**b[1], "step": 3, "outcome": "dropped", "terminated": False}
+    log = [a[0], b[0], a[1], b[1], a[2], c[0], after, a[3], c[1]]
     per = R.split_episodes(log, [10, 11])
     assert [x["step"] for x in per[10]] == [1, 2, 3, 4]
     assert [x["step"] for x in per[11]] == [1, 2]
@@ -220,6 +222,13 @@ def test_report_not_blocked_when_contact_aware_clearly_beats_random(tmp_path):
     rep = R.write_report(run)
     assert not any("Blocked" in v for v in rep["verdict"])
     assert any("beats random" in v for v in rep["verdict"])
+
+
+def test_higher_but_overlapping_success_is_still_blocked(tmp_path):
+    # 3/4 against 1/4: higher, but the Wilson intervals overlap: not shown to beat random.
+    run = _run_folder(tmp_path, ["success"] * 3 + ["timeout"], ["success"] + ["timeout"] * 3)
+    rep = R.write_report(run)
+    assert any(v.startswith("**Blocked") for v in rep["verdict"])
 
 
 def test_report_refuses_success_that_disagrees_with_the_env_log(tmp_path):
