@@ -90,6 +90,12 @@ IMETA_Y1_MAX_STEP_DELTA: tuple[float, ...] = (0.25, 0.25, 0.25, 0.25, 0.25, 0.25
 LABEL_KEYS: tuple[str, ...] = (CONTACT_KEY, SLIP_KEY)
 
 
+# A per-episode planning goal carried in the observation (the twin's `--env.goal_from_expert`):
+# images float32 (3, H, W) in [0, 1], tactile clouds float32 (N, 3) in mm, as the policy sees them.
+GOAL_IMAGE_PREFIX = "observation.goal_image."
+GOAL_TACTILE_PREFIX = "observation.goal_tactile."
+
+
 def image_key(camera: str) -> str:
     return f"{IMAGE_PREFIX}{camera}"
 

@@ -654,9 +654,20 @@ class FeelWorldPolicy(PreTrainedPolicy):
         """Add the observation `batch` (B, ...) to the history and plan from it: the first
         n_action_steps actions (B, n_action_steps, A), normalised."""
         self.eval()
+        if not self._history:
+            self._goal_from_observation(batch)
         self._ensure_goal()
         self.observe(batch)
         return self._plan_chunk()
+
+    def _goal_from_observation(self, batch: dict[str, Tensor]) -> None:
+        """At an episode's start, a goal carried in the observation (`observation.goal_image.<camera>`
+        for every camera and `observation.goal_tactile.<sensor>` for every sensor, e.g. from the
+        twin's `--env.goal_from_expert`) replaces the stored goal for this episode."""
+        wanted = {k: F.GOAL_IMAGE_PREFIX + F.camera_of(k) for k in self.camera_keys}
+        wanted |= {F.tactile_key(s): F.GOAL_TACTILE_PREFIX + s for s in self.sensors}
+        if all(v in batch for v in wanted.values()):
+            self.set_goal({k: batch[v] for k, v in wanted.items()})
 
     def _plan_chunk(self) -> Tensor:
         context, past_actions = self._context()

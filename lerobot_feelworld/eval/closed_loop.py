@@ -16,7 +16,9 @@ command succeeds, so a rerun skips every finished stage and redoes an interrupte
     offline          feelworld-eval on the held-out demonstrations: Tables I, II, IV, Fig. 4
     eval_<planner>   lerobot-eval --env.type=imeta_y1_sim, fixed seeds, 50 control steps, for
                      contact_aware and naive on the full model, visual_only on the visual_only
-                     ablation, the scripted expert (twin_expert) and random actions (random_actions)
+                     ablation, the scripted expert (twin_expert) and random actions (random_actions);
+                     the goal of each episode is the scripted expert's final observation on its seed
+                     (`--goal expert`, the default) or one demonstration's last frame (`--goal demo`)
     report           report.md / report.json / report.png (`closed_loop_report`)
 
 Evaluation seeds start at `--eval-seed` (consecutive, one per episode); the demonstrations use
@@ -87,6 +89,10 @@ class Recipe:
     cem_iterations: int = 3
     cem_elites: int = 8
     cem_horizon: int = 6
+    # The planning goal: "expert" = each evaluated episode's own task subgoal, the scripted
+    # expert's final observation on that seed (`--env.goal_from_expert`); "demo" = the last frame
+    # of the first successful training demonstration, the same for every episode.
+    goal: str = "expert"
     demo_seed: int = 0
     train_seed: int = 1000
     eval_seed: int = 500_000
@@ -312,11 +318,16 @@ class Pipeline:
         if planner == "random":
             return [*argv, "--policy.type=random_actions", f"--policy.seed={r.eval_seed}"]
         delta = json.dumps(list(F.IMETA_Y1_MAX_STEP_DELTA))
+        if r.goal == "expert":
+            goal = ["--env.goal_from_expert=true"]  # no dataset goal: a missing env goal fails loudly
+        else:
+            goal = [
+                f"--policy.goal_dataset_root={self.path('dataset')}", f"--policy.goal_dataset_repo_id={self.repo}",
+                f"--policy.goal_episode={self.goal_episode()}", "--policy.goal_frame=-1",
+            ]  # fmt: skip
         return [
-            *argv,
+            *argv, *goal,
             f"--policy.path={self.ckpt(ablation)}", f"--policy.planner_cost={cost}",
-            f"--policy.goal_dataset_root={self.path('dataset')}", f"--policy.goal_dataset_repo_id={self.repo}",
-            f"--policy.goal_episode={self.goal_episode()}", "--policy.goal_frame=-1",
             f"--policy.cem_samples={r.cem_samples}", f"--policy.cem_iterations={r.cem_iterations}",
             f"--policy.cem_elites={r.cem_elites}", f"--policy.cem_horizon={r.cem_horizon}",
             f"--policy.action_max_delta={delta}", f"--policy.plan_trace_path={tmp / 'plan_trace.jsonl'}",
@@ -358,6 +369,8 @@ def main(argv: list[str] | None = None) -> None:
             f"feelworld-closed-loop: unknown task {args.task!r}; known: {', '.join(sorted(TASKS))}"
         )
     recipe = recipe_from_args(args)
+    if recipe.goal not in ("expert", "demo"):
+        raise SystemExit(f"feelworld-closed-loop: --goal must be expert or demo, got {recipe.goal!r}")
     pipe = Pipeline(args.task, args.out.resolve(), recipe, args.planners)
     try:
         pipe.run()

@@ -398,7 +398,13 @@ def markdown(rep: dict[str, Any]) -> str:
         f"N={r['cem_samples']} / I={r['cem_iterations']} / K={r['cem_elites']} / H={r['cem_horizon']}, "
         f"{r['train_steps']} training steps on {r['demo_episodes']} scripted demonstrations of {r['demo_steps']} steps. "
         "The demonstrations' twin seeds do not meet the evaluation seeds (checked). Nothing was tuned on the "
-        "evaluation seeds.",
+        "evaluation seeds. Planning goal: "
+        + (
+            "each episode's own task subgoal, the scripted expert's final observation on that seed "
+            "(`--env.goal_from_expert`; privileged state is used to make the goal image only)."
+            if r.get("goal", "demo") == "expert"
+            else "the last frame of one successful training demonstration (another scene than the episode's)."
+        ),
         "",
         "## Verdict",
         "",

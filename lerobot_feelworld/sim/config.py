@@ -64,6 +64,8 @@ class ImetaY1SimEnvConfig(EnvConfig):
     # (seed, step, outcome, contact), and the scripted expert's next action as an observation.
     episode_log: str | None = None
     expert_action: bool = False
+    # Each episode's planning goal: the scripted expert's final observation on the same seed.
+    goal_from_expert: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -124,6 +126,7 @@ class ImetaY1SimEnvConfig(EnvConfig):
             "max_episode_steps": self.episode_length,
             "episode_log": self.episode_log,
             "expert_action": self.expert_action,
+            "goal_from_expert": self.goal_from_expert,
         }
 
 

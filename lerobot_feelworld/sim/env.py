@@ -23,6 +23,12 @@ Two options serve the closed-loop benchmark (both off by default):
                     expert's next action, computed from the privileged simulation state (poses,
                     contact forces). Only the `twin_expert` reference policy reads it; a learned
                     policy's features never include it.
+    goal_from_expert  the task subgoal of each episode: at reset, the scripted expert runs the
+                    episode's own seed privately until it succeeds (at most GOAL_MAX_STEPS), its
+                    last observation becomes the goal, and the twin is reset to the same seed.
+                    Adds `goal_image.<camera>` float32 (3, H, W) in [0, 1] and
+                    `goal_tactile.<sensor>` (N, 3) -> observation.goal_image.* / goal_tactile.*,
+                    which `FeelWorldPolicy` takes as its goal at the start of each episode.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ from .safety import SafetyLimits
 from .tasks import BROKEN, BRUISED, JAMMED, SUCCESS
 
 TERMINAL = (SUCCESS, BROKEN, BRUISED, JAMMED)
+GOAL_MAX_STEPS = 80  # control steps the expert gets to reach the goal (it lifts the chip in about 32)
 
 
 class ImetaY1SimEnv(gym.Env):
@@ -60,6 +67,7 @@ class ImetaY1SimEnv(gym.Env):
         render_mode: str = "rgb_array",
         episode_log: str | None = None,
         expert_action: bool = False,
+        goal_from_expert: bool = False,
     ):
         limits = SafetyLimits(
             tuple(action_low), tuple(action_high), None if max_step_delta is None else tuple(max_step_delta)
@@ -74,7 +82,10 @@ class ImetaY1SimEnv(gym.Env):
         self.task_description = self.sim.task.description
         self.episode_log = episode_log
         self.expert_action = bool(expert_action)
+        self.goal_from_expert = bool(goal_from_expert)
         self._expert = None
+        self._goal: dict[str, np.ndarray] = {}
+        self._goal_outcome: str | None = None
         self._seed: int | None = None
         self._step = 0
         n = int(taxels[0]) * int(taxels[1])
@@ -89,6 +100,11 @@ class ImetaY1SimEnv(gym.Env):
             obs[f"tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
         if self.expert_action:
             obs["expert_action"] = spaces.Box(-np.inf, np.inf, (7,), np.float32)
+        if self.goal_from_expert:
+            for cam in self.cameras:
+                obs[f"goal_image.{cam}"] = spaces.Box(0.0, 1.0, (3, image_height, image_width), np.float32)
+            for sensor in DEFAULT_TACTILE_SENSORS:
+                obs[f"goal_tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Box(
             np.asarray(action_low, np.float32), np.asarray(action_high, np.float32), dtype=np.float32
@@ -107,7 +123,28 @@ class ImetaY1SimEnv(gym.Env):
         if self._expert is not None:
             # The expert plans its next command from the state it sees now (as in feelworld-sim-demos).
             obs["expert_action"] = np.asarray(self._expert.act(), np.float32)
+        obs.update(self._goal)
         return obs
+
+    def _expert_goal(self, seed: int) -> dict[str, np.ndarray]:
+        """The observation the scripted expert reaches from `seed` (see `goal_from_expert`)."""
+        from .expert import Expert
+
+        sim = self.sim
+        sim.reset(seed)
+        expert = Expert(sim, None, np.random.default_rng(seed))
+        for _ in range(GOAL_MAX_STEPS):
+            sim.step(expert.act())
+            if sim.outcome() in TERMINAL:
+                break
+        self._goal_outcome = sim.outcome()
+        goal = {
+            f"goal_image.{cam}": np.ascontiguousarray(sim.render(cam).transpose(2, 0, 1), np.float32) / 255.0
+            for cam in self.cameras
+        }
+        for sensor, r in sim.tactile().items():
+            goal[f"goal_tactile.{sensor}"] = np.asarray(r.points, np.float32)
+        return goal
 
     def _info(self) -> dict:
         outcome = self.sim.outcome()
@@ -121,6 +158,8 @@ class ImetaY1SimEnv(gym.Env):
         super().reset(seed=seed)
         # The twin's own seed: from `seed` when given, else drawn from the env's generator.
         self._seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+        if self.goal_from_expert:
+            self._goal = self._expert_goal(self._seed)
         self.sim.reset(self._seed)
         self._step = 0
         if self.expert_action:
@@ -148,6 +187,8 @@ class ImetaY1SimEnv(gym.Env):
             "slip": bool(self.sim.slip()),
             "grip_force_n": round(float(info["grip_force_n"]), 4),
         }
+        if self.goal_from_expert:
+            line["goal_outcome"] = self._goal_outcome
         with open(self.episode_log, "a") as f:
             f.write(json.dumps(line) + "\n")
 

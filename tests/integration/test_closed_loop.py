@@ -193,3 +193,74 @@ def test_plan_trace_is_off_by_default(tmp_path, monkeypatch):
     pol.set_goal(observation(batch, cfg.window - 1))
     pol.select_action(observation(batch, 0))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_goal_from_expert_is_the_experts_final_observation_of_the_same_seed():
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+    from lerobot_feelworld.sim.expert import Expert
+
+    kw = dict(image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
+    env = ImetaY1SimEnv("chip", goal_from_expert=True, **kw)
+    ref = ImetaY1SimEnv("chip", **kw)
+    try:
+        obs, _ = env.reset(seed=5)
+        start, _ = ref.reset(seed=5)
+        # The episode itself starts where an unconditioned reset of the same seed starts.
+        np.testing.assert_array_equal(obs["pixels"]["cam_high"], start["pixels"]["cam_high"])
+        np.testing.assert_allclose(obs["agent_pos"], start["agent_pos"])
+        expert = Expert(ref.sim, None, np.random.default_rng(5))
+        for _ in range(80):
+            *_, terminated, _, info = ref.step(expert.act())
+            if terminated:
+                break
+        assert info["outcome"] == "success"
+        want = ref.sim.render("cam_high").transpose(2, 0, 1) / 255.0
+        np.testing.assert_allclose(obs["goal_image.cam_high"], want, atol=1e-6)
+        np.testing.assert_allclose(obs["goal_tactile.left_finger"], ref.sim.tactile()["left_finger"].points)
+        obs2, *_ = env.step(obs["agent_pos"])
+        np.testing.assert_array_equal(
+            obs2["goal_image.cam_high"], obs["goal_image.cam_high"]
+        )  # held all episode
+        batch = preprocess_observation(
+            {
+                k: np.asarray(v)[None] if not isinstance(v, dict) else v
+                for k, v in obs.items()
+                if k != "pixels"
+            }
+        )
+        assert batch[F.GOAL_IMAGE_PREFIX + "cam_high"].shape == (1, 3, 24, 24)
+    finally:
+        env.close()
+        ref.close()
+
+
+def test_policy_takes_the_goal_carried_in_the_first_observation_of_each_episode():
+    cfg = tiny_config()
+    pol = tiny_policy()
+    batch = training_batch(cfg, batch=1)
+    goal_a, goal_b = observation(batch, cfg.window - 1), observation(batch, 0)
+    direct = tiny_policy()
+    direct.set_goal(goal_a)
+
+    def carrying(obs, goal):
+        out = dict(obs)
+        for cam in ("cam_high", "cam_left_wrist"):
+            out[F.GOAL_IMAGE_PREFIX + cam] = goal[F.image_key(cam)]
+        for s in pol.sensors:
+            out[F.GOAL_TACTILE_PREFIX + s] = goal[F.tactile_key(s)]
+        return out
+
+    pol.select_action(carrying(observation(batch, 1), goal_a))
+    torch.testing.assert_close(pol.goal_visual, direct.goal_visual)
+    torch.testing.assert_close(pol.goal_tactile, direct.goal_tactile)
+    # Mid-episode goals are ignored; the next episode's first observation sets a new one.
+    pol.select_action(carrying(observation(batch, 2), goal_b))
+    pol.select_action(carrying(observation(batch, 3), goal_b))  # a replan (n_action_steps = 2)
+    assert len(pol._history) == 3  # not an episode start
+    torch.testing.assert_close(pol.goal_visual, direct.goal_visual)
+    pol.reset()
+    pol.select_action(carrying(observation(batch, 1), goal_b))
+    direct.set_goal(goal_b)
+    torch.testing.assert_close(pol.goal_visual, direct.goal_visual)

@@ -54,8 +54,12 @@ def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
         assert f["--policy.path"] == str(pipe.ckpt(ablation))
         assert f["--policy.planner_cost"] == cost
         assert f["--policy.cem_samples"] == "33"
-        assert f["--policy.goal_episode"] == "1"  # the first successful training demonstration
+        assert f["--env.goal_from_expert"] == "true" and "--policy.goal_dataset_root" not in f
         assert f["--policy.plan_trace_path"].endswith("plan_trace.jsonl")
+    demo = _pipe(tmp_path, goal="demo")
+    f = _flags(demo.eval_argv("contact_aware", tmp_path))
+    assert f["--policy.goal_episode"] == "1"  # the first successful training demonstration
+    assert "--env.goal_from_expert" not in f
     assert _flags(pipe.eval_argv("expert", tmp_path))["--policy.type"] == "twin_expert"
     assert _flags(pipe.eval_argv("expert", tmp_path))["--env.expert_action"] == "true"
     assert _flags(pipe.eval_argv("random", tmp_path))["--policy.type"] == "random_actions"
