@@ -39,8 +39,10 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.presets import PRESETS
@@ -79,14 +81,14 @@ class Recipe:
     image_size: int = 96
     val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
     tactile_steps: int = 400
-    train_steps: int = 300
-    batch_size: int = 16
+    train_steps: int = 120
+    batch_size: int = 8
     n_context: int = 9
     rollout_steps: int = 4
     eval_episodes: int = 20
     episode_length: int = 50  # control steps per closed-loop episode, as in the paper
-    cem_samples: int = 64
-    cem_iterations: int = 3
+    cem_samples: int = 32
+    cem_iterations: int = 2
     cem_elites: int = 8
     cem_horizon: int = 6
     # The planning goal: "expert" = each evaluated episode's own task subgoal, the scripted
@@ -146,10 +148,22 @@ def held_out(episodes: int, val_fraction: float) -> tuple[list[int], list[int]]:
 
 
 class Pipeline:
-    def __init__(self, task: str, out: Path, recipe: Recipe, planners: list[str], env: dict | None = None):
-        self.task, self.out, self.r, self.planners = task, out, recipe, planners
+    def __init__(
+        self,
+        task: str,
+        out: Path,
+        recipe: Recipe,
+        planners: list[str],
+        env: dict | None = None,
+        jobs: int = 1,
+    ):
+        self.task, self.out, self.r, self.planners, self.jobs = task, out, recipe, planners, max(1, jobs)
         self.repo = f"local/feelworld_closed_loop_{task}"
         self.env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **(env or {})}
+        if self.jobs > 1:
+            # Independent stages run side by side, one thread each (the tiny models gain little
+            # from a second intra-op thread, two processes use two cores).
+            self.env.update({"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
         self.train_eps, self.val_eps = held_out(recipe.demo_episodes, recipe.val_fraction)
         self.timings: dict[str, float] = {}
 
@@ -257,12 +271,25 @@ class Pipeline:
                          "--preset", r.preset, "--tactile-encoder", self.tactile_encoder, "--cameras", cams,
                          "--device", r.device, "--no-progress"],
         )  # fmt: skip
-        for ablation in ABLATIONS:
-            self.stage(f"train_{ablation}", lambda tmp, a=ablation: self.train_argv(a, tmp))
-        self.stage("offline", self.offline_argv)
-        for planner in self.planners:
-            self.stage(f"eval_{planner}", lambda tmp, p=planner: self.eval_argv(p, tmp))
+        self.stages([(f"train_{a}", lambda tmp, a=a: self.train_argv(a, tmp)) for a in ABLATIONS])
+        # The slow model planners first, so that the quick references fill the lanes at the end.
+        evals = [(f"eval_{p}", lambda tmp, p=p: self.eval_argv(p, tmp)) for p in self.planners]
+        self.stages([("offline", self.offline_argv), *evals])
         self.report()
+
+    def stages(self, todo: list[tuple[str, Any]]) -> None:
+        """Independent stages, `jobs` at a time (in order when jobs = 1); the first failure is raised
+        after the running ones finish."""
+        if self.jobs == 1:
+            for name, build in todo:
+                self.stage(name, build)
+            return
+        with ThreadPoolExecutor(max_workers=self.jobs) as pool:
+            futures = [pool.submit(self.stage, name, build) for name, build in todo]
+            errors = [f.exception() for f in futures]
+        for e in errors:
+            if e is not None:
+                raise e
 
     def train_argv(self, ablation: str, tmp: Path) -> list:
         r = self.r
@@ -347,6 +374,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, required=True, help="output folder of the run (rerun to resume)")
     p.add_argument("--recipe", choices=sorted(RECIPES), default="cpu", help="size recipe (default: cpu)")
     p.add_argument("--planners", nargs="+", default=list(PLANNERS), choices=list(PLANNERS))
+    p.add_argument(
+        "--jobs", type=int, default=1, help="independent stages (trainings, evaluations) run at once"
+    )
     for f in fields(Recipe):
         p.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(Recipe(), f.name)), default=None,
                        help=f"override the recipe's {f.name}")  # fmt: skip
@@ -371,7 +401,7 @@ def main(argv: list[str] | None = None) -> None:
     recipe = recipe_from_args(args)
     if recipe.goal not in ("expert", "demo"):
         raise SystemExit(f"feelworld-closed-loop: --goal must be expert or demo, got {recipe.goal!r}")
-    pipe = Pipeline(args.task, args.out.resolve(), recipe, args.planners)
+    pipe = Pipeline(args.task, args.out.resolve(), recipe, args.planners, jobs=args.jobs)
     try:
         pipe.run()
     except RuntimeError as e:
