@@ -10,7 +10,7 @@
 # one per stage (logs in <out>/logs/<stage>.log):
 #   raw              feelworld-sim-demos --task T --episodes 24 --steps 60 --failure-share 0.3 --seed 0
 #   dataset          feelworld-convert --raw-dir raw --root dataset --vcodec h264
-#   tactile          feelworld-pretrain-tactile --latent-dim 16 --hidden 32 --steps 400 (held-out: the last episodes)
+#   tactile          feelworld-pretrain-tactile --latent-dim 16 --hidden 32 --steps 200 (held-out: the last episodes)
 #   latents          feelworld-cache-latents --preset tiny --tactile-encoder tactile/tactile_encoder.safetensors
 #   train_<ablation> lerobot-train --policy.type=feelworld --policy.ablation={full,no_gate,no_hierarchical,visual_only}
 #                    on the latent cache's training episodes, same seed

@@ -67,6 +67,7 @@ TRAIN_COST = {
     "visual_only": "visual_only",
 }
 DONE = "stage.json"  # the marker of a finished stage, inside its folder
+STARTED = "stage.started"  # an in-place stage under way (removed when it finishes)
 STAGE_TIMEOUT_S = 6 * 3600
 
 
@@ -80,7 +81,7 @@ class Recipe:
     demo_steps: int = 60  # control steps per demonstration (6 fps)
     image_size: int = 96
     val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
-    tactile_steps: int = 400
+    tactile_steps: int = 200
     train_steps: int = 120
     batch_size: int = 8
     n_context: int = 9
@@ -182,20 +183,27 @@ class Pipeline:
     def done(self, stage: str) -> bool:
         return (self.path(stage) / DONE).is_file()
 
-    def stage(self, stage: str, build) -> None:
-        """Run `build(tmp) -> argv` into `<stage>.tmp` unless the stage is done; rename on success."""
+    def stage(self, stage: str, build, in_place: bool = False) -> None:
+        """Run `build(tmp) -> argv` into `<stage>.tmp` unless the stage is done; rename on success.
+
+        `in_place` stages write into `<stage>` itself (their outputs record their own path, as the
+        tactile decoder records its encoder's file); a `STARTED` file marks them as this tool's."""
         final = self.path(stage)
         if self.done(stage):
             logger.info("stage %s: done, reused (%s)", stage, final)
             return
-        if final.exists():
+        ours = in_place and (final / STARTED).is_file()
+        if final.exists() and not ours:
             raise RuntimeError(
                 f"{final} exists without its marker {DONE}: not written by this tool, or by an older run; "
                 "move it away to rerun the stage"
             )
-        tmp = self.path(f"{stage}.tmp")
+        tmp = final if in_place else self.path(f"{stage}.tmp")
         if tmp.exists():
             shutil.rmtree(tmp)  # an interrupted attempt of this tool's own stage, redone from scratch
+        if in_place:
+            tmp.mkdir(parents=True)
+            (tmp / STARTED).write_text(stage)
         argv = build(tmp)
         # Commands that want to create their output folder themselves get its parent.
         tmp.parent.mkdir(parents=True, exist_ok=True)
@@ -223,7 +231,10 @@ class Pipeline:
         (tmp / DONE).write_text(
             json.dumps({"stage": stage, "argv": [str(a) for a in argv], "wall_s": round(wall, 1)}, indent=1)
         )
-        tmp.rename(final)
+        if in_place:
+            (tmp / STARTED).unlink()
+        else:
+            tmp.rename(final)
         self.timings[stage] = wall
         logger.info("stage %s: finished in %.0f s", stage, wall)
 
@@ -263,6 +274,7 @@ class Pipeline:
                          "--repo-id", self.repo, "--out", tmp, "--latent-dim", tdim, "--hidden", thidden,
                          "--steps", r.tactile_steps, "--val-fraction", r.val_fraction, "--seed", r.demo_seed,
                          "--device", r.device],
+            in_place=True,  # the decoder records its encoder's path: write where it stays
         )  # fmt: skip
         self.stage(
             "latents",

@@ -85,3 +85,24 @@ def test_stage_runs_once_and_a_failed_stage_leaves_no_marker(tmp_path):
     (tmp_path / "again.tmp" / "partial").write_text("x")
     pipe.stage("again", build)
     assert not (tmp_path / "again" / "partial").exists()
+
+
+def test_in_place_stage_writes_into_its_folder_and_redoes_its_own_interrupted_attempt(tmp_path):
+    pipe = _pipe(tmp_path)
+    seen = []
+
+    def build(tmp):
+        seen.append(tmp)
+        return [sys.executable, "-c", f"import pathlib; (pathlib.Path({str(tmp)!r}) / 'out').write_text('x')"]
+
+    (tmp_path / "tac").mkdir()
+    (tmp_path / "tac" / CL.STARTED).write_text("tac")  # an interrupted attempt of this tool
+    (tmp_path / "tac" / "stale").write_text("x")
+    pipe.stage("tac", build, in_place=True)
+    assert seen == [tmp_path / "tac"]
+    assert (tmp_path / "tac" / "out").is_file() and (tmp_path / "tac" / CL.DONE).is_file()
+    assert not (tmp_path / "tac" / "stale").exists() and not (tmp_path / "tac" / CL.STARTED).exists()
+    # A folder this tool did not start is never removed.
+    (tmp_path / "foreign").mkdir()
+    with pytest.raises(RuntimeError, match="not written by this tool"):
+        pipe.stage("foreign", build, in_place=True)
