@@ -57,6 +57,8 @@ def test_closed_loop_smoke_recipe_writes_the_report_and_resumes(tmp_path):
     md = (out / "report.md").read_text()
     assert "## Table III" in md and "no pretrained features" in md and "## Failure modes by kind" in md
     assert "Table I" in md  # feelworld-eval's tables are included
+    # The tactile decoder belongs to the checkpoints' tactile encoder (same file): Chamfer is computed.
+    assert "belongs to tactile encoder" not in (out / "offline" / "report.md").read_text()
     assert (out / "report.png").stat().st_size > 10_000
     # The full model's goal and CEM settings reached lerobot-eval's policy config.
     argv = json.loads((out / "eval_contact_aware" / "stage.json").read_text())["argv"]
