@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import add_dataset_args, check_dataset_args, log_to_console, one_line_errors
 from lerobot_feelworld.planning.costs import COSTS
 
 logger = logging.getLogger(__name__)
@@ -25,8 +26,7 @@ logger = logging.getLogger(__name__)
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="feelworld-plan", description=__doc__.split("\n\n")[0])
     p.add_argument("--policy-path", required=True, help="checkpoint folder (…/pretrained_model) or Hub id")
-    p.add_argument("--dataset-root", help="local LeRobot dataset folder")
-    p.add_argument("--repo-id", help="dataset repo id (with --dataset-root, the id recorded for it)")
+    add_dataset_args(p)
     p.add_argument("--episode", type=int, default=0)
     p.add_argument("--frame", type=int, default=None, help="frame to plan from (default: n_context - 1)")
     p.add_argument(
@@ -39,8 +39,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="output folder for plan.json and plan.png")
     args = p.parse_args(argv)
-    if args.dataset_root is None and args.repo_id is None:
-        p.error("give --dataset-root or --repo-id")
+    check_dataset_args(p, args)
     return args
 
 
@@ -190,14 +189,11 @@ def plot(report: dict[str, Any], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_console()
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    try:
+    with one_line_errors("feelworld-plan: error", ValueError, KeyError, IndexError, FileNotFoundError):
         report = evaluate(args)
-    except (ValueError, KeyError, IndexError, FileNotFoundError) as err:
-        # Bad input: one line on the command line, not a traceback.
-        raise SystemExit(f"feelworld-plan: error: {err}") from None
     (args.out / "plan.json").write_text(json.dumps(report, indent=2))
     plot(report, args.out / "plan.png")
     logger.info("Wrote %s and %s", args.out / "plan.json", args.out / "plan.png")

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import add_dataset_args, check_dataset_args, log_to_console, one_line_errors
 from lerobot_feelworld.eval import data as D
 from lerobot_feelworld.eval import evaluate as E
 from lerobot_feelworld.eval import metrics as M
@@ -30,8 +31,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="feelworld-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--policy-path", nargs="+", required=True, help="checkpoint folders (…/pretrained_model)")
     p.add_argument("--names", nargs="+", help="display names of the checkpoints (default: from the paths)")
-    p.add_argument("--dataset-root", help="local LeRobot dataset folder")
-    p.add_argument("--repo-id", help="dataset repo id (with --dataset-root, the id recorded for it)")
+    add_dataset_args(p)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--episodes", type=int, nargs="+", help="episodes to evaluate (default: all)")
     p.add_argument("--horizons", type=int, nargs="+", default=list(E.DEFAULT_HORIZONS))
@@ -51,8 +51,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--figure-episodes", type=int, default=2, help="episodes with a timeline figure")
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
-    if args.dataset_root is None and args.repo_id is None:
-        p.error("give --dataset-root or --repo-id")
+    check_dataset_args(p, args)
     if args.names and len(args.names) != len(args.policy_path):
         p.error(f"--names has {len(args.names)} entries for {len(args.policy_path)} checkpoints")
     if args.stride < 1 or args.batch_size < 1:
@@ -282,13 +281,12 @@ def _json_ready(x):
 def main(argv: list[str] | None = None) -> None:
     from lerobot_feelworld.eval.report import markdown
 
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_console()
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    try:
+    errors = (E.EvalInputError, M.WeightsMissing, FileNotFoundError, ValueError, KeyError, IndexError)
+    with one_line_errors("feelworld-eval", *errors):
         report = run(args)
-    except (E.EvalInputError, M.WeightsMissing, FileNotFoundError, ValueError, KeyError, IndexError) as e:
-        raise SystemExit(f"feelworld-eval: {e}") from None
     report = _json_ready(report)
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
     (args.out / "report.md").write_text(markdown(report))

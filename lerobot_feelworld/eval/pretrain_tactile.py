@@ -24,9 +24,11 @@ import torch
 from torch import Tensor
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import add_dataset_args, check_dataset_args, log_to_console, one_line_errors
 from lerobot_feelworld.eval import data as D
 from lerobot_feelworld.eval import metrics as M
 from lerobot_feelworld.eval.decoders import PointCloudEncoder, TactileDecoder, save_module
+from lerobot_feelworld.eval.fit import fit
 
 logger = logging.getLogger(__name__)
 
@@ -36,8 +38,7 @@ DECODER_FILE = "tactile_decoder.safetensors"
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="feelworld-pretrain-tactile", description=__doc__.split("\n\n")[0])
-    p.add_argument("--dataset-root", help="local LeRobot dataset folder")
-    p.add_argument("--repo-id", help="dataset repo id (with --dataset-root, the id recorded for it)")
+    add_dataset_args(p)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--latent-dim", type=int, default=16, help="d_tau (must match the policy's tactile_dim)")
     p.add_argument("--hidden", type=int, default=32, help="hidden width (the policy's tactile_hidden)")
@@ -49,8 +50,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
-    if args.dataset_root is None and args.repo_id is None:
-        p.error("give --dataset-root or --repo-id")
+    check_dataset_args(p, args)
     return args
 
 
@@ -70,8 +70,6 @@ def load_clouds(ds, episodes: list[int]) -> tuple[Tensor, list[str]]:
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    from tqdm import tqdm
-
     from lerobot_feelworld.world_model.encoders import TactileEncoder
 
     ds = D.open_dataset(args.repo_id, args.dataset_root)
@@ -91,23 +89,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     enc = PointCloudEncoder(args.latent_dim, args.hidden).to(args.device)
     dec = TactileDecoder(args.latent_dim, n_points, args.decoder_hidden).to(args.device)
-    opt = torch.optim.AdamW([*enc.parameters(), *dec.parameters()], lr=args.lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
-    g = torch.Generator().manual_seed(args.seed)
-    losses = []
-    for _step in (bar := tqdm(range(args.steps), desc="pretrain tactile")):
+
+    def batch_loss(g: torch.Generator) -> Tensor:
         idx = torch.randint(len(train_x), (min(args.batch_size, len(train_x)),), generator=g)
         x = train_x[idx].to(args.device)
-        recon = dec(enc(x))
-        d = torch.cdist(recon, x)
-        loss = d.pow(2).min(2).values.mean() + d.pow(2).min(1).values.mean()  # squared Chamfer (mm^2)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        losses.append(loss.item())
-        if _step % 50 == 0:
-            bar.set_postfix(loss=f"{losses[-1]:.3f}", refresh=False)
+        d = torch.cdist(dec(enc(x)), x)
+        return d.pow(2).min(2).values.mean() + d.pow(2).min(1).values.mean()  # squared Chamfer (mm^2)
+
+    params = [*enc.parameters(), *dec.parameters()]
+    losses = fit(params, batch_loss, steps=args.steps, lr=args.lr, seed=args.seed, desc="pretrain tactile")
     args.out.mkdir(parents=True, exist_ok=True)
     enc_path, dec_path = args.out / ENCODER_FILE, args.out / DECODER_FILE
     save_module(
@@ -159,12 +149,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_console()
     args = parse_args(argv)
-    try:
+    with one_line_errors("feelworld-pretrain-tactile", ValueError, FileNotFoundError, KeyError):
         report = train(args)
-    except (ValueError, FileNotFoundError, KeyError) as e:
-        raise SystemExit(f"feelworld-pretrain-tactile: {e}") from None
     logger.info(
         "Held-out Chamfer %s mm (train %s mm); wrote %s and %s",
         report["chamfer_mm_heldout"],

@@ -20,9 +20,11 @@ import torch
 import torch.nn.functional as TF
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import add_dataset_args, check_dataset_args, log_to_console, one_line_errors
 from lerobot_feelworld.eval import data as D
 from lerobot_feelworld.eval import metrics as M
 from lerobot_feelworld.eval.decoders import VisualDecoder, save_module
+from lerobot_feelworld.eval.fit import fit
 
 logger = logging.getLogger(__name__)
 
@@ -30,8 +32,7 @@ logger = logging.getLogger(__name__)
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="feelworld-train-decoder", description=__doc__.split("\n\n")[0])
     p.add_argument("--policy-path", required=True, help="checkpoint whose visual encoder and cameras to use")
-    p.add_argument("--dataset-root", help="local LeRobot dataset folder")
-    p.add_argument("--repo-id", help="dataset repo id (with --dataset-root, the id recorded for it)")
+    add_dataset_args(p)
     p.add_argument("--out", type=Path, required=True, help="decoder file to write (.safetensors)")
     p.add_argument(
         "--image-size", help="HxW of the decoded frames (default: the dataset's, cut to the patch)"
@@ -47,8 +48,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
-    if args.dataset_root is None and args.repo_id is None:
-        p.error("give --dataset-root or --repo-id")
+    check_dataset_args(p, args)
     return args
 
 
@@ -94,8 +94,6 @@ def encode_dataset(policy, ds, episodes: list[int], hw, device: str, root, repo_
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-    from tqdm import tqdm
-
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
     policy = FeelWorldPolicy.from_pretrained(args.policy_path).to(args.device).eval()
@@ -127,23 +125,18 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     }
     torch.manual_seed(args.seed)
     dec = VisualDecoder(**{**config, "image_hw": hw}).to(args.device)
-    opt = torch.optim.AdamW(dec.parameters(), lr=args.lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
-    g = torch.Generator().manual_seed(args.seed)
-    loss_v = None
-    for step in (bar := tqdm(range(args.steps), desc="train decoder")):
+
+    def batch_loss(g: torch.Generator) -> torch.Tensor:
         i = torch.randint(n, (args.batch_size,), generator=g)
         view = torch.randint(v, (args.batch_size,), generator=g)
         tok, img = x_tr[i, view].to(args.device), y_tr[i, view].to(args.device)
         out = dec(tok, view.to(args.device))
-        loss = (out - img).abs().mean() + (out - img).pow(2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        loss_v = loss.item()
-        if step % 50 == 0:
-            bar.set_postfix(loss=f"{loss_v:.4f}", refresh=False)
+        return (out - img).abs().mean() + (out - img).pow(2).mean()
+
+    losses = fit(
+        dec.parameters(), batch_loss, steps=args.steps, lr=args.lr, seed=args.seed, desc="train decoder"
+    )
+    loss_v = losses[-1] if losses else None
 
     def quality(x, y) -> dict[str, float] | None:
         if x is None:
@@ -182,12 +175,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_console()
     args = parse_args(argv)
-    try:
+    with one_line_errors("feelworld-train-decoder", ValueError, FileNotFoundError, KeyError):
         report = train(args)
-    except (ValueError, FileNotFoundError, KeyError) as e:
-        raise SystemExit(f"feelworld-train-decoder: {e}") from None
     logger.info("Wrote %s (held-out reconstruction %s)", report["decoder"], report["reconstruction_heldout"])
 
 
