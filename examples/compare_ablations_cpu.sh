@@ -17,6 +17,7 @@ TAC_HIDDEN="${TAC_HIDDEN:-32}"
 REPO=local/feelworld_ablations
 CAMS='["cam_high","cam_left_wrist"]'
 mkdir -p "$OUT"
+source "$(dirname "${BASH_SOURCE[0]}")/ablations.sh"  # train_ablations, ckpt, eval_ablations
 
 feelworld-synth --out "$OUT/raw" --episodes 8 --frames 180 --height 64 --width 64
 feelworld-convert --raw-dir "$OUT/raw" --repo-id "$REPO" --root "$OUT/dataset" --cameras cam_high,cam_left_wrist
@@ -33,19 +34,11 @@ train() {  # train <ablation> <extra flags...>
     --steps="$STEPS" --save_freq="$STEPS" --batch_size=8 --num_workers=0 --log_freq=50 \
     --wandb.enable=false "$@"
 }
-train full --policy.tactile_encoder="$TAC"
-train no_gate --policy.tactile_encoder="$TAC"
-train no_hierarchical --policy.tactile_encoder="$TAC" --policy.planner_cost=visual_only
-train visual_only --policy.planner_cost=visual_only
+train_ablations
 
-ckpt() { echo "$OUT/train_$1/checkpoints/last/pretrained_model"; }
 # One decoder for all four: they share the visual encoder (the decoder file records which).
 feelworld-train-decoder --policy-path "$(ckpt full)" --dataset-root "$OUT/dataset" --repo-id "$REPO" \
   --out "$OUT/decoder/visual_decoder.safetensors" --steps "${DEC_STEPS:-500}"
 
-feelworld-eval --policy-path "$(ckpt full)" "$(ckpt no_gate)" "$(ckpt no_hierarchical)" "$(ckpt visual_only)" \
-  --names full no_gate no_hierarchical visual_only \
-  --dataset-root "$OUT/dataset" --repo-id "$REPO" --out "$OUT/eval" --horizons 1 5 10 20 --stride 2 \
-  --decoder "$OUT/decoder/visual_decoder.safetensors" \
-  --tactile-decoder "$OUT/tactile/tactile_decoder.safetensors"
+eval_ablations "$OUT/dataset" --horizons 1 5 10 20 --stride 2
 echo "Report: $OUT/eval/report.md (figures next to it)"

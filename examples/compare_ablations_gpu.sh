@@ -15,6 +15,7 @@ STEPS="${STEPS:-100000}"
 WEIGHTS="${WEIGHTS:-$HOME/.cache/torch/hub/checkpoints}"  # alexnet-owt-7be5be79.pth, inception_v3_google-0cc3c7bd.pth, i3d_torchscript.pt
 CAMS='["cam_high","cam_left_wrist"]'
 mkdir -p "$OUT"
+source "$(dirname "${BASH_SOURCE[0]}")/ablations.sh"  # train_ablations, ckpt, eval_ablations
 
 # base preset: tactile_dim 256, tactile_hidden 256.
 feelworld-pretrain-tactile --dataset-root "$DATA" --repo-id "$REPO" --out "$OUT/tactile" \
@@ -30,19 +31,12 @@ train() {
     --output_dir="$OUT/train_$name" --steps="$STEPS" --batch_size=8 --num_workers=8 \
     --wandb.enable=false "$@"
 }
-train full --policy.tactile_encoder="$TAC"
-train no_gate --policy.tactile_encoder="$TAC"
-train no_hierarchical --policy.tactile_encoder="$TAC" --policy.planner_cost=visual_only
-train visual_only --policy.planner_cost=visual_only
+train_ablations
 
-ckpt() { echo "$OUT/train_$1/checkpoints/last/pretrained_model"; }
 feelworld-train-decoder --policy-path "$(ckpt full)" --dataset-root "$DATA" --repo-id "$REPO" \
   --out "$OUT/decoder/visual_decoder.safetensors" --image-size 224x224 --patch 16 --dim 512 --depth 8 \
   --heads 8 --steps 50000 --batch-size 64 --device cuda
 
-feelworld-eval --policy-path "$(ckpt full)" "$(ckpt no_gate)" "$(ckpt no_hierarchical)" "$(ckpt visual_only)" \
-  --names full no_gate no_hierarchical visual_only --dataset-root "$DATA" --repo-id "$REPO" --out "$OUT/eval" \
-  --horizons 1 5 10 20 40 80 --stride 4 --device cuda \
-  --decoder "$OUT/decoder/visual_decoder.safetensors" --tactile-decoder "$OUT/tactile/tactile_decoder.safetensors" \
+eval_ablations "$DATA" --horizons 1 5 10 20 40 80 --stride 4 --device cuda \
   --lpips-weights "$WEIGHTS/alexnet-owt-7be5be79.pth" --fid-weights "$WEIGHTS/inception_v3_google-0cc3c7bd.pth" \
   --fvd-weights "$WEIGHTS/i3d_torchscript.pt"
