@@ -145,25 +145,11 @@ def bench_eval(work: Path) -> dict:
         with open(work / log, "w") as f:
             subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=work, check=True)
 
-    run(
-        [
-            sys.executable,
-            "-m",
-            "dataset_tools.sim_demos",
-            "--task",
-            "chip",
-            "--episodes",
-            "2",
-            "--out",
-            "eval_raw",
-            "--steps",
-            "60",
-            "--failure-share",
-            "0",
-            "--no-progress",
-        ],
-        "demos.log",
-    )
+    # Two successful demos, written as `feelworld-sim-demos --steps 60 --failure-share 0` writes them.
+    raw = work / "eval_raw"
+    for old in raw.glob("episode_*.hdf5"):
+        old.unlink()
+    sim_demos.generate(raw, 2, sim_demos.DemoConfig(task="chip", steps=60, failure_share=0.0), progress=False)
     run(
         [
             sys.executable,

@@ -1,4 +1,5 @@
-"""Shared builders for the policy tests: tiny random-initialised configs and batches.
+"""Shared builders for the tests: tiny random-initialised configs and batches, and the tiny command
+lines (twin demos -> dataset, `lerobot-train` of a `tiny` policy) the end-to-end tests run.
 
 The `tiny` preset uses random-initialised encoders: these tests check the code, not features.
 """
@@ -7,6 +8,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import torch
@@ -15,10 +17,14 @@ from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
 CAMERAS = ("cam_high", "cam_left_wrist")
 SENSORS = ("left_finger", "right_finger")
 N_POINTS = 32
 IMAGE_HW = (24, 32)
+# The data contract's non-image keys of one observation, as the robot and the recorder give them.
+CONTRACT_KEYS = (F.STATE_KEY, *(F.tactile_key(s) for s in SENSORS), F.CONTACT_KEY, F.SLIP_KEY)
 
 
 def tiny_config(**overrides) -> FeelWorldConfig:
@@ -82,3 +88,55 @@ def run_logged(args: list[str], log: Path, env_extra: dict | None = None, timeou
     text = log.read_text()
     assert proc.returncode == 0, text[-4000:]
     return text
+
+
+def this_checkout_first() -> dict[str, str]:
+    """`env_extra` that makes a subprocess import this checkout's packages before installed ones."""
+    return {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+
+
+def twin_dataset(work: Path, task: str, repo_id: str, steps: int, timeout: int = 900) -> Path:
+    """Two successful twin demos of `steps` control steps (`feelworld-sim-demos`, 48 x 48 images,
+    8 x 8 taxels) converted with `feelworld-convert` (h264) into `work / "ds"`; logs in `work`."""
+    raw, root = work / "raw", work / "ds"
+    demos = ["--task", task, "--episodes", "2", "--out", str(raw), "--steps", str(steps), "--failure-share", "0",
+             "--height", "48", "--width", "48", "--taxels", "8x8", "--no-progress"]  # fmt: skip
+    convert = [
+        "--raw-dir",
+        str(raw),
+        "--repo-id",
+        repo_id,
+        "--root",
+        str(root),
+        "--vcodec",
+        "h264",
+        "--no-progress",
+    ]
+    env = this_checkout_first()
+    run_logged([sys.executable, "-m", "dataset_tools.sim_demos", *demos], work / "demos.log", env, timeout)
+    run_logged([sys.executable, "-m", "dataset_tools.convert", *convert], work / "convert.log", env, timeout)
+    return root
+
+
+def tiny_train_flags(
+    repo_id: str, root, out, steps: int = 2, save_freq: int = 2, n_context: int = 3
+) -> list[str]:
+    """Flags of the stock `lerobot-train` for a `tiny` feelworld policy on CPU: batch 2, no
+    workers, no W&B, a log line every step."""
+    return [
+        "--policy.type=feelworld",
+        "--policy.preset=tiny",
+        f"--policy.n_context={n_context}",
+        "--policy.rollout_steps=2",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--dataset.repo_id={repo_id}",
+        f"--dataset.root={root}",
+        f"--output_dir={out}",
+        f"--steps={steps}",
+        f"--save_freq={save_freq}",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        "--log_freq=1",
+    ]

@@ -21,6 +21,8 @@ from dataset_tools import imeta_layout as L  # noqa: E402
 from dataset_tools import sim_demos  # noqa: E402
 from lerobot_feelworld.features import IMETA_Y1_MAX_STEP_DELTA  # noqa: E402
 
+from helpers import twin_dataset  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -120,56 +122,7 @@ def test_entry_point_declared():
 @pytest.mark.e2e
 @pytest.mark.parametrize("task", ["chip", "fruit", "usb"])
 def test_two_demos_convert_and_contact_rises_at_the_grasp(tmp_path, task):
-    raw = tmp_path / "raw"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dataset_tools.sim_demos",
-            "--task",
-            task,
-            "--episodes",
-            "2",
-            "--out",
-            str(raw),
-            "--steps",
-            "40",
-            "--failure-share",
-            "0",
-            "--height",
-            "48",
-            "--width",
-            "48",
-            "--taxels",
-            "8x8",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
-    root = tmp_path / "ds"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dataset_tools.convert",
-            "--raw-dir",
-            str(raw),
-            "--repo-id",
-            f"local/sim_{task}",
-            "--root",
-            str(root),
-            "--vcodec",
-            "h264",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
+    root = twin_dataset(tmp_path, task, f"local/sim_{task}", steps=40)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset(f"local/sim_{task}", root=root)

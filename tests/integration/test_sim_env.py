@@ -3,10 +3,6 @@ its observations, its info, and one stock `lerobot-eval` episode of a tiny feelw
 trained on twin demonstrations."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +16,7 @@ from lerobot.envs.configs import EnvConfig  # noqa: E402
 import lerobot_policy_feelworld  # noqa: E402,F401  (registers the env, as LeRobot's plugin import does)
 from lerobot_feelworld import features as F  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-BIN = Path(sys.executable).parent
+from helpers import BIN, run_logged, this_checkout_first, tiny_train_flags, twin_dataset  # noqa: E402
 
 
 def _cfg(**kw):
@@ -106,85 +101,14 @@ def test_info_outcome_and_termination_on_failure():
         env.close()
 
 
-def _run(args, log: Path, cwd: Path, timeout=900):
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONPATH": str(ROOT)}
-    with open(log, "w") as f:
-        proc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout, cwd=cwd)
-    text = log.read_text()
-    assert proc.returncode == 0, text[-4000:]
-    return text
-
-
 @pytest.mark.e2e
 def test_lerobot_eval_runs_a_tiny_policy_trained_on_twin_demos(tmp_path):
     """Twin demos -> feelworld-convert -> lerobot-train (tiny) -> stock lerobot-eval, closed loop."""
-    _run(
-        [
-            sys.executable,
-            "-m",
-            "dataset_tools.sim_demos",
-            "--task",
-            "chip",
-            "--episodes",
-            "2",
-            "--out",
-            "raw",
-            "--steps",
-            "30",
-            "--failure-share",
-            "0",
-            "--height",
-            "48",
-            "--width",
-            "48",
-            "--taxels",
-            "8x8",
-            "--no-progress",
-        ],
-        tmp_path / "demos.log",
-        tmp_path,
-    )
-    _run(
-        [
-            sys.executable,
-            "-m",
-            "dataset_tools.convert",
-            "--raw-dir",
-            "raw",
-            "--repo-id",
-            "local/sim_chip",
-            "--root",
-            "ds",
-            "--vcodec",
-            "h264",
-            "--no-progress",
-        ],
-        tmp_path / "convert.log",
-        tmp_path,
-    )
-    _run(
-        [
-            str(BIN / "lerobot-train"),
-            "--policy.type=feelworld",
-            "--policy.preset=tiny",
-            "--policy.n_context=3",
-            "--policy.rollout_steps=2",
-            "--policy.device=cpu",
-            "--policy.push_to_hub=false",
-            "--dataset.repo_id=local/sim_chip",
-            "--dataset.root=ds",
-            "--output_dir=train",
-            "--steps=2",
-            "--save_freq=2",
-            "--batch_size=2",
-            "--num_workers=0",
-            "--wandb.enable=false",
-            "--log_freq=1",
-        ],
-        tmp_path / "train.log",
-        tmp_path,
-    )
-    log = _run(
+    twin_dataset(tmp_path, "chip", "local/sim_chip", steps=30)
+    env = this_checkout_first()
+    train = tiny_train_flags("local/sim_chip", "ds", "train")
+    run_logged([str(BIN / "lerobot-train"), *train], tmp_path / "train.log", env, 900)
+    log = run_logged(
         [
             str(BIN / "lerobot-eval"),
             "--policy.path=train/checkpoints/last/pretrained_model",
@@ -205,7 +129,8 @@ def test_lerobot_eval_runs_a_tiny_policy_trained_on_twin_demos(tmp_path):
             "--output_dir=eval",
         ],
         tmp_path / "eval.log",
-        tmp_path,
+        env,
+        900,
     )
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     overall = info["overall"]
