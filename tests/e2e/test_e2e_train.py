@@ -13,32 +13,18 @@ import torch
 
 from lerobot_feelworld import features as F
 
-from helpers import observation, run_logged
+from helpers import BIN, observation, run_logged, tiny_train_flags
 from tiny_dataset import write_tiny_dataset
 
 pytestmark = pytest.mark.e2e
 
-BIN = Path(sys.executable).parent
-COMMON = [
-    "--policy.type=feelworld",
-    "--policy.preset=tiny",
-    "--policy.n_context=3",
-    "--policy.rollout_steps=2",
-    "--policy.cem_samples=16",
-    "--policy.cem_elites=4",
-    "--policy.cem_iterations=2",
-    "--policy.device=cpu",
-    "--policy.push_to_hub=false",
-    "--dataset.repo_id=local/tiny_feelworld",
-    "--batch_size=2",
-    "--num_workers=0",
-    "--wandb.enable=false",
-    "--log_freq=1",
-]
+REPO = "local/tiny_feelworld"
+CEM = ["--policy.cem_samples=16", "--policy.cem_elites=4", "--policy.cem_iterations=2"]
 
 
-def _run(args, log: Path, env_extra=None, timeout=600) -> str:
-    return run_logged(args, log, env_extra, timeout)
+def _train(root: Path, out: Path, repo_id: str = REPO, steps: int = 2) -> list[str]:
+    """The stock lerobot-train command of a tiny policy (a checkpoint every 2 steps)."""
+    return [str(BIN / "lerobot-train"), *tiny_train_flags(repo_id, root, out, steps=steps), *CEM]
 
 
 @pytest.fixture(scope="module")
@@ -50,39 +36,33 @@ def dataset(tmp_path_factory):
 def trained(dataset, tmp_path_factory):
     work = tmp_path_factory.mktemp("train")
     out = work / "out"
-    log = _run(
-        [
-            str(BIN / "lerobot-train"),
-            *COMMON,
-            f"--dataset.root={dataset}",
-            f"--output_dir={out}",
-            "--steps=4",
-            "--save_freq=2",
-        ],
-        work / "train.log",
-    )
+    log = run_logged(_train(dataset, out, steps=4), work / "train.log")
     return out, log
 
 
-def test_lerobot_train_writes_checkpoints_that_load(trained, dataset):
+@pytest.fixture(scope="module")
+def checkpoint(trained) -> Path:
+    return trained[0] / "checkpoints" / "last" / "pretrained_model"
+
+
+def test_lerobot_train_writes_checkpoints_that_load(trained, checkpoint, dataset):
     out, log = trained
     assert "tf_vis" in log and "roll_slip" in log  # every loss term is logged
     assert "torchcodec" not in log or log.count("torchcodec") == 1  # the fallback is said once
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    assert json.loads((ckpt / "config.json").read_text())["type"] == "feelworld"
+    assert json.loads((checkpoint / "config.json").read_text())["type"] == "feelworld"
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
-    policy = FeelWorldPolicy.from_pretrained(ckpt)
+    policy = FeelWorldPolicy.from_pretrained(checkpoint)
     cfg = policy.config
     fps = 6
     delta = {k: [i / fps for i in cfg.observation_delta_indices] for k in cfg.input_features}
     delta[F.ACTION_KEY] = [i / fps for i in cfg.action_delta_indices]
     ds = LeRobotDataset("local/tiny_feelworld", root=dataset, delta_timestamps=delta, video_backend="pyav")
-    pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
     batch = torch.utils.data.default_collate([ds[3], ds[20]])
     batch = pre(batch)
     with torch.no_grad():
@@ -109,7 +89,7 @@ def test_resume_continues_from_the_checkpoint(trained, tmp_path):
     cfg = json.loads(cfg_path.read_text())
     cfg["output_dir"] = str(copy)
     cfg_path.write_text(json.dumps(cfg))
-    log = _run(
+    log = run_logged(
         [str(BIN / "lerobot-train"), f"--config_path={cfg_path}", "--resume=true", "--steps=6"],
         tmp_path / "resume.log",
     )
@@ -118,17 +98,12 @@ def test_resume_continues_from_the_checkpoint(trained, tmp_path):
 
 
 def test_two_process_data_parallel_training(dataset, tmp_path):
-    log = _run(
+    log = run_logged(
         [
             str(BIN / "torchrun"),
             "--nproc_per_node=2",
             "--master_port=29533",
-            str(BIN / "lerobot-train"),
-            *COMMON,
-            f"--dataset.root={dataset}",
-            f"--output_dir={tmp_path / 'out'}",
-            "--steps=2",
-            "--save_freq=2",
+            *_train(dataset, tmp_path / "out"),
         ],
         tmp_path / "ddp.log",
     )
@@ -136,12 +111,17 @@ def test_two_process_data_parallel_training(dataset, tmp_path):
     assert (tmp_path / "out" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
 
 
-def test_feelworld_plan_reports_curves_gate_and_action_distance(trained, dataset, tmp_path):
+def test_feelworld_plan_reports_curves_gate_and_action_distance(checkpoint, dataset, tmp_path):
     from lerobot_feelworld.plan_cli import main
 
-    out, _ = trained
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    args = ["--policy-path", str(ckpt), "--dataset-root", str(dataset), "--repo-id", "local/tiny_feelworld"]
+    args = [
+        "--policy-path",
+        str(checkpoint),
+        "--dataset-root",
+        str(dataset),
+        "--repo-id",
+        "local/tiny_feelworld",
+    ]
     main(
         [
             *args,
@@ -169,7 +149,7 @@ def test_feelworld_plan_reports_curves_gate_and_action_distance(trained, dataset
         main([*args, "--episode", "1", "--goal-frame", "100", "--out", str(tmp_path / "bad")])
 
 
-def test_goal_from_the_dataset_through_config(trained, dataset):
+def test_goal_from_the_dataset_through_config(checkpoint, dataset):
     """The goal given by flags (as with `lerobot-rollout --policy.goal_dataset_root=...`)."""
     from dataclasses import replace
 
@@ -177,8 +157,7 @@ def test_goal_from_the_dataset_through_config(trained, dataset):
 
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
-    out, _ = trained
-    policy = FeelWorldPolicy.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    policy = FeelWorldPolicy.from_pretrained(checkpoint)
     assert not bool(policy.goal_is_set)
     policy.config = replace(policy.config, goal_dataset_root=str(dataset), goal_episode=1, goal_frame=-1)
     ds = LeRobotDataset("local/tiny_feelworld", root=dataset, video_backend="pyav")
@@ -199,10 +178,10 @@ def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):
     """feelworld-cache-latents, then the stock lerobot-train reads the latents (no video, no
     encoder passes); without the cameras named, the policy says which flag to pass."""
     cache = tmp_path / "cache"
-    _run(
+    run_logged(
         [
             str(BIN / "feelworld-cache-latents"),
-            "--repo-id=local/tiny_feelworld",
+            f"--repo-id={REPO}",
             f"--root={dataset}",
             f"--out-root={cache}",
             "--preset=tiny",
@@ -211,35 +190,27 @@ def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):
         ],
         tmp_path / "cache.log",
     )
-    args = [
-        str(BIN / "lerobot-train"),
-        *COMMON,
-        f"--dataset.root={cache}",
-        "--dataset.repo_id=local/tiny_feelworld_latents",
-    ]
-    args += ["--steps=2", "--save_freq=2"]
+    latents = f"{REPO}_latents"
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     refused = subprocess.run(
-        [*args, f"--output_dir={tmp_path / 'no_cams'}"], capture_output=True, text=True, env=env
+        _train(cache, tmp_path / "no_cams", latents), capture_output=True, text=True, env=env
     )
     assert refused.returncode != 0 and "--policy.cameras" in refused.stdout + refused.stderr
-    log = _run(
-        [*args, f"--output_dir={tmp_path / 'out'}", '--policy.cameras=["cam_high","cam_left_wrist"]'],
+    log = run_logged(
+        [*_train(cache, tmp_path / "out", latents), '--policy.cameras=["cam_high","cam_left_wrist"]'],
         tmp_path / "train.log",
     )
     assert "tf_vis" in log
     assert (tmp_path / "out" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
 
 
-def test_python_example_runs_on_a_checkpoint(trained, dataset, tmp_path):
-    out, _ = trained
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+def test_python_example_runs_on_a_checkpoint(checkpoint, dataset, tmp_path):
     example = Path(__file__).parents[2] / "examples" / "plan_from_python.py"
-    log = _run(
+    log = run_logged(
         [
             sys.executable,
             str(example),
-            str(ckpt),
+            str(checkpoint),
             str(dataset),
             "--repo-id",
             "local/tiny_feelworld",

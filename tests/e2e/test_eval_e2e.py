@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import run_logged
+from helpers import BIN, run_logged, tiny_train_flags
 from tiny_dataset import write_tiny_dataset
 
 pytestmark = pytest.mark.e2e
 
-BIN = Path(sys.executable).parent
 REPO = "local/tiny_feelworld"
 FRAMES, EPISODES, C = 16, 3, 3
 
@@ -24,27 +23,8 @@ def _run(args, log: Path, env_extra=None, timeout=900) -> str:
 
 
 def _train(ds: Path, out: Path, *extra):
-    _run(
-        [
-            str(BIN / "lerobot-train"),
-            "--policy.type=feelworld",
-            "--policy.preset=tiny",
-            f"--policy.n_context={C}",
-            "--policy.rollout_steps=2",
-            "--policy.device=cpu",
-            "--policy.push_to_hub=false",
-            f"--dataset.repo_id={REPO}",
-            f"--dataset.root={ds}",
-            "--batch_size=2",
-            "--num_workers=0",
-            "--wandb.enable=false",
-            "--steps=4",
-            "--save_freq=4",
-            f"--output_dir={out}",
-            *extra,
-        ],
-        out.parent / f"{out.name}.log",
-    )
+    flags = tiny_train_flags(REPO, ds, out, steps=4, save_freq=4, n_context=C)
+    _run([str(BIN / "lerobot-train"), *flags, *extra], out.parent / f"{out.name}.log")
     return out / "checkpoints" / "last" / "pretrained_model"
 
 

@@ -32,11 +32,10 @@ from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config  # noqa: E4
 from lerobot_feelworld.robots.imeta_y1.imeta_y1 import flat_state_layout  # noqa: E402
 from lerobot_feelworld.video import video_backend  # noqa: E402
 
-from helpers import run_logged
+from helpers import BIN, CONTRACT_KEYS, run_logged, tiny_train_flags
 
 pytestmark = pytest.mark.e2e
 
-BIN = Path(sys.executable).parent
 SIZE = 32
 GRID = [4, 8]
 N = 32
@@ -55,12 +54,21 @@ DATASET = [
     "--dataset.single_task=pick up the chip",
     "--dataset.rgb_encoder.vcodec=h264",
 ]
+
+
+def _dataset(name: str, root: Path, episodes: int, seconds: int) -> list[str]:
+    """Where and how much a recorder records: `episodes` of `seconds` into `root` (repo local/<name>)."""
+    return [
+        f"--dataset.repo_id=local/{name}",
+        f"--dataset.root={root}",
+        f"--dataset.num_episodes={episodes}",
+        f"--dataset.episode_time_s={seconds}",
+        *DATASET,
+    ]
+
+
 PLAN = ["--policy.device=cpu", "--policy.cem_samples=8", "--policy.cem_iterations=1"]
 PSNR_DB = 25.0  # h264 on 32 x 32 images: about 30 dB seen
-
-
-def _run(args, log: Path, env_extra=None, timeout=600) -> str:
-    return run_logged(args, log, env_extra, timeout)
 
 
 @pytest.fixture(scope="module")
@@ -71,18 +79,14 @@ def work(tmp_path_factory):
 @pytest.fixture(scope="module")
 def demos(work):
     root = work / "demos"
-    _run(
+    run_logged(
         [
             sys.executable,
             "-m",
             "dataset_tools.record",
             *ROBOT,
             "--teleop.type=imeta_y1_scripted",
-            "--dataset.repo_id=local/chip_demos",
-            f"--dataset.root={root}",
-            "--dataset.num_episodes=2",
-            "--dataset.episode_time_s=8",
-            *DATASET,
+            *_dataset("chip_demos", root, episodes=2, seconds=8),
             "--progress=false",
         ],
         work / "demos.log",
@@ -93,32 +97,15 @@ def demos(work):
 @pytest.fixture(scope="module")
 def checkpoint(work, demos):
     out = work / "train"
-    _run(
-        [
-            str(BIN / "lerobot-train"),
-            "--policy.type=feelworld",
-            "--policy.preset=tiny",
-            f"--policy.cameras={json.dumps(CAMS)}",
-            "--policy.n_context=3",
-            "--policy.rollout_steps=2",
-            "--policy.cem_samples=8",
-            "--policy.cem_elites=4",
-            "--policy.cem_iterations=1",
-            "--policy.device=cpu",
-            "--policy.push_to_hub=false",
-            "--dataset.repo_id=local/chip_demos",
-            f"--dataset.root={demos}",
-            f"--output_dir={out}",
-            "--steps=2",
-            "--save_freq=2",
-            "--batch_size=2",
-            "--num_workers=0",
-            "--wandb.enable=false",
-            "--log_freq=1",
-        ],
-        work / "train.log",
-    )
+    flags = tiny_train_flags("local/chip_demos", demos, out)
+    cameras = f"--policy.cameras={json.dumps(CAMS)}"
+    cem = ["--policy.cem_samples=8", "--policy.cem_elites=4", "--policy.cem_iterations=1"]
+    run_logged([str(BIN / "lerobot-train"), *flags, cameras, *cem], work / "train.log")
     return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def _reopen(name: str, root: Path) -> LeRobotDataset:
+    return LeRobotDataset(f"local/{name}", root=root, video_backend=video_backend())
 
 
 def _episodes(ds: LeRobotDataset) -> dict[int, list[dict]]:
@@ -157,21 +144,36 @@ def _replay(frames: list[dict], seed: int, check) -> str:
 
 
 def _check_contract(i, frame, want, obs):
-    for key in (
-        F.STATE_KEY,
-        F.tactile_key("left_finger"),
-        F.tactile_key("right_finger"),
-        F.CONTACT_KEY,
-        F.SLIP_KEY,
-    ):
+    for key in CONTRACT_KEYS:
         np.testing.assert_array_equal(frame[key].numpy(), want[key], err_msg=f"frame {i} {key}")
     for cam in CAMS:
         img = (frame[F.image_key(cam)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         assert _psnr(img, want[F.image_key(cam)]) > PSNR_DB, (i, cam)
 
 
+def _check_folded(names: list[str]):
+    """A `_replay` check: the stock recorder's folded `observation.state` equals the robot's floats."""
+
+    def check(i, frame, want, obs):
+        folded = np.array([obs[k] for k in names], np.float32)
+        np.testing.assert_array_equal(frame[F.STATE_KEY].numpy(), folded, err_msg=f"frame {i}")
+
+    return check
+
+
+def _policy_flags(checkpoint: Path, demos: Path) -> list[str]:
+    """The sim robot driven by the checkpoint, its goal from the recorded demos."""
+    return [
+        *ROBOT,
+        f"--policy.path={checkpoint}",
+        *PLAN,
+        f"--policy.goal_dataset_root={demos}",
+        "--policy.goal_dataset_repo_id=local/chip_demos",
+    ]
+
+
 def test_feelworld_record_demos_reopen_equal_to_the_twin(demos):
-    ds = LeRobotDataset("local/chip_demos", root=demos, video_backend=video_backend())
+    ds = _reopen("chip_demos", demos)
     assert ds.meta.total_episodes == 2 and ds.meta.total_frames == 2 * 48
     assert ds.features[F.tactile_key("left_finger")]["shape"] == (N, 3)
     records = [json.loads(x) for x in (demos / "meta" / "feelworld_episodes.jsonl").read_text().splitlines()]
@@ -184,62 +186,46 @@ def test_feelworld_record_demos_reopen_equal_to_the_twin(demos):
 
 def test_stock_lerobot_record_with_the_scripted_teleop(work):
     root = work / "stock_demos"
-    _run(
+    run_logged(
         [
             str(BIN / "lerobot-record"),
             *ROBOT,
             "--teleop.type=imeta_y1_scripted",
             "--teleop.episode_steps=12",
-            "--dataset.repo_id=local/stock_demos",
-            f"--dataset.root={root}",
-            "--dataset.num_episodes=2",
-            "--dataset.episode_time_s=2",
+            *_dataset("stock_demos", root, episodes=2, seconds=2),
             "--dataset.reset_time_s=0",
             "--dataset.no_stamp=true",
-            *DATASET,
             "--play_sounds=false",
             "--robot.planner_deadline_s=5",
         ],
         work / "stock_demos.log",
     )
-    ds = LeRobotDataset("local/stock_demos", root=root, video_backend=video_backend())
+    ds = _reopen("stock_demos", root)
     assert ds.meta.total_episodes == 2
     names = ds.features[F.STATE_KEY]["names"]
     assert names == flat_state_layout(list(F.DEFAULT_TACTILE_SENSORS), N)
     frames = _episodes(ds)[0]
 
-    def check(i, frame, want, obs):
-        folded = np.array([obs[k] for k in names], np.float32)
-        np.testing.assert_array_equal(frame[F.STATE_KEY].numpy(), folded, err_msg=f"frame {i}")
-
-    _replay(frames, 0, check)
+    _replay(frames, 0, _check_folded(names))
 
 
 def test_lerobot_rollout_one_episode(work, demos, checkpoint):
     root = work / "rollout_stock"
-    log = _run(
+    log = run_logged(
         [
             str(BIN / "lerobot-rollout"),
-            *ROBOT,
+            *_policy_flags(checkpoint, demos),
             "--robot.planner_deadline_s=60",
-            f"--policy.path={checkpoint}",
-            *PLAN,
-            f"--policy.goal_dataset_root={demos}",
-            "--policy.goal_dataset_repo_id=local/chip_demos",
             "--strategy.type=episodic",
-            "--dataset.repo_id=local/rollout_chip",
-            f"--dataset.root={root}",
-            "--dataset.num_episodes=1",
-            "--dataset.episode_time_s=6",
+            *_dataset("rollout_chip", root, episodes=1, seconds=6),
             "--dataset.no_stamp=true",
             "--fps=6",
-            *DATASET,
             "--play_sounds=false",
             "--return_to_initial_position=false",
         ],
         work / "rollout_stock.log",
     )
-    ds = LeRobotDataset("local/rollout_chip", root=root, video_backend=video_backend())
+    ds = _reopen("rollout_chip", root)
     assert ds.meta.total_episodes == 1 and ds.meta.total_frames >= 2
     acts = np.stack([ds[i][F.ACTION_KEY].numpy() for i in range(len(ds))])
     assert np.all(np.isfinite(acts))
@@ -248,36 +234,24 @@ def test_lerobot_rollout_one_episode(work, demos, checkpoint):
     assert "0 refused" in log and "deadline misses" in log
     names = ds.features[F.STATE_KEY]["names"]
 
-    def check(i, frame, want, obs):
-        folded = np.array([obs[k] for k in names], np.float32)
-        np.testing.assert_array_equal(frame[F.STATE_KEY].numpy(), folded, err_msg=f"frame {i}")
-
-    _replay(_episodes(ds)[0], 0, check)  # the rollout's scene is the connect scene (seed 0)
+    _replay(_episodes(ds)[0], 0, _check_folded(names))  # the rollout's scene is the connect scene (seed 0)
 
 
 def test_feelworld_record_rollout_with_planner_fields(work, demos, checkpoint):
     root = work / "rollout_fw"
-    _run(
+    run_logged(
         [
             sys.executable,
             "-m",
             "dataset_tools.record",
-            *ROBOT,
-            f"--policy.path={checkpoint}",
-            *PLAN,
-            f"--policy.goal_dataset_root={demos}",
-            "--policy.goal_dataset_repo_id=local/chip_demos",
-            "--dataset.repo_id=local/rollout_fw",
-            f"--dataset.root={root}",
-            "--dataset.num_episodes=1",
-            "--dataset.episode_time_s=1",
-            *DATASET,
+            *_policy_flags(checkpoint, demos),
+            *_dataset("rollout_fw", root, episodes=1, seconds=1),
             "--progress=false",
             "--robot.planner_deadline_s=60",
         ],
         work / "rollout_fw.log",
     )
-    ds = LeRobotDataset("local/rollout_fw", root=root, video_backend=video_backend())
+    ds = _reopen("rollout_fw", root)
     assert ds.meta.total_frames == 6
     frames = _episodes(ds)[0]
     replanned = [float(f[REPLANNED_KEY].reshape(-1)[0]) for f in frames]

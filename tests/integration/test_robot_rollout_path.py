@@ -24,7 +24,7 @@ from lerobot_feelworld.processor_feelworld import (  # noqa: E402
 )
 from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config  # noqa: E402
 
-from helpers import tiny_config  # noqa: E402
+from helpers import CONTRACT_KEYS, tiny_config  # noqa: E402
 
 N = 32  # helpers.N_POINTS
 GRID = [4, 8]
@@ -59,13 +59,7 @@ def test_stock_fold_then_split_gives_the_contract(robot_obs):
     step = split_state_step(cfg.input_features)
     out = step.observation({F.STATE_KEY: folded.unsqueeze(0)})
     want = contract_observation(robot, obs)
-    for key in (
-        F.STATE_KEY,
-        F.tactile_key("left_finger"),
-        F.tactile_key("right_finger"),
-        F.CONTACT_KEY,
-        F.SLIP_KEY,
-    ):
+    for key in CONTRACT_KEYS:
         np.testing.assert_array_equal(out[key][0].numpy(), want[key], err_msg=key)
 
 
