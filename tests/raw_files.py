@@ -112,11 +112,19 @@ def write_official(path: Path, T: int = 40, cams=("cam_high", "cam_left_wrist"),
 
 
 # Corruptions of an official file (applied to an open h5py.File)
-def nan_points(f):
-    pts = f["observation/tactile/left_finger/points"]
-    arr = pts[()]
-    arr[7, 3, 1] = np.nan
-    pts[...] = arr
+def bad_point(sensor: str, index: tuple[int, int, int], value: float):
+    """A corruption that sets one coordinate of `sensor`'s clouds (frame, point, axis) to `value`."""
+
+    def corrupt(f):
+        pts = f[f"observation/tactile/{sensor}/points"]
+        arr = pts[()]
+        arr[index] = value
+        pts[...] = arr
+
+    return corrupt
+
+
+nan_points = bad_point("left_finger", (7, 3, 1), np.nan)
 
 
 def bad_jpeg(f):

@@ -23,14 +23,7 @@ from dataset_tools.errors import RawDataError
 from dataset_tools.imeta_hdf5 import ImetaHdf5Reader
 from dataset_tools.journal import Journal
 from dataset_tools.synth import SynthConfig, generate
-from lerobot_feelworld.features import (
-    ACTION_KEY,
-    CONTACT_KEY,
-    SLIP_KEY,
-    STATE_KEY,
-    image_key,
-    tactile_key,
-)
+from lerobot_feelworld.features import ACTION_KEY, CONTACT_KEY, SLIP_KEY, STATE_KEY, image_key, tactile_key
 from lerobot_feelworld.video import video_backend
 
 from raw_files import bad_jpeg, nan_points, write_official

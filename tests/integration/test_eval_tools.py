@@ -91,6 +91,16 @@ def work(tmp_path_factory):
     }
 
 
+def _untrained_decoder(policy, path: Path, image_hw: tuple[int, int]) -> Path:
+    """A small random visual decoder for `policy`'s encoder (32-d tokens, 4 per view, 2 views), saved
+    as feelworld-train-decoder saves one."""
+    dec = VisualDecoder(32, 4, 2, image_hw, patch=8, dim=16, depth=1, heads=2)
+    cfg = {"latent_dim": 32, "n_tokens": 4, "n_views": 2, "image_hw": list(image_hw), "patch": 8, "dim": 16,
+           "depth": 1, "heads": 2, "cameras": list(CAMERAS)}  # fmt: skip
+    save_module(dec, path, "feelworld_visual_decoder", cfg, policy.vision_encoder.fingerprint())
+    return path
+
+
 def _eval(work, out: Path, *extra, ckpts=("full", "visual_only")) -> dict:
     cli.main(
         [
@@ -218,11 +228,7 @@ def test_checkpoints_with_different_encoders_cannot_share_a_decoder(work, tmp_pa
 
     other = make_checkpoint(tmp_path / "seed1", work["ds"], encoder_seed=1)
     pol = FeelWorldPolicy.from_pretrained(work["full"])
-    dec = VisualDecoder(32, 4, 2, (24, 32), patch=8, dim=16, depth=1, heads=2)
-    cfg = {"latent_dim": 32, "n_tokens": 4, "n_views": 2, "image_hw": [24, 32], "patch": 8, "dim": 16,
-           "depth": 1, "heads": 2, "cameras": list(CAMERAS)}  # fmt: skip
-    path = tmp_path / "dec.safetensors"
-    save_module(dec, path, "feelworld_visual_decoder", cfg, pol.vision_encoder.fingerprint())
+    path = _untrained_decoder(pol, tmp_path / "dec.safetensors", (24, 32))
     with pytest.raises(SystemExit, match="different encoders cannot share one decoder"):
         cli.main(["--policy-path", str(work["full"]), str(other), "--dataset-root", str(work["ds"]),
                   "--repo-id", REPO, "--out", str(tmp_path / "o"), "--horizons", "1", "--decoder", str(path)])  # fmt: skip
@@ -376,11 +382,7 @@ def test_injected_backbones_reach_lpips_fid_and_fvd(work, tmp_path, monkeypatch)
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
     pol = FeelWorldPolicy.from_pretrained(work["full"])
-    dec = VisualDecoder(32, 4, 2, (16, 24), patch=8, dim=16, depth=1, heads=2)
-    cfg = {"latent_dim": 32, "n_tokens": 4, "n_views": 2, "image_hw": [16, 24], "patch": 8, "dim": 16,
-           "depth": 1, "heads": 2, "cameras": list(CAMERAS)}  # fmt: skip
-    path = tmp_path / "dec.safetensors"
-    save_module(dec, path, "feelworld_visual_decoder", cfg, pol.vision_encoder.fingerprint())
+    path = _untrained_decoder(pol, tmp_path / "dec.safetensors", (16, 24))
     seen = {"fid": [], "fvd": []}
 
     def feats(kind):

@@ -17,7 +17,7 @@ from dataset_tools.errors import RawDataError
 from dataset_tools.imeta_hdf5 import ImetaHdf5Reader
 from dataset_tools.synth import SynthConfig, write_episode
 
-from raw_files import bad_jpeg, nan_points, write_official
+from raw_files import bad_jpeg, bad_point, nan_points, write_official
 
 TINY = SynthConfig(frames=60, height=48, width=64, points=64, slip_prob=1.0)
 READER = ImetaHdf5Reader()
@@ -199,11 +199,7 @@ def _short_camera(f):
         ds[i] = d
 
 
-def _inf_points(f):
-    pts = f["observation/tactile/right_finger/points"]
-    arr = pts[()]
-    arr[2, 0, 2] = np.inf
-    pts[...] = arr
+_inf_points = bad_point("right_finger", (2, 0, 2), np.inf)
 
 
 def _empty(f):
