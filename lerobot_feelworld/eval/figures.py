@@ -32,6 +32,14 @@ def _plt():
     return plt
 
 
+def _save(fig, path: Path) -> Path:
+    """Lay out, write (100 dpi) and close a figure; -> its path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    _plt().close(fig)
+    return path
+
+
 def horizon_figure(results: dict[str, dict], path: Path) -> Path | None:
     """Each metric against the rollout horizon, one line per checkpoint (Fig. 4)."""
     plt = _plt()
@@ -59,10 +67,7 @@ def horizon_figure(results: dict[str, dict], path: Path) -> Path | None:
         ax.axis("off")
     axes.flat[0].legend(fontsize=8)
     fig.suptitle("Open-loop rollout error against the horizon")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def timeline_figure(name: str, result: dict[str, Any], episode: str, cameras: list[str], path: Path) -> Path:
@@ -113,10 +118,7 @@ def timeline_figure(name: str, result: dict[str, Any], episode: str, cameras: li
         f"{name}, episode {episode}" + (f"\n({'; '.join(sorted(set(missing)))})" if missing else ""),
         fontsize=9,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def strip_figure(results: dict[str, dict], path: Path) -> Path | None:
@@ -145,10 +147,7 @@ def strip_figure(results: dict[str, dict], path: Path) -> Path | None:
         f"episode {ref['episode']}, context ending at frame {ref['start']}, camera {ref['camera']}",
         fontsize=9,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def clouds_figure(results: dict[str, dict], path: Path) -> Path | None:
@@ -168,7 +167,4 @@ def clouds_figure(results: dict[str, dict], path: Path) -> Path | None:
             ax.set_title(f"{n}: {cl['sensor']} +{h}", fontsize=7)
             ax.tick_params(labelsize=5)
     fig.axes[0].legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
