@@ -84,12 +84,53 @@ class Task:
         return float(np.mean(pad_normal_forces(model, data, self.pad_ids, self.obj_geoms)))
 
 
-class ChipTask(Task):
+class LiftTask(Task):
+    """A grasp-and-lift task (chip, fruit): the object, `self.geom` of `self.body`, is damaged
+    (`DAMAGE`, shown by `DAMAGED_RGBA`) once the grip force exceeds its hidden
+    `hidden[DAMAGE_FORCE]`; success is lifted by `LIFT_HEIGHT` and held."""
+
+    DAMAGE: str  # the outcome a too-firm grip causes
+    DAMAGE_FORCE: str  # its key in `hidden` (N)
+    DAMAGED_RGBA: tuple[float, float, float, float]
+
+    def monitor(self, model, data):
+        f = self.grip_force(model, data)
+        self.events["peak_grip_n"] = max(self.events["peak_grip_n"], f)
+        if not self.events[self.DAMAGE] and f > self.hidden[self.DAMAGE_FORCE]:
+            self.events[self.DAMAGE] = True
+            model.geom_rgba[self.geom] = self.DAMAGED_RGBA  # damage shows
+        if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT:
+            self.events["lifted"] = True
+        self.events["grasped"] |= f > 0.2
+
+    def object_pos(self, data) -> np.ndarray:
+        return data.xpos[self.body].copy()
+
+    def knocked_off(self, data) -> bool:
+        """Lost before the grasp (a task with a support says when)."""
+        return False
+
+    def outcome(self, model, data):
+        if self.events[self.DAMAGE]:
+            return self.DAMAGE
+        if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
+            return SUCCESS
+        if self.knocked_off(data):
+            return DROPPED
+        if self.events["grasped"] and not self.held(model, data):
+            return DROPPED  # slipped out of the grasp
+        return MISSED
+
+
+class ChipTask(LiftTask):
     """Grasp and lift a thin fragile plate from a pedestal; it breaks above its breaking force."""
 
     def __init__(self):
         super().__init__("chip", "Grasp the fragile chip gently and lift it without breaking it")
 
+    DAMAGE = BROKEN
+    DAMAGE_FORCE = "break_force_n"
+    DAMAGED_RGBA = (0.5, 0.25, 0.1, 1)  # a broken chip shows it
     CHIP_HALF = (0.020, 0.020, 0.002)  # m
     PEDESTAL_HALF = (0.006, 0.006, 0.015)
 
@@ -108,8 +149,8 @@ class ChipTask(Task):
     def bind(self, model):
         super().bind(model)
         self.obj_geoms = {model.geom("chip").id}
-        self.chip_geom = model.geom("chip").id
-        self.chip_body = model.body("chip").id
+        self.geom = self.chip_geom = model.geom("chip").id
+        self.body = self.chip_body = model.body("chip").id
         self.pedestal_body = model.body("pedestal").id
         self.qadr = model.jnt_qposadr[model.joint("chip").id]
 
@@ -128,36 +169,19 @@ class ChipTask(Task):
         self.start_z = z
         self.events = {BROKEN: False, "lifted": False, "grasped": False, "peak_grip_n": 0.0}
 
-    def monitor(self, model, data):
-        f = self.grip_force(model, data)
-        self.events["peak_grip_n"] = max(self.events["peak_grip_n"], f)
-        if not self.events[BROKEN] and f > self.hidden["break_force_n"]:
-            self.events[BROKEN] = True
-            model.geom_rgba[self.chip_geom] = (0.5, 0.25, 0.1, 1)  # a broken chip shows it
-        if data.xpos[self.chip_body][2] > self.start_z + LIFT_HEIGHT:
-            self.events["lifted"] = True
-        self.events["grasped"] |= f > 0.2
-
-    def object_pos(self, data) -> np.ndarray:
-        return data.xpos[self.chip_body].copy()
-
-    def outcome(self, model, data):
-        if self.events[BROKEN]:
-            return BROKEN
-        if data.xpos[self.chip_body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
-            return SUCCESS
-        if data.xpos[self.chip_body][2] < self.start_z - 0.01:
-            return DROPPED  # knocked off the pedestal
-        if self.events["grasped"] and not self.held(model, data):
-            return DROPPED  # slipped out of the grasp
-        return MISSED
+    def knocked_off(self, data) -> bool:
+        return bool(data.xpos[self.chip_body][2] < self.start_z - 0.01)  # off the pedestal
 
 
-class FruitTask(Task):
+class FruitTask(LiftTask):
     """Grasp and lift a compliant round fruit without bruising it (MuJoCo soft contact)."""
 
     def __init__(self):
         super().__init__("fruit", "Pick up the soft fruit and lift it without bruising it")
+
+    DAMAGE = BRUISED
+    DAMAGE_FORCE = "bruise_force_n"
+    DAMAGED_RGBA = (0.4, 0.2, 0.1, 1)
 
     def objects_xml(self) -> str:
         return """
@@ -192,28 +216,6 @@ class FruitTask(Task):
         data.qpos[self.qadr : self.qadr + 7] = (x, y, r, 1, 0, 0, 0)
         self.start_z = r
         self.events = {BRUISED: False, "lifted": False, "grasped": False, "peak_grip_n": 0.0}
-
-    def monitor(self, model, data):
-        f = self.grip_force(model, data)
-        self.events["peak_grip_n"] = max(self.events["peak_grip_n"], f)
-        if not self.events[BRUISED] and f > self.hidden["bruise_force_n"]:
-            self.events[BRUISED] = True
-            model.geom_rgba[self.geom] = (0.4, 0.2, 0.1, 1)
-        if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT:
-            self.events["lifted"] = True
-        self.events["grasped"] |= f > 0.2
-
-    def object_pos(self, data):
-        return data.xpos[self.body].copy()
-
-    def outcome(self, model, data):
-        if self.events[BRUISED]:
-            return BRUISED
-        if data.xpos[self.body][2] > self.start_z + LIFT_HEIGHT and self.held(model, data):
-            return SUCCESS
-        if self.events["grasped"] and not self.held(model, data):
-            return DROPPED  # slipped out of the grasp
-        return MISSED
 
 
 class UsbTask(Task):
