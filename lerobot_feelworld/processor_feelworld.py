@@ -28,9 +28,19 @@ from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.features import is_normalised_key
 
 
+class _ContractStep(ObservationProcessorStep):
+    """A FeelWorld observation step: it brings tensors into the data contract's form, whose
+    features the policy already declares, so it leaves the pipeline's feature set as it is."""
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
 @dataclass
 @ProcessorStepRegistry.register(name="feelworld_add_batch_dim")
-class FeelWorldBatchStep(ObservationProcessorStep):
+class FeelWorldBatchStep(_ContractStep):
     """Adds the batch axis to the FeelWorld observations LeRobot's own step leaves alone: a
     single point cloud (N, 3), a contact / slip flag (() or (1,)), precomputed latents."""
 
@@ -49,15 +59,10 @@ class FeelWorldBatchStep(ObservationProcessorStep):
                 out[key] = value.unsqueeze(0)
         return out
 
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features
-
 
 @dataclass
 @ProcessorStepRegistry.register(name="feelworld_tactile_points")
-class FeelWorldTactilePointsStep(ObservationProcessorStep):
+class FeelWorldTactilePointsStep(_ContractStep):
     """Reshapes tactile clouds stored flat, (..., 3N), back to (..., N, 3); a no-op on (N, 3).
 
     `points` maps each flat tactile key to its N (from the dataset feature, see
@@ -76,15 +81,10 @@ class FeelWorldTactilePointsStep(ObservationProcessorStep):
     def get_config(self) -> dict[str, Any]:
         return {"points": dict(self.points or {})}
 
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features
-
 
 @dataclass
 @ProcessorStepRegistry.register(name="feelworld_split_state")
-class FeelWorldSplitStateStep(ObservationProcessorStep):
+class FeelWorldSplitStateStep(_ContractStep):
     """Splits a folded `observation.state` back into the data contract's keys; a no-op on a
     `state_dim`-wide state (training, `lerobot-eval`, `feelworld-record`).
 
@@ -126,11 +126,6 @@ class FeelWorldSplitStateStep(ObservationProcessorStep):
             "tactile": dict(self.tactile or {}),
             "labels": list(self.labels or []),
         }
-
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features
 
 
 def split_state_step(input_features: dict[str, PolicyFeature]) -> FeelWorldSplitStateStep:
