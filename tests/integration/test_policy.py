@@ -117,6 +117,23 @@ def test_processor_normalises_state_only():
         assert torch.equal(out[key][0], batch[key]), key  # batch axis added, values untouched
 
 
+def test_feelworld_steps_keep_the_pipeline_features():
+    """The FeelWorld observation steps bring tensors into the contract's form, which the policy's
+    features already describe: the features the pipeline reports pass through them unchanged."""
+    from lerobot.configs.types import PipelineFeatureType
+
+    cfg = tiny_config()
+    pre, _ = make_feelworld_pre_post_processors(cfg, dataset_stats=_stats(cfg))
+    feats = {
+        PipelineFeatureType.OBSERVATION: dict(cfg.input_features),
+        PipelineFeatureType.ACTION: dict(cfg.output_features),
+    }
+    steps = [s for s in pre.steps if type(s).__name__.startswith("FeelWorld")]
+    assert len(steps) == 3
+    for step in steps:
+        assert step.transform_features(feats) == feats, type(step).__name__
+
+
 @pytest.mark.parametrize("label_shape", [(), (1,)])
 def test_processed_single_observation_drives_select_action(tmp_path, label_shape):
     """A raw single observation (no batch axis; LeRobot datasets give (1,) labels as 0-d
