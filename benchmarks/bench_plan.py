@@ -168,6 +168,55 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
     return row
 
 
+def bench_training(preset: str, device, precision: str, batch_size: int, steps: int) -> dict:
+    """World-model training steps from latents (what `feelworld-cache-latents` gives): forward
+    with teacher forcing and the R = 4 rollout, backward, AdamW; samples/s."""
+    model, ctx, _, _, _, tokens = build(preset, device)
+    model.train()
+    p = PRESETS[preset]
+    window = CONTEXT + 4
+    g = torch.Generator().manual_seed(1)
+
+    def rnd(*shape):
+        return torch.randn(*shape, generator=g).to(device)
+
+    frames = Frames(
+        visual=rnd(batch_size, window, tokens, encoder_dim(preset)),
+        tactile=rnd(batch_size, window, N_SENSORS, p["tactile_dim"]),
+        state=rnd(batch_size, window, 7),
+        contact=(rnd(batch_size, window) > 0).float(),
+    )
+    actions, slip = rnd(batch_size, window - 1, 7), (rnd(batch_size, window) > 1).float()
+    valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
+    weights = {"vis": 1.0, "tis": 1.0, "contact": 0.5, "slip": 0.5, "rollout": 1.0}
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def step():
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16"):
+            loss, _ = model.losses(
+                frames,
+                actions,
+                valid,
+                n_context=CONTEXT,
+                weights=weights,
+                slip=slip,
+                noise_std=0.01,
+                focal_alpha=0.25,
+                focal_gamma=2.0,
+            )
+        loss.backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    step()  # warm-up
+    sec = timed(lambda: [step() for _ in range(steps)], device, repeat=1)
+    row = {"batch_size": batch_size, "samples_per_s_from_latents": batch_size * steps / sec}
+    print(
+        f"[{preset}] training from latents: {row['samples_per_s_from_latents']:.1f} samples/s (batch {batch_size})"
+    )
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "small"], choices=sorted(PRESETS))
@@ -189,6 +238,8 @@ def main() -> None:
     ap.add_argument(
         "--sweep-samples", type=int, nargs="*", default=[], help="also time full replans at these N"
     )
+    ap.add_argument("--train", action="store_true", help="also time world-model training steps from latents")
+    ap.add_argument("--train-batch-size", type=int, default=8)
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args()
     if args.threads:
@@ -222,6 +273,10 @@ def main() -> None:
     }
     for preset in args.presets:
         results["presets"][preset] = bench_preset(preset, settings, device, peak, args)
+        if args.train:
+            results["presets"][preset]["training"] = bench_training(
+                preset, device, precision, args.train_batch_size, steps=3
+            )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
