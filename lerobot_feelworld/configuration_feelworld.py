@@ -35,7 +35,8 @@ class FeelWorldConfig(PreTrainedConfig):
     `observation.latent.tactile.<sensor>`) replace the frozen encoders when present.
     """
 
-    # Size preset: "tiny" (tests, seconds on CPU), "small" (CPU demo), "base" (GPU, ViT-L).
+    # Size preset (`presets.py`): "tiny" (tests, seconds on CPU), "realtime_cpu" (replans within
+    # 333 ms on the 2-core CPU with cem_samples=100), "small" (CPU demo), "base" (GPU, ViT-L).
     preset: str = "tiny"
 
     # Inputs

@@ -36,6 +36,32 @@ PRESETS: dict[str, dict[str, Any]] = {
         "depth": 2,
         "heads": 2,
     },
+    "realtime_cpu": {
+        # Replans within 333 ms (6 fps, 2 actions per plan) on the 2-core benchmark CPU at
+        # H 6, I 8 with cem_samples=100 (`benchmarks/bench_plan.py --presets realtime_cpu`):
+        # the `small` encoder's 64 px input with the `tiny` dynamics width and depth, pooled to
+        # 2x2 tokens per view. Random-initialised encoder, like `tiny` and `small`.
+        "vision_encoder": None,
+        "vision_encoder_arch": {
+            "crop_size": 64,
+            "patch_size": 16,
+            "hidden_size": 96,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 4,
+            "mlp_ratio": 4.0,
+            "pred_hidden_size": 32,
+            "pred_num_hidden_layers": 1,
+            "pred_num_attention_heads": 2,
+            "frames_per_clip": 2,
+        },
+        "image_size": 64,
+        "visual_pool_grid": 2,
+        "tactile_dim": 32,
+        "tactile_hidden": 64,
+        "dim": 32,
+        "depth": 2,
+        "heads": 2,
+    },
     "small": {
         # Random-initialised 2-layer V-JEPA 2 (64 px, patch 16 -> 16 tokens per view), sized for
         # the 2-core CPU demo; pass `vision_encoder` to use real weights.
