@@ -73,23 +73,24 @@ STAGE_TIMEOUT_S = 6 * 3600
 
 @dataclass
 class Recipe:
-    """Sizes of one run. `cpu` fits the 2-core machine in well under 90 minutes for one task;
-    `gpu` is the paper's size (base preset: V-JEPA 2 ViT-L, 40 episodes per planner)."""
+    """Sizes of one run. `cpu` fits the shared 2-core machine in about an hour for one task with
+    `--jobs 2` (the realtime_cpu preset, the paper's CEM); `gpu` is the paper's size (base preset:
+    V-JEPA 2 ViT-L, 40 episodes per planner)."""
 
-    preset: str = "tiny"
+    preset: str = "realtime_cpu"
     demo_episodes: int = 24
     demo_steps: int = 60  # control steps per demonstration (6 fps)
     image_size: int = 96
     val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
     tactile_steps: int = 200
-    train_steps: int = 120
+    train_steps: int = 400
     batch_size: int = 8
     n_context: int = 9
     rollout_steps: int = 4
     eval_episodes: int = 20
     episode_length: int = 50  # control steps per closed-loop episode, as in the paper
-    cem_samples: int = 32
-    cem_iterations: int = 2
+    cem_samples: int = 400  # the paper's planner: N 400, K 8, I 8, H 6
+    cem_iterations: int = 8
     cem_elites: int = 8
     cem_horizon: int = 6
     # The planning goal: "expert" = each evaluated episode's own task subgoal, the scripted
@@ -122,6 +123,7 @@ RECIPES = {
     ),
     # The smallest sizes that still run every stage (tests).
     "smoke": Recipe(
+        preset="tiny",
         demo_episodes=4,
         demo_steps=36,  # the expert lifts the chip after about 32 steps: a goal frame needs a success
         image_size=48,

@@ -274,9 +274,22 @@ def encoder_note(enc: dict[str, Any] | None) -> str:
     return f"{v}; {t}"
 
 
+STAGE_ORDER = ("raw", "dataset", "tactile", "latents", "train_", "offline", "eval_")
+
+
 def stage_timings(run: Path) -> dict[str, float]:
+    """Wall time of each finished stage (its stage.json), in pipeline order."""
+
+    def rank(name: str) -> tuple[int, int, str]:
+        for i, prefix in enumerate(STAGE_ORDER):
+            if name == prefix or (prefix.endswith("_") and name.startswith(prefix)):
+                sub = name[len(prefix) :]
+                known = (*("full", "no_gate", "no_hierarchical", "visual_only"), *PLANNER_ORDER)
+                return i, known.index(sub) if sub in known else len(known), name
+        return len(STAGE_ORDER), 0, name
+
     out = {}
-    for marker in sorted(run.glob("*/stage.json")):
+    for marker in sorted(run.glob("*/stage.json"), key=lambda m: rank(m.parent.name)):
         out[marker.parent.name] = json.loads(marker.read_text())["wall_s"]
     return out
 
@@ -302,7 +315,10 @@ def verdict(planners: dict[str, dict]) -> list[str]:
     present = [p for p in MODEL_PLANNERS if p in planners]
     if len(present) >= 2:
         ranked = sorted(present, key=lambda p: -planners[p]["success_rate"])
-        text = " > ".join(f"{p} {100 * planners[p]['success_rate']:.0f}%" for p in ranked)
+        text = f"{ranked[0]} {100 * planners[ranked[0]]['success_rate']:.0f}%"
+        for a, b in zip(ranked, ranked[1:], strict=False):
+            rel = "=" if planners[a]["success_rate"] == planners[b]["success_rate"] else ">"
+            text += f" {rel} {b} {100 * planners[b]['success_rate']:.0f}%"
         paper = ranked == [p for p in MODEL_PLANNERS if p in present]
         ties = any(
             planners[a]["success_rate"] == planners[b]["success_rate"]
