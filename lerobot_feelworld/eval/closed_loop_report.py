@@ -345,12 +345,38 @@ def verdict(planners: dict[str, dict]) -> list[str]:
             f"The 95% intervals overlap for {', '.join(overlapping)}: at {n} episodes per planner this run does "
             "not resolve the ordering of those planners."
         )
+    out += gate_findings(planners)
     ex = planners.get("expert")
     if ex is not None:
         out.append(
             f"The scripted expert (privileged state) succeeds in {100 * ex['success_rate']:.0f}% of the same "
             "episodes: the upper reference."
         )
+    return out
+
+
+def gate_findings(planners: dict[str, dict]) -> list[str]:
+    """Whether the contact gate made the contact-aware planner differ from the naive one."""
+    ca, nv = planners.get("contact_aware"), planners.get("naive")
+    if ca is None or "trace" not in ca:
+        return []
+    out = []
+    cycles = ca["trace"]["per_cycle"]
+    always = all(c["gate_activation"][0] == 1.0 for c in cycles)
+    never = all(c["gate_activation"][2] == 0.0 for c in cycles)
+    if always or never:
+        out.append(
+            f"The contact head predicted {'contact' if always else 'no contact'} at every imagined step of every "
+            f"replan (gate activation {'1' if always else '0'} throughout): the contact-aware cost was "
+            f"{'the naive' if always else 'the visual-only'} cost in this run."
+        )
+    if nv is not None and "trace" in nv:
+        a = [c["cost"][1] for c in cycles]
+        b = [c["cost"][1] for c in nv["trace"]["per_cycle"]]
+        if len(a) == len(b) and np.allclose(a, b, rtol=1e-6, atol=1e-9) and ca["outcomes"] == nv["outcomes"]:
+            out.append(
+                "Contact-aware and naive planning produced the same costs and outcomes, cycle by cycle."
+            )
     return out
 
 

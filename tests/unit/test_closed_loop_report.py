@@ -250,3 +250,28 @@ def test_report_cli_names_the_missing_file_in_one_line(tmp_path):
     (run / "eval_random" / "episodes.jsonl").unlink()
     with pytest.raises(SystemExit, match=r"episodes\.jsonl is missing"):
         R.main([str(run)])
+
+
+def test_verdict_says_when_the_gate_was_always_on_and_plans_matched_naive(tmp_path):
+    run = _run_folder(tmp_path, ["timeout"] * 2, ["timeout"] * 2)
+    trace = run / "eval_contact_aware" / "plan_trace.jsonl"
+    lines = [json.loads(x) for x in trace.read_text().splitlines()]
+    for x in lines:
+        x["gate"], x["contact_prob"] = [1, 1], [0.9, 0.8]
+    trace.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    rep = R.build_report(run)
+    assert any("at every imagined step" in v and "the naive cost" in v for v in rep["verdict"])
+    assert not any("same costs and outcomes" in v for v in rep["verdict"])  # no naive run here
+    _write_planner(run, "naive", ["timeout"] * 2, 500, trace=True)
+    (run / "eval_naive" / "plan_trace.jsonl").write_text(trace.read_text())
+    rep = R.build_report(run)
+    assert any("same costs and outcomes" in v for v in rep["verdict"])
+    # A gate that switches gives neither statement.
+    for i, x in enumerate(lines):
+        x["gate"] = [i % 2, 0]
+    trace.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    (run / "eval_naive" / "plan_trace.jsonl").write_text(
+        "".join(json.dumps({**x, "cost": x["cost"] + 1}) + "\n" for x in lines)
+    )
+    rep = R.build_report(run)
+    assert not any("every imagined step" in v or "same costs" in v for v in rep["verdict"])
