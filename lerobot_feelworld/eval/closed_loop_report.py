@@ -284,7 +284,11 @@ def stage_timings(run: Path) -> dict[str, float]:
         for i, prefix in enumerate(STAGE_ORDER):
             if name == prefix or (prefix.endswith("_") and name.startswith(prefix)):
                 sub = name[len(prefix) :]
-                known = (*("full", "no_gate", "no_hierarchical", "visual_only"), *PLANNER_ORDER)
+                known = (
+                    PLANNER_ORDER
+                    if prefix == "eval_"
+                    else ("full", "no_gate", "no_hierarchical", "visual_only")
+                )
                 return i, known.index(sub) if sub in known else len(known), name
         return len(STAGE_ORDER), 0, name
 
@@ -514,7 +518,9 @@ def markdown(rep: dict[str, Any]) -> str:
             lines.append("")
     lines += ["## Stage wall times", "", "| stage | wall (s) |", "| --- | --- |"]
     lines += [f"| {k} | {v:.0f} |" for k, v in rep["timings_s"].items()]
-    lines.append(f"| total | {sum(rep['timings_s'].values()):.0f} |")
+    lines.append(
+        f"| sum of the stages (with --jobs 2, two ran at a time) | {sum(rep['timings_s'].values()):.0f} |"
+    )
     if rep["offline"] is not None:
         enc = next((res["encoders"] for res in P.values() if res.get("encoders")), None)
         body = rep["offline"]["md"].splitlines()
