@@ -591,9 +591,9 @@ def figure(rep: dict[str, Any], path: Path, n_timelines: int = 3) -> Path:
                 range(1, len(e["contact"]) + 1), np.array(e["contact"]) + off, where="post", color="tab:gray"
             )
             a.step(t["step"], np.array(t["gate_first"]) * 0.8 + off, where="post", color="tab:orange")
-            a.text(0, off + 1.05, f"ep {ep} (seed {e['seed']}): {e['outcome']}", fontsize=7)
+            a.text(0, off + 1.15, f"ep {ep} (seed {e['seed']}): {e['outcome']}", fontsize=7)
         a.set(
-            title="contact_aware: sensor contact (grey), predicted gate (orange)",
+            title="contact_aware: contact (grey), gate (orange)",
             xlabel="control step",
             yticks=[],
         )
