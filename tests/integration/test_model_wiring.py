@@ -254,8 +254,10 @@ def test_every_weight_a_plan_or_long_rollout_reads_is_trained(horizon):
 
 
 # Long rollouts
-def test_long_rollout_keeps_a_bounded_cache_and_equals_full_recompute():
+@pytest.mark.parametrize("fast", [True, False], ids=["fast_paths", "plain_path"])
+def test_long_rollout_keeps_a_bounded_cache_and_equals_full_recompute(fast):
     pol = _policy()
+    pol.model.dynamics.set_fast(fast)
     window = pol.model.dynamics.window
     batch = training_batch(pol.config)
     with torch.no_grad():
