@@ -225,6 +225,7 @@ class FeelWorldConfig(PreTrainedConfig):
     def sizes(self) -> Sizes:
         """The preset's sizes with every field set here taking precedence."""
         preset = PRESETS[self.preset]
+        arch = preset["vision_encoder_arch"]
         return Sizes(
             **{
                 name: preset[name] if getattr(self, name) is None else getattr(self, name)
@@ -237,7 +238,8 @@ class FeelWorldConfig(PreTrainedConfig):
                 )
                 + ("dim", "depth", "heads")
             },
-            vision_encoder_arch=preset["vision_encoder_arch"],
+            # A copy: presets share their encoder dicts (`presets.SMALL_ENCODER`).
+            vision_encoder_arch=None if arch is None else dict(arch),
         )
 
     # Ablation switches (Table I)

@@ -12,6 +12,21 @@ from typing import Any
 # Size presets. `tiny` and `small` use random-initialised encoders (no download, no pretrained
 # features): they exercise the code, they do not reproduce the paper. `base` is the paper's
 # setting: V-JEPA 2 ViT-L at 224x224 (300M parameters, GPU).
+# Random-initialised 2-layer V-JEPA 2 (64 px, patch 16 -> 16 tokens per view), sized for the
+# 2-core CPU; shared by `realtime_cpu` and `small`.
+SMALL_ENCODER: dict[str, Any] = {
+    "crop_size": 64,
+    "patch_size": 16,
+    "hidden_size": 96,
+    "num_hidden_layers": 2,
+    "num_attention_heads": 4,
+    "mlp_ratio": 4.0,
+    "pred_hidden_size": 32,
+    "pred_num_hidden_layers": 1,
+    "pred_num_attention_heads": 2,
+    "frames_per_clip": 2,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {
         # Random-initialised 1-layer V-JEPA 2 (32 px, patch 8 -> 16 tokens per view).
@@ -42,18 +57,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # the `small` encoder's 64 px input with the `tiny` dynamics width and depth, pooled to
         # 2x2 tokens per view. Random-initialised encoder, like `tiny` and `small`.
         "vision_encoder": None,
-        "vision_encoder_arch": {
-            "crop_size": 64,
-            "patch_size": 16,
-            "hidden_size": 96,
-            "num_hidden_layers": 2,
-            "num_attention_heads": 4,
-            "mlp_ratio": 4.0,
-            "pred_hidden_size": 32,
-            "pred_num_hidden_layers": 1,
-            "pred_num_attention_heads": 2,
-            "frames_per_clip": 2,
-        },
+        "vision_encoder_arch": SMALL_ENCODER,
         "image_size": 64,
         "visual_pool_grid": 2,
         "tactile_dim": 32,
@@ -66,18 +70,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # Random-initialised 2-layer V-JEPA 2 (64 px, patch 16 -> 16 tokens per view), sized for
         # the 2-core CPU demo; pass `vision_encoder` to use real weights.
         "vision_encoder": None,
-        "vision_encoder_arch": {
-            "crop_size": 64,
-            "patch_size": 16,
-            "hidden_size": 96,
-            "num_hidden_layers": 2,
-            "num_attention_heads": 4,
-            "mlp_ratio": 4.0,
-            "pred_hidden_size": 32,
-            "pred_num_hidden_layers": 1,
-            "pred_num_attention_heads": 2,
-            "frames_per_clip": 2,
-        },
+        "vision_encoder_arch": SMALL_ENCODER,
         "image_size": 64,
         "visual_pool_grid": 4,
         "tactile_dim": 64,
