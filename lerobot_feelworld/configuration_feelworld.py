@@ -36,7 +36,7 @@ class FeelWorldConfig(PreTrainedConfig):
     """
 
     # Size preset (`presets.py`): "tiny" (tests, seconds on CPU), "realtime_cpu" (replans within
-    # 333 ms on the 2-core CPU with cem_samples=100), "small" (CPU demo), "base" (GPU, ViT-L).
+    # 333 ms on the 2-core CPU with cem_samples=64), "small" (CPU demo), "base" (GPU, ViT-L).
     preset: str = "tiny"
 
     # Inputs

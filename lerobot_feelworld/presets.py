@@ -52,10 +52,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "heads": 2,
     },
     "realtime_cpu": {
-        # Replans within 333 ms (6 fps, 2 actions per plan) on the 2-core benchmark CPU at
-        # H 6, I 8 with cem_samples=100 (`benchmarks/bench_plan.py --presets realtime_cpu`):
-        # the `small` encoder's 64 px input with the `tiny` dynamics width and depth, pooled to
-        # 2x2 tokens per view. Random-initialised encoder, like `tiny` and `small`.
+        # Replans within 333 ms (6 fps, 2 actions per plan) at H 6, I 8 on the 2-core benchmark
+        # CPU (`benchmarks/bench_plan.py --presets realtime_cpu --threads 1 --sweep-samples ...`):
+        # 246-249 ms at cem_samples=64; 324-347 ms at 100, at the limit, depending on the load.
+        # The `small` encoder's 64 px input with the `tiny` dynamics width and depth, pooled to 2x2
+        # tokens per view. Random-initialised encoder, like `tiny` and `small`.
         "vision_encoder": None,
         "vision_encoder_arch": SMALL_ENCODER,
         "image_size": 64,
