@@ -105,6 +105,13 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
     t_plain = timed(lambda: replan(plain), device, repeat=repeat)
     fast_plan, plain_plan = replan(), replan(plain)
     plan_diff = (fast_plan.best - plain_plan.best).abs().max().item()
+    if args.compile:  # torch.compile of the imagined frames' per-frame steps
+        compiled = replace(settings, compile=True)
+        start = time.perf_counter()
+        replan(replace(compiled, iterations=1))
+        compile_s = time.perf_counter() - start
+        t_compiled = timed(lambda: replan(compiled), device, repeat=repeat)
+        compiled_diff = (replan(compiled).best - fast_plan.best).abs().max().item()
     # Reference: full recompute of context + imagined frames at every step.
     t_ref_iter = timed(lambda: replan(one_iter, reference=True), device, repeat=1)
     if t_ref_iter * settings.iterations <= args.max_reference_seconds:
@@ -128,6 +135,18 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
         "fraction_of_matmul_peak": flops / t_fast / peak,
         "meets_333ms": t_fast <= 0.333,
     }
+    if args.compile:
+        row.update(
+            compiled_ms_per_replan=t_compiled * 1e3,
+            compile_seconds_first_plan=compile_s,
+            speedup_compiled_vs_fast=t_fast / t_compiled,
+            max_abs_plan_difference_compiled_vs_fast=compiled_diff,
+        )
+        print(
+            f"[{preset}] planner_compile: {t_compiled * 1e3:.1f} ms/replan (x{t_fast / t_compiled:.2f} "
+            f"against the fast paths alone; first plan {compile_s:.0f} s with compilation; "
+            f"plans differ by {compiled_diff:.1e})"
+        )
     print(
         f"[{preset}] {params / 1e6:.2f}M params, {tokens}+{N_SENSORS} tokens/frame | "
         f"N={settings.samples} H={settings.horizon} K={settings.elites} I={settings.iterations}: "
@@ -238,6 +257,7 @@ def main() -> None:
     ap.add_argument(
         "--sweep-samples", type=int, nargs="*", default=[], help="also time full replans at these N"
     )
+    ap.add_argument("--compile", action="store_true", help="also time planner_compile (torch.compile)")
     ap.add_argument("--train", action="store_true", help="also time world-model training steps from latents")
     ap.add_argument("--train-batch-size", type=int, default=8)
     ap.add_argument("--json", help="also write the results to this file")
@@ -263,6 +283,7 @@ def main() -> None:
         threshold=0.5,
         fast_paths=True,
         precision=precision,
+        compile=False,
     )
     results = {
         "device": describe_device(device),

@@ -130,8 +130,11 @@ class FeelWorldConfig(PreTrainedConfig):
     # `planner_fast_paths` False runs the plain reference attention (the same plans, tested);
     # `planner_precision` "bfloat16" runs the imagined rollouts under bf16 autocast (GPU; costs
     # and CEM stay in float32), "float32" does not.
+    # `planner_compile` runs the per-frame steps of imagined frames through torch.compile (the
+    # first plan of each shape compiles: tens of seconds on CPU; off by default).
     planner_fast_paths: bool = True
     planner_precision: str = "float32"
+    planner_compile: bool = False
     # Action bounds in the dataset's units; None = the dataset's min / max action.
     action_low: list[float] | None = None
     action_high: list[float] | None = None
@@ -328,6 +331,7 @@ class FeelWorldConfig(PreTrainedConfig):
             threshold=self.gate_threshold,
             fast_paths=self.planner_fast_paths,
             precision=self.planner_precision,
+            compile=self.planner_compile,
         )
 
     def get_optimizer_preset(self) -> AdamWConfig:

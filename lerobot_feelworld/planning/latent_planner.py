@@ -37,6 +37,7 @@ class PlannerSettings:
     threshold: float
     fast_paths: bool  # the attention fast paths (`Dynamics.set_fast`); False = plain reference
     precision: str  # "float32", or "bfloat16": imagined rollouts under bf16 autocast
+    compile: bool  # torch.compile of the per-frame steps of imagined frames
 
 
 PRECISIONS = ("float32", "bfloat16")
@@ -44,11 +45,12 @@ PRECISIONS = ("float32", "bfloat16")
 
 @contextmanager
 def kernels(model: FeelWorldModel, settings: PlannerSettings, device_type: str) -> Iterator[None]:
-    """The fast-path switch and the autocast of `settings` for the duration of one plan."""
+    """The fast-path and compile switches and the autocast of `settings` for one plan."""
     if settings.precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {settings.precision!r}")
-    before = model.dynamics.fast
+    before = model.dynamics.fast, model.dynamics.compiled
     model.dynamics.set_fast(settings.fast_paths)
+    model.dynamics.set_compiled(settings.compile)
     try:
         if settings.precision == "bfloat16":
             with torch.autocast(device_type, dtype=torch.bfloat16):
@@ -56,7 +58,8 @@ def kernels(model: FeelWorldModel, settings: PlannerSettings, device_type: str) 
         else:
             yield
     finally:
-        model.dynamics.set_fast(before)
+        model.dynamics.set_fast(before[0])
+        model.dynamics.set_compiled(before[1])
 
 
 def candidate_cost(

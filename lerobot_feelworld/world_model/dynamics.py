@@ -427,6 +427,7 @@ class Block(nn.Module):
         self.norm_time = nn.LayerNorm(dim)
         self.temporal = TemporalAttention(dim, heads)
         self.norm_mlp = nn.LayerNorm(dim)
+        self.compiled = False  # `Dynamics.set_compiled`
         hidden = int(dim * mlp_ratio)
         self.mlp = nn.Sequential(
             nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout), nn.Linear(hidden, dim)
@@ -442,28 +443,49 @@ class Block(nn.Module):
         window: int,
     ) -> tuple[Tensor, Tensor | None]:
         """zo (B, T, S, D), zt (B, T, M, D) or None, gate (B, T) or None; frames start ..."""
+        s, m = zo.shape[2], 0 if zt is None else zt.shape[2]
+        # Steps 1-3 and 5 are per frame and of fixed shape over a plan's imagined steps: with
+        # `compiled` they run through torch.compile there (step 4 keeps its cache in Python).
+        compiled = self.compiled and zo.shape[1] == 1 and cache is not None and not torch.is_grad_enabled()
+        x = (_compiled("mix") if compiled else Block.mix)(self, zo, zt, gate)
+        x = x + self.temporal(self.norm_time(x), cache, start, window)
+        x = (_compiled("feed") if compiled else Block.feed)(self, x)
+        return x[:, :, :s], (x[:, :, s:] if m else None)
+
+    def mix(self, zo: Tensor, zt: Tensor | None, gate: Tensor | None) -> Tensor:
+        """Steps 1-3 (or the joint self-attention): the tokens of each frame -> (B, T, S+M, D)."""
         b, t, s, d = zo.shape
         m = 0 if zt is None else zt.shape[2]
         if self.mode == "joint":
             x = torch.cat([zo, zt], dim=2).flatten(0, 1)  # (B*T, S+M, D)
             h = self.norm_spatial(x)
             x = x + self.spatial(h, h)
-            x = x.view(b, t, s + m, d)
-        else:
-            o = zo.flatten(0, 1)  # (B*T, S, D)
-            h = self.norm_spatial(o)
-            o = o + self.spatial(h, h)
-            if self.mode == "gated":
-                tac = zt.flatten(0, 1)  # (B*T, M, D)
-                tac = tac + self.tactile_from_visual(self.norm_tq(tac), self.norm_tkv(o))
-                g = gate.reshape(b * t, 1, 1).to(o.dtype)
-                o = o + g * self.visual_from_tactile(self.norm_vq(o), self.norm_vkv(tac))
-                x = torch.cat([o.view(b, t, s, d), tac.view(b, t, m, d)], dim=2)
-            else:
-                x = o.view(b, t, s, d)
-        x = x + self.temporal(self.norm_time(x), cache, start, window)
-        x = x + self.mlp(self.norm_mlp(x))
-        return x[:, :, :s], (x[:, :, s:] if m else None)
+            return x.view(b, t, s + m, d)
+        o = zo.flatten(0, 1)  # (B*T, S, D)
+        h = self.norm_spatial(o)
+        o = o + self.spatial(h, h)
+        if self.mode != "gated":
+            return o.view(b, t, s, d)
+        tac = zt.flatten(0, 1)  # (B*T, M, D)
+        tac = tac + self.tactile_from_visual(self.norm_tq(tac), self.norm_tkv(o))
+        g = gate.reshape(b * t, 1, 1).to(o.dtype)
+        o = o + g * self.visual_from_tactile(self.norm_vq(o), self.norm_vkv(tac))
+        return torch.cat([o.view(b, t, s, d), tac.view(b, t, m, d)], dim=2)
+
+    def feed(self, x: Tensor) -> Tensor:
+        """Step 5: the MLP per token."""
+        return x + self.mlp(self.norm_mlp(x))
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _compiled(name: str):
+    """torch.compile of a `Block` step, built once per process (blocks of the same structure
+    share the compiled graphs; new shapes compile again)."""
+    if name not in _COMPILED:
+        _COMPILED[name] = torch.compile(getattr(Block, name), dynamic=False)
+    return _COMPILED[name]
 
 
 class Dynamics(nn.Module):
@@ -511,6 +533,15 @@ class Dynamics(nn.Module):
     def fast(self) -> bool:
         """Whether the attention fast paths are on (`set_fast`)."""
         return all(m.fast for m in self.modules() if isinstance(m, Attention | TemporalAttention))
+
+    def set_compiled(self, enabled: bool) -> None:
+        """Run the per-frame steps of imagined frames through torch.compile (`Block.forward`)."""
+        for block in self.blocks:
+            block.compiled = enabled
+
+    @property
+    def compiled(self) -> bool:
+        return all(block.compiled for block in self.blocks)
 
     def set_fast(self, enabled: bool) -> None:
         """Switch the attention fast paths (`Attention`, `TemporalAttention`) on or off; off is

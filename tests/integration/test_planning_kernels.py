@@ -224,3 +224,25 @@ def test_bench_plan_runs_without_lerobot(tmp_path):
     row = json.loads((tmp_path / "out.json").read_text())["presets"]["tiny"]
     assert row["max_abs_plan_difference_fast_vs_plain"] < 1e-5
     assert row["ms_per_replan"] > 0 and row["plain_ms_per_replan"] > 0
+
+
+def test_planner_compile_reaches_the_blocks_of_imagined_frames(monkeypatch):
+    """`planner_compile` routes the per-frame steps of imagined frames through `_compiled`
+    (here a recording stand-in for torch.compile; the real compile is the e2e test's)."""
+    names = []
+
+    def fake(name):
+        names.append(name)
+        return getattr(dynamics.Block, name)
+
+    monkeypatch.setattr(dynamics, "_compiled", fake)
+    seen = {}
+    for on in (True, False):
+        pol = tiny_policy(planner_compile=on)
+        ctx, past, frames, _ = _context(pol)
+        pol.goal_visual, pol.goal_tactile = _goal(frames)
+        names.clear()
+        pol.plan(ctx, past)
+        seen[on] = set(names)
+        assert not pol.model.dynamics.compiled  # restored after the plan
+    assert seen[True] == {"mix", "feed"} and seen[False] == set()
