@@ -68,6 +68,29 @@ def training_batch(cfg: FeelWorldConfig, batch: int = 2, seed: int = 0, contact:
     return out
 
 
+def plan_latents(pol: FeelWorldPolicy, seed: int = 0, batch: int = 2, plan_seed: int = 1, **changes):
+    """CEM from a training batch's context toward its last frame, through
+    `latent_planner.plan` with the policy's settings and `changes` (e.g. fast_paths=False)."""
+    from dataclasses import replace
+
+    from lerobot_feelworld.planning import latent_planner
+
+    data = training_batch(pol.config, batch=batch, seed=seed)
+    with torch.no_grad():
+        frames = pol.frames_from_batch(data)
+    c = pol.config.n_context
+    goal = frames.visual[0, -1], None if frames.tactile is None else frames.tactile[0, -1]
+    settings = replace(pol.planner_settings(), **changes)
+    return latent_planner.plan(
+        pol.model,
+        frames.slice(slice(0, c)),
+        data[F.ACTION_KEY][:, : c - 1],
+        *goal,
+        settings,
+        generator=torch.Generator().manual_seed(plan_seed),
+    )
+
+
 def observation(batch_item: dict, t: int) -> dict:
     """Frame t of a training batch as a single observation (B, ...)."""
     return {

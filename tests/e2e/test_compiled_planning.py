@@ -5,15 +5,11 @@ Tiny random-initialised model: this checks the arithmetic, not features."""
 from __future__ import annotations
 
 import shutil
-from dataclasses import replace
 
 import pytest
 import torch
 
-from lerobot_feelworld import features as F
-from lerobot_feelworld.planning import latent_planner
-
-from helpers import tiny_policy, training_batch
+from helpers import plan_latents, tiny_policy
 
 
 @pytest.mark.skipif(
@@ -21,18 +17,6 @@ from helpers import tiny_policy, training_batch
 )
 def test_compiled_plan_equals_the_eager_plan():
     pol = tiny_policy(cem_samples=32, cem_iterations=2, cem_horizon=4)
-    batch = training_batch(pol.config, batch=1, seed=0)
-    with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
-    c = pol.config.n_context
-    ctx, past = frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
-    goal = frames.visual[0, -1], frames.tactile[0, -1]
-    settings = pol.planner_settings()
-    out = {}
-    for on in (False, True):
-        s = replace(settings, compile=on)
-        out[on] = latent_planner.plan(
-            pol.model, ctx, past, *goal, s, generator=torch.Generator().manual_seed(1)
-        )
-    assert torch.allclose(out[True].best, out[False].best, atol=1e-5)
-    assert torch.allclose(out[True].best_cost, out[False].best_cost, rtol=1e-5)
+    eager, compiled = plan_latents(pol, batch=1), plan_latents(pol, batch=1, compile=True)
+    assert torch.allclose(compiled.best, eager.best, atol=1e-5)
+    assert torch.allclose(compiled.best_cost, eager.best_cost, rtol=1e-5)

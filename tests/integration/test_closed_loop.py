@@ -6,6 +6,7 @@ Tiny random-initialised feelworld configs (preset `tiny`): these check mechanics
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -115,25 +116,32 @@ def test_twin_expert_refuses_an_env_without_the_privileged_action():
         make_policy(lerobot_policy_feelworld.TwinExpertConfig(device="cpu"), env_cfg=_env_cfg())
 
 
-def test_expert_action_is_the_scripted_expert_of_the_same_seed():
+@contextlib.contextmanager
+def _twin_and_reference(seed: int, **options):
+    """A small chip twin with `options` and a plain one, both reset on `seed`, and the scripted
+    expert of the plain one: yields (env, its first observation, ref, ref's, expert)."""
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
     from lerobot_feelworld.sim.expert import Expert
 
     kw = dict(image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
-    env = ImetaY1SimEnv("chip", expert_action=True, **kw)
+    env = ImetaY1SimEnv("chip", **options, **kw)
     ref = ImetaY1SimEnv("chip", **kw)
     try:
-        obs, _ = env.reset(seed=9)
-        ref.reset(seed=9)
-        expert = Expert(ref.sim, None, np.random.default_rng(9))
+        obs, _ = env.reset(seed=seed)
+        start, _ = ref.reset(seed=seed)
+        yield env, obs, ref, start, Expert(ref.sim, None, np.random.default_rng(seed))
+    finally:
+        env.close()
+        ref.close()
+
+
+def test_expert_action_is_the_scripted_expert_of_the_same_seed():
+    with _twin_and_reference(9, expert_action=True) as (env, obs, ref, _, expert):
         for _ in range(6):
             a = expert.act()
             np.testing.assert_allclose(obs["expert_action"], a, rtol=1e-5, atol=1e-5)
             obs, *_ = env.step(obs["expert_action"])
             ref.step(a)
-    finally:
-        env.close()
-        ref.close()
 
 
 def test_random_actions_are_uniform_in_the_bounds_and_seeded():
@@ -198,19 +206,10 @@ def test_plan_trace_is_off_by_default(tmp_path, monkeypatch):
 def test_goal_from_expert_is_the_experts_final_observation_of_the_same_seed():
     from lerobot.envs.utils import preprocess_observation
 
-    from lerobot_feelworld.sim.env import ImetaY1SimEnv
-    from lerobot_feelworld.sim.expert import Expert
-
-    kw = dict(image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
-    env = ImetaY1SimEnv("chip", goal_from_expert=True, **kw)
-    ref = ImetaY1SimEnv("chip", **kw)
-    try:
-        obs, _ = env.reset(seed=5)
-        start, _ = ref.reset(seed=5)
+    with _twin_and_reference(5, goal_from_expert=True) as (env, obs, ref, start, expert):
         # The episode itself starts where an unconditioned reset of the same seed starts.
         np.testing.assert_array_equal(obs["pixels"]["cam_high"], start["pixels"]["cam_high"])
         np.testing.assert_allclose(obs["agent_pos"], start["agent_pos"])
-        expert = Expert(ref.sim, None, np.random.default_rng(5))
         for _ in range(80):
             *_, terminated, _, info = ref.step(expert.act())
             if terminated:
@@ -231,9 +230,6 @@ def test_goal_from_expert_is_the_experts_final_observation_of_the_same_seed():
             }
         )
         assert batch[F.GOAL_IMAGE_PREFIX + "cam_high"].shape == (1, 3, 24, 24)
-    finally:
-        env.close()
-        ref.close()
 
 
 def test_policy_takes_the_goal_carried_in_the_first_observation_of_each_episode():

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -22,7 +21,7 @@ from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.world_model import dynamics
 from lerobot_feelworld.world_model.dynamics import TemporalAttention, rope_matrix, rotate, softmax_last
 
-from helpers import tiny_policy, training_batch
+from helpers import plan_latents, tiny_policy, training_batch
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -67,18 +66,10 @@ def test_softmax_last_equals_softmax(n):
 )
 def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost):
     pol = tiny_policy(ablation=ablation, planner_cost=cost, cem_samples=32, cem_iterations=3, cem_horizon=4)
-    ctx, past, frames, _ = _context(pol)
-    goal = _goal(frames)
-    settings = pol.planner_settings()
-    assert settings.fast_paths is True  # the default
-    out = {}
-    for fast in (True, False):
-        s = replace(settings, fast_paths=fast)
-        out[fast] = latent_planner.plan(
-            pol.model, ctx, past, *goal, s, generator=torch.Generator().manual_seed(1)
-        )
-    assert torch.allclose(out[True].best, out[False].best, atol=1e-5)
-    assert torch.allclose(out[True].best_cost, out[False].best_cost, rtol=1e-5)
+    assert pol.planner_settings().fast_paths is True  # the default
+    fast, plain = plan_latents(pol), plan_latents(pol, fast_paths=False)
+    assert torch.allclose(fast.best, plain.best, atol=1e-5)
+    assert torch.allclose(fast.best_cost, plain.best_cost, rtol=1e-5)
     assert pol.model.dynamics.fast  # restored after the plain plan
 
 
@@ -137,6 +128,15 @@ def test_rotated_weights_follow_the_weights():
 
 
 # Wiring: the config's switches reach the kernels
+def _policy_plan(**overrides):
+    """A tiny policy with `overrides`, after one `FeelWorldPolicy.plan` toward a batch frame."""
+    pol = tiny_policy(**overrides)
+    ctx, past, frames, _ = _context(pol)
+    pol.goal_visual, pol.goal_tactile = _goal(frames)
+    pol.plan(ctx, past)
+    return pol
+
+
 def test_planner_fast_paths_reaches_the_single_frame_path(monkeypatch):
     calls = []
     inner = TemporalAttention._single_frame
@@ -148,11 +148,8 @@ def test_planner_fast_paths_reaches_the_single_frame_path(monkeypatch):
     monkeypatch.setattr(TemporalAttention, "_single_frame", spy)
     ran = {}
     for fast in (True, False):
-        pol = tiny_policy(planner_fast_paths=fast)
-        ctx, past, frames, _ = _context(pol)
-        pol.goal_visual, pol.goal_tactile = _goal(frames)
         calls.clear()
-        pol.plan(ctx, past)
+        _policy_plan(planner_fast_paths=fast)
         ran[fast] = len(calls)
     assert ran[True] > 0 and ran[False] == 0
 
@@ -238,11 +235,8 @@ def test_planner_compile_reaches_the_blocks_of_imagined_frames(monkeypatch):
     monkeypatch.setattr(dynamics, "_compiled", fake)
     seen = {}
     for on in (True, False):
-        pol = tiny_policy(planner_compile=on)
-        ctx, past, frames, _ = _context(pol)
-        pol.goal_visual, pol.goal_tactile = _goal(frames)
         names.clear()
-        pol.plan(ctx, past)
+        pol = _policy_plan(planner_compile=on)
         seen[on] = set(names)
         assert not pol.model.dynamics.compiled  # restored after the plan
     assert seen[True] == {"mix", "feed"} and seen[False] == set()
