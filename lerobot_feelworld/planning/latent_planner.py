@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 from torch import Tensor
@@ -112,40 +113,34 @@ def plan(
     action units (see `cem.cem`)."""
     b = context.visual.shape[0]
     action_dim = past_actions.shape[-1]
-    device_type = context.visual.device.type
-    if reference:
+    # One switch of kernels and autocast for the whole search (CEM's own ops are elementwise
+    # and float32; the costs are summed in float32).
+    with kernels(model, settings, context.visual.device.type):
+        if reference:
+            imagine = partial(model.rollout_reference, context, past_actions)
+        else:
+            imagine = partial(model.imagine, model.prepare_context(context, past_actions))  # once per replan
 
-        def imagine(flat: Tensor) -> Prediction:
-            return model.rollout_reference(context, past_actions, flat)
-    else:
-        with kernels(model, settings, device_type):
-            state = model.prepare_context(context, past_actions)  # once per replan
+        def objective(cand: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+            flat = cand.reshape(b * cand.shape[1], *cand.shape[2:])  # (B*N, H, A), rows grouped
+            return candidate_cost(imagine(flat), b, goal_visual, goal_tactile, settings)
 
-        def imagine(flat: Tensor) -> Prediction:
-            return model.imagine(state, flat)
-
-    def objective(cand: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        flat = cand.reshape(b * cand.shape[1], *cand.shape[2:])  # (B*N, H, A), rows grouped
-        with kernels(model, settings, device_type):
-            pred = imagine(flat.to(context.visual.dtype))
-        return candidate_cost(pred, b, goal_visual, goal_tactile, settings)
-
-    return cem(
-        objective,
-        batch=b,
-        horizon=settings.horizon,
-        action_dim=action_dim,
-        samples=settings.samples,
-        elites=settings.elites,
-        iterations=settings.iterations,
-        init_std=settings.init_std,
-        min_std=settings.min_std,
-        init_mean=init_mean,
-        low=low,
-        high=high,
-        start=start,
-        max_delta=max_delta,
-        generator=generator,
-        device=context.visual.device,
-        dtype=context.visual.dtype,
-    )
+        return cem(
+            objective,
+            batch=b,
+            horizon=settings.horizon,
+            action_dim=action_dim,
+            samples=settings.samples,
+            elites=settings.elites,
+            iterations=settings.iterations,
+            init_std=settings.init_std,
+            min_std=settings.min_std,
+            init_mean=init_mean,
+            low=low,
+            high=high,
+            start=start,
+            max_delta=max_delta,
+            generator=generator,
+            device=context.visual.device,
+            dtype=context.visual.dtype,
+        )

@@ -20,6 +20,7 @@ from lerobot_feelworld import features as F
 from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.world_model import dynamics
 from lerobot_feelworld.world_model.dynamics import TemporalAttention, rope_matrix, rotate, softmax_last
+from lerobot_feelworld.world_model.model import Frames
 
 from helpers import plan_latents, tiny_policy, training_batch
 
@@ -240,3 +241,30 @@ def test_planner_compile_reaches_the_blocks_of_imagined_frames(monkeypatch):
         seen[on] = set(names)
         assert not pol.model.dynamics.compiled  # restored after the plan
     assert seen[True] == {"mix", "feed"} and seen[False] == set()
+
+
+def test_mixed_multi_and_single_frame_steps_equal_the_plain_path():
+    """Frames of a multi-frame step move into the ring at the next single-frame step, and the
+    ring back into time order at the next multi-frame step (`LayerCache.unring`); past the
+    window either way. The same steps on the plain path give the same predictions."""
+    pol = tiny_policy()
+    _, _, frames, batch = _context(pol)
+    frames = Frames.cat([frames, frames, frames])  # a longer sequence (content does not matter)
+    actions = torch.cat([batch[F.ACTION_KEY]] * 4, dim=1)
+    window = pol.model.dynamics.window
+    chunks = [2, 1, 1, 2, 1, 1, 1, 1]  # frames per step; more than `window` frames in all
+    assert sum(chunks) > window and sum(chunks) <= frames.visual.shape[1]
+    out = {}
+    for fast in (True, False):
+        pol.model.dynamics.set_fast(fast)
+        cache, t, preds = dynamics.KVCache.empty(pol.model.depth), 0, []
+        with torch.no_grad():
+            for n in chunks:
+                preds.append(
+                    pol.model.step(frames.slice(slice(t, t + n)), actions[:, t : t + n], cache).visual
+                )
+                t += n
+                assert cache.held() <= window - 1
+        out[fast] = torch.cat(preds, dim=1)
+    pol.model.dynamics.set_fast(True)
+    assert torch.allclose(out[True], out[False], atol=1e-5)
