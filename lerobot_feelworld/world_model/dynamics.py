@@ -99,8 +99,8 @@ class LayerCache:
     stored already rotated (RoPE) by their absolute frame index.
 
     Single-frame steps (imagined steps) keep a row's own frames in a ring of window - 1 slots
-    instead (`ring_k` (B, P, heads, head_dim, slots), `ring_v` (B, P, heads, slots, head_dim)):
-    one in-place write per step, no concatenation. The ring's frames are not kept in time
+    instead (`ring_k`, `ring_v` (slots, B, P, heads, head_dim), slot-major so that a step's
+    write and each slot's read are contiguous): one in-place write per step, no concatenation. The ring's frames are not kept in time
     order; a single query needs no order (every key carries its own rotation and every held
     frame is inside the window).
     """
@@ -125,11 +125,11 @@ class LayerCache:
         if not self.ring_n:
             self.ring_k = self.ring_v = None
             return
-        slots = self.ring_k.shape[-1]
+        slots = self.ring_k.shape[0]
         start = self.ring_next if self.ring_n == slots else 0
         order = [(start + i) % slots for i in range(self.ring_n)]
-        k = self.ring_k[..., order].transpose(-1, -2)
-        v = self.ring_v[..., order, :]
+        k = self.ring_k[order].permute(1, 2, 3, 0, 4)  # (B, P, h, n, hd)
+        v = self.ring_v[order].permute(1, 2, 3, 0, 4)
         self.own_k = k if self.own_k is None else torch.cat([self.own_k, k], dim=3)
         self.own_v = v if self.own_v is None else torch.cat([self.own_v, v], dim=3)
         self.ring_k = self.ring_v = None
@@ -364,10 +364,10 @@ class TemporalAttention(nn.Module):
             cache.own_k = cache.own_v = None
             if slots:
                 n = own_k.shape[3]
-                cache.ring_k = own_k.new_empty(*own_k.shape[:3], hd, slots)
-                cache.ring_v = own_v.new_empty(*own_v.shape[:3], slots, hd)
-                cache.ring_k[..., :n] = own_k.transpose(-1, -2)
-                cache.ring_v[..., :n, :] = own_v
+                cache.ring_k = own_k.new_empty(slots, *own_k.shape[:3], hd)
+                cache.ring_v = own_v.new_empty(slots, *own_v.shape[:3], hd)
+                cache.ring_k[:n] = own_k.permute(3, 0, 1, 2, 4)
+                cache.ring_v[:n] = own_v.permute(3, 0, 1, 2, 4)
                 cache.ring_n, cache.ring_next = n, 0
         n_shared, n_ring = cache.shared_k.shape[3] if cache.shared_k is not None else 0, cache.ring_n
         parts = []
@@ -377,10 +377,8 @@ class TemporalAttention(nn.Module):
             qf = q.view(bs, r, p, h, hd).permute(0, 2, 3, 1, 4)  # (Bs, P, h, r, hd)
             s_shared = (qf @ cache.shared_k.transpose(-1, -2)).permute(0, 3, 1, 2, 4)  # (Bs, r, P, h, ns)
             parts.append(s_shared.reshape(b, p, h, n_shared))
-        if n_ring:
-            qr = q.reshape(b * p * h, 1, hd)
-            ring_k = cache.ring_k.view(b * p * h, hd, slots)[:, :, :n_ring]
-            parts.append(torch.bmm(qr, ring_k).view(b, p, h, n_ring))
+        if n_ring:  # one dot product per (row, position, head) and slot
+            parts.append(torch.einsum("bphd,sbphd->bphs", q, cache.ring_k[:n_ring]))
         parts.append((q * k).sum(-1, keepdim=True))  # the frame itself
         attn = softmax_last(torch.cat(parts, dim=-1)) if len(parts) > 1 else torch.ones_like(parts[0])
         y = attn[..., -1:] * v
@@ -389,21 +387,19 @@ class TemporalAttention(nn.Module):
                 attn[..., :n_shared].reshape(bs, r, p, h, n_shared).permute(0, 2, 3, 1, 4)
             )  # (Bs, P, h, r, ns)
             y = y + (a @ cache.shared_v).permute(0, 3, 1, 2, 4).reshape(b, p, h, hd)
-        if n_ring:
-            a = attn[..., n_shared : n_shared + n_ring].reshape(b * p * h, 1, n_ring)
-            ring_v = cache.ring_v.view(b * p * h, slots, hd)[:, :n_ring]
-            y = y + torch.bmm(a, ring_v).view(b, p, h, hd)
+        for i in range(n_ring):  # slot by slot: contiguous reads, in place
+            y = y.addcmul_(attn[..., n_shared + i : n_shared + i + 1], cache.ring_v[i])
         # Append this frame; drop the oldest held frame once window - 1 are held.
         if slots:
             if cache.ring_k is None:
-                cache.ring_k = k.new_empty(b, p, h, hd, slots)
-                cache.ring_v = v.new_empty(b, p, h, slots, hd)
+                cache.ring_k = k.new_empty(slots, b, p, h, hd)
+                cache.ring_v = v.new_empty(slots, b, p, h, hd)
             full = n_shared + n_ring == slots
             if full and n_shared:
                 self._trim_shared(cache, n_shared - 1)
             slot = cache.ring_next if n_ring == slots else n_ring
-            cache.ring_k[..., slot] = k
-            cache.ring_v[..., slot, :] = v
+            cache.ring_k[slot] = k
+            cache.ring_v[slot] = v
             if n_ring == slots:
                 cache.ring_next = (slot + 1) % slots
             else:
