@@ -4,8 +4,9 @@
     python benchmarks/bench_plan.py --presets base       # add the paper-size predictor
     python benchmarks/bench_plan.py --presets realtime_cpu --sweep-samples 100 200 400
 
-Prints, per preset: ms per replan at (N, H, K, I) with the planning fast paths (the default),
-with the plain attention path (`planner_fast_paths=False`), and for the naive reference that
+Prints, per preset: ms per replan at (N, H, K, I) with the planning fast paths (the default,
+candidates imagined in chunks on CPU, `planner_chunk`; also timed with all at once), with the
+plain attention path (`planner_fast_paths=False`), and for the naive reference that
 recomputes context plus imagined frames at every step (as DINO-WM and V-JEPA 2-AC do); their
 ratios; the largest difference between the fast and the plain plan; model FLOPs per replan,
 achieved FLOP/s against the measured matmul peak; and the replan time as N and H grow.
@@ -29,7 +30,7 @@ from dataclasses import replace
 
 import torch
 
-from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
+from lerobot_feelworld.planning.latent_planner import PlannerSettings, auto_chunk, plan
 from lerobot_feelworld.presets import PRESETS
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
@@ -105,6 +106,11 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
     t_plain = timed(lambda: replan(plain), device, repeat=repeat)
     fast_plan, plain_plan = replan(), replan(plain)
     plan_diff = (fast_plan.best - plain_plan.best).abs().max().item()
+    chunk = settings.chunk or auto_chunk(model, settings.samples, device.type)
+    if chunk < settings.samples:  # the same fast paths with every candidate at once
+        whole = replace(settings, chunk=settings.samples)
+        replan(replace(whole, iterations=1))
+        t_whole = timed(lambda: replan(whole), device, repeat=repeat)
     if args.compile:  # torch.compile of the imagined frames' per-frame steps
         compiled = replace(settings, compile=True)
         start = time.perf_counter()
@@ -134,7 +140,15 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
         "achieved_flops": flops / t_fast,
         "fraction_of_matmul_peak": flops / t_fast / peak,
         "meets_333ms": t_fast <= 0.333,
+        "candidates_per_chunk": chunk,
     }
+    chunk_note = f"all {settings.samples} candidates at once"
+    if chunk < settings.samples:
+        row["unchunked_ms_per_replan"] = t_whole * 1e3
+        row["speedup_vs_unchunked"] = t_whole / t_fast
+        chunk_note = (
+            f"chunks of {chunk} candidates; all at once {t_whole * 1e3:.1f} ms (x{t_whole / t_fast:.2f})"
+        )
     if args.compile:
         row.update(
             compiled_ms_per_replan=t_compiled * 1e3,
@@ -150,7 +164,7 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
     print(
         f"[{preset}] {params / 1e6:.2f}M params, {tokens}+{N_SENSORS} tokens/frame | "
         f"N={settings.samples} H={settings.horizon} K={settings.elites} I={settings.iterations}: "
-        f"{row['ms_per_replan']:.1f} ms/replan; plain path {row['plain_ms_per_replan']:.1f} ms "
+        f"{row['ms_per_replan']:.1f} ms/replan ({chunk_note}); plain path {row['plain_ms_per_replan']:.1f} ms "
         f"(x{row['speedup_vs_plain']:.2f}, plans differ by {plan_diff:.1e}); "
         f"reference {row['reference_ms_per_replan']:.1f} ms ({ref_note}), x{row['speedup_vs_reference']:.1f}; "
         f"{flops / 1e9:.2f} GFLOP/replan (reference {ref_flops / 1e9:.2f}); "
@@ -258,6 +272,9 @@ def main() -> None:
         "--sweep-samples", type=int, nargs="*", default=[], help="also time full replans at these N"
     )
     ap.add_argument("--compile", action="store_true", help="also time planner_compile (torch.compile)")
+    ap.add_argument(
+        "--chunk", type=int, default=0, help="planner_chunk: candidates imagined at once (0 = auto)"
+    )
     ap.add_argument("--train", action="store_true", help="also time world-model training steps from latents")
     ap.add_argument("--train-batch-size", type=int, default=8)
     ap.add_argument("--json", help="also write the results to this file")
@@ -284,6 +301,7 @@ def main() -> None:
         fast_paths=True,
         precision=precision,
         compile=False,
+        chunk=args.chunk,
     )
     results = {
         "device": describe_device(device),

@@ -132,9 +132,13 @@ class FeelWorldConfig(PreTrainedConfig):
     # and CEM stay in float32), "float32" does not.
     # `planner_compile` runs the per-frame steps of imagined frames through torch.compile (the
     # first plan of each shape compiles: tens of seconds on CPU; off by default).
+    # `planner_chunk` candidates are imagined at once per context row (the same plans, tested);
+    # 0 = auto: all of them on GPU, on CPU as many as keep one activation within 1 MiB
+    # (`latent_planner.auto_chunk`; 60 for `small`, all 400 for `tiny`).
     planner_fast_paths: bool = True
     planner_precision: str = "float32"
     planner_compile: bool = False
+    planner_chunk: int = 0
     # Action bounds in the dataset's units; None = the dataset's min / max action.
     action_low: list[float] | None = None
     action_high: list[float] | None = None
@@ -178,6 +182,8 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(f"ablation must be one of {ABLATIONS}, got {self.ablation!r}")
         if self.planner_precision not in PRECISIONS:
             raise ValueError(f"planner_precision must be one of {PRECISIONS}, got {self.planner_precision!r}")
+        if self.planner_chunk < 0:
+            raise ValueError(f"planner_chunk must be >= 0 candidates (0 = auto), got {self.planner_chunk}")
         if self.planner_cost not in COSTS:
             raise ValueError(f"planner_cost must be one of {COSTS}, got {self.planner_cost!r}")
         if self.imagined_proprio not in IMAGINED_PROPRIO:
@@ -332,6 +338,7 @@ class FeelWorldConfig(PreTrainedConfig):
             fast_paths=self.planner_fast_paths,
             precision=self.planner_precision,
             compile=self.planner_compile,
+            chunk=self.planner_chunk,
         )
 
     def get_optimizer_preset(self) -> AdamWConfig:

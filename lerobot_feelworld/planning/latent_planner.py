@@ -39,9 +39,26 @@ class PlannerSettings:
     fast_paths: bool  # the attention fast paths (`Dynamics.set_fast`); False = plain reference
     precision: str  # "float32", or "bfloat16": imagined rollouts under bf16 autocast
     compile: bool  # torch.compile of the per-frame steps of imagined frames
+    chunk: int = 0  # candidates imagined at once per context row; 0 = `auto_chunk`
 
 
 PRECISIONS = ("float32", "bfloat16")
+
+# On CPU the imagined rollouts are memory-bound: `auto_chunk` imagines the candidates in chunks
+# whose per-token activations (tokens x width floats) stay within this many elements (1 MiB of
+# float32, half the benchmark CPU's per-core L2), so that the elementwise work between the
+# matmuls (LayerNorm, GELU, residuals, the cache) runs from cache, not from memory.
+CPU_CHUNK_ELEMENTS = 1 << 18
+
+
+def auto_chunk(model: FeelWorldModel, samples: int, device_type: str) -> int:
+    """Candidates per chunk for `chunk=0`: all of them on GPU; on CPU as many as keep one
+    activation (candidates x tokens per frame x width) within `CPU_CHUNK_ELEMENTS`."""
+    if device_type != "cpu":
+        return samples
+    dyn = model.dynamics
+    per_candidate = (dyn.visual_pos.shape[2] + dyn.n_sensors) * dyn.visual_pos.shape[3]
+    return max(1, min(samples, CPU_CHUNK_ELEMENTS // per_candidate))
 
 
 @contextmanager
@@ -121,9 +138,22 @@ def plan(
         else:
             imagine = partial(model.imagine, model.prepare_context(context, past_actions))  # once per replan
 
+        chunk = settings.chunk or auto_chunk(model, settings.samples, context.visual.device.type)
+        if chunk < 0:
+            raise ValueError(f"planner chunk must be >= 0 candidates (0 = auto), got {chunk}")
+
         def objective(cand: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-            flat = cand.reshape(b * cand.shape[1], *cand.shape[2:])  # (B*N, H, A), rows grouped
-            return candidate_cost(imagine(flat), b, goal_visual, goal_tactile, settings)
+            # Candidates are independent: imagine and cost them chunk by chunk (B, n <= chunk).
+            costs, parts = [], []
+            for i in range(0, cand.shape[1], chunk):
+                part = cand[:, i : i + chunk]
+                flat = part.reshape(b * part.shape[1], *part.shape[2:])  # (B*n, H, A), rows grouped
+                cost, terms = candidate_cost(imagine(flat), b, goal_visual, goal_tactile, settings)
+                costs.append(cost)
+                parts.append(terms)
+            if len(costs) == 1:
+                return costs[0], parts[0]
+            return torch.cat(costs, dim=1), {k: torch.cat([t[k] for t in parts], dim=1) for k in parts[0]}
 
         return cem(
             objective,

@@ -74,6 +74,57 @@ def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost):
     assert pol.model.dynamics.fast  # restored after the plain plan
 
 
+@pytest.mark.parametrize("chunk", [1, 5, 13])
+def test_chunked_candidates_plan_what_all_at_once_plans(chunk):
+    """`planner_chunk`: candidates imagined chunk by chunk (the last one shorter), two context
+    rows, give the plan, the mean and the per-iteration diagnostics of all at once."""
+    pol = tiny_policy(cem_samples=16, cem_iterations=3, cem_horizon=4)
+    whole, chunked = plan_latents(pol, chunk=16), plan_latents(pol, chunk=chunk)
+    assert torch.allclose(chunked.best, whole.best, atol=1e-5)
+    assert torch.allclose(chunked.mean, whole.mean, atol=1e-5)
+    assert torch.allclose(chunked.best_cost, whole.best_cost, rtol=1e-5)
+    for a, b in zip(chunked.history, whole.history, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.allclose(a[k], b[k], rtol=1e-5, atol=1e-6), k
+
+
+def test_planner_chunk_reaches_the_imagined_rollouts(monkeypatch):
+    """The config's chunk sets the batch of each `imagine` call; 0 = `auto_chunk`."""
+    from lerobot_feelworld.world_model.model import FeelWorldModel
+
+    batches = []
+    inner = FeelWorldModel.imagine
+
+    def spy(self, state, plan, **kw):
+        batches.append(plan.shape[0])
+        return inner(self, state, plan, **kw)
+
+    monkeypatch.setattr(FeelWorldModel, "imagine", spy)
+    _policy_plan(planner_chunk=5, cem_samples=12, cem_iterations=2)
+    assert batches == [2 * 5, 2 * 5, 2 * 2] * 2  # two context rows, 12 candidates, 2 iterations
+    batches.clear()
+    pol = _policy_plan(planner_chunk=0, cem_samples=12, cem_iterations=2)
+    auto = latent_planner.auto_chunk(pol.model, 12, "cpu")
+    assert auto >= 12 and batches == [2 * 12] * 2  # tiny: all at once
+
+
+def test_auto_chunk_bounds_one_activation_on_cpu_only():
+    pol = tiny_policy()
+    dyn = pol.model.dynamics
+    per_candidate = (dyn.visual_pos.shape[2] + dyn.n_sensors) * dyn.visual_pos.shape[3]
+    n = latent_planner.auto_chunk(pol.model, 10**6, "cpu")
+    assert n == latent_planner.CPU_CHUNK_ELEMENTS // per_candidate
+    assert n * per_candidate <= latent_planner.CPU_CHUNK_ELEMENTS < (n + 1) * per_candidate
+    assert latent_planner.auto_chunk(pol.model, 7, "cpu") == 7
+    assert latent_planner.auto_chunk(pol.model, 10**6, "cuda") == 10**6
+
+
+def test_planner_chunk_is_validated():
+    with pytest.raises(ValueError, match="planner_chunk"):
+        tiny_policy(planner_chunk=-1)
+
+
 def test_fast_rollout_equals_plain_over_three_windows():
     """Past the window the ring overwrites its oldest slot and the shared context is trimmed."""
     pol = tiny_policy()
