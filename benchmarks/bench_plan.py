@@ -34,7 +34,7 @@ from lerobot_feelworld.planning.latent_planner import PlannerSettings, auto_chun
 from lerobot_feelworld.presets import PRESETS
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
-from common import count_flops, describe_device, matmul_peak, sync, timed
+from common import count_flops, describe_device, hold_freed_memory, matmul_peak, sync, timed
 
 
 def encoder_dim(preset: str) -> int:
@@ -275,6 +275,11 @@ def main() -> None:
     ap.add_argument(
         "--chunk", type=int, default=0, help="planner_chunk: candidates imagined at once (0 = auto)"
     )
+    ap.add_argument(
+        "--hold-memory",
+        action="store_true",
+        help="last, time the fast path again with freed memory held (glibc mallopt; see common.hold_freed_memory)",
+    )
     ap.add_argument("--train", action="store_true", help="also time world-model training steps from latents")
     ap.add_argument("--train-batch-size", type=int, default=8)
     ap.add_argument("--json", help="also write the results to this file")
@@ -315,6 +320,26 @@ def main() -> None:
         if args.train:
             results["presets"][preset]["training"] = bench_training(
                 preset, device, precision, args.train_batch_size, steps=3
+            )
+    if args.hold_memory and device.type == "cpu":
+        # Last in the run, because it cannot be undone in this process.
+        if not hold_freed_memory():
+            raise SystemExit("--hold-memory needs glibc's mallopt, not found on this system")
+        for preset in args.presets:
+            model, ctx, past, goal, _, _ = build(preset, device)
+            row = results["presets"][preset]
+
+            def replan(model=model, ctx=ctx, past=past, goal=goal):
+                return plan(model, ctx, past, *goal, settings, generator=torch.Generator().manual_seed(0))
+
+            replan()  # warm-up
+            t = timed(replan, device, repeat=3 if row["ms_per_replan"] < 20e3 else 1)
+            row["held_memory_ms_per_replan"] = t * 1e3
+            row["held_memory_fraction_of_matmul_peak"] = row["flops_per_replan"] / t / peak
+            print(
+                f"[{preset}] with freed memory held (mallopt): {t * 1e3:.1f} ms/replan "
+                f"(x{row['ms_per_replan'] / 1e3 / t:.2f} against the default malloc above), "
+                f"{100 * row['held_memory_fraction_of_matmul_peak']:.1f}% of peak"
             )
     if args.json:
         with open(args.json, "w") as f:

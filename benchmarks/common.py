@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
 from collections.abc import Callable
 
@@ -55,3 +57,30 @@ def describe_device(device: torch.device) -> str:
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
     return f"CPU, {torch.get_num_threads()} threads"
+
+
+# glibc's mallopt parameters (malloc.h).
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+HOLD_MMAP_THRESHOLD, HOLD_TRIM_THRESHOLD = 32 << 20, 1 << 30
+
+
+def hold_freed_memory() -> bool:
+    """Keep freed heap memory in this process (glibc only; False elsewhere).
+
+    glibc's malloc hands large freed blocks back to the OS (blocks above the mmap threshold,
+    and the top of the heap past the trim threshold), and the next allocation of that size
+    page-faults its memory in again. The imagined rollouts allocate and free megabytes per step,
+    so on CPU those faults cost time on every step. This sets the mmap threshold to glibc's
+    maximum (32 MiB) and the trim threshold to 1 GiB, process-wide: the same as starting the
+    process with MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824.
+    """
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        mallopt = ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(M_MMAP_THRESHOLD, HOLD_MMAP_THRESHOLD)) and bool(
+        mallopt(M_TRIM_THRESHOLD, HOLD_TRIM_THRESHOLD)
+    )

@@ -255,7 +255,7 @@ def test_bench_plan_runs_without_lerobot(tmp_path):
     code = (
         "import sys, runpy; sys.modules['lerobot'] = None; sys.modules['mujoco'] = None; "
         f"sys.argv = ['bench_plan.py', '--presets', 'tiny', '--samples', '16', '--iterations', '1', "
-        f"'--no-scaling', '--threads', '1', '--json', {str(tmp_path / 'out.json')!r}]; "
+        f"'--no-scaling', '--threads', '1', '--hold-memory', '--json', {str(tmp_path / 'out.json')!r}]; "
         "runpy.run_path('bench_plan.py', run_name='__main__')"
     )
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
@@ -273,6 +273,8 @@ def test_bench_plan_runs_without_lerobot(tmp_path):
     row = json.loads((tmp_path / "out.json").read_text())["presets"]["tiny"]
     assert row["max_abs_plan_difference_fast_vs_plain"] < 1e-5
     assert row["ms_per_replan"] > 0 and row["plain_ms_per_replan"] > 0
+    assert row["candidates_per_chunk"] == 16  # tiny: all at once
+    assert row["held_memory_ms_per_replan"] > 0  # glibc here
 
 
 def test_planner_compile_reaches_the_blocks_of_imagined_frames(monkeypatch):
