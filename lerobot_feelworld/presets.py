@@ -52,10 +52,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "heads": 2,
     },
     "realtime_cpu": {
-        # Replans within 333 ms (6 fps, 2 actions per plan) at H 6, I 8 on the 2-core benchmark
-        # CPU (`benchmarks/bench_plan.py --presets realtime_cpu --threads 1 --sweep-samples ...`):
-        # 246-249 ms at cem_samples=64; 324-347 ms at 100, at the limit, depending on the load.
-        # The `small` encoder's 64 px input with the `tiny` dynamics width and depth, pooled to 2x2
+        # Replans within 333 ms (6 fps, 2 actions per plan) at H 6, K 8, I 8 with cem_samples=64 on
+        # the 2-core benchmark CPU (`benchmarks/bench_plan.py --presets realtime_cpu --threads 1
+        # --sweep-samples 64 100 128`): the widest of the sizes measured that fits (width 32 fits
+        # N 100; width 48 / 64 and depth 3 / a 3x3 pool were timed too, see the issue 12 notes).
+        # The `small` encoder's 64 px input with a 2-layer width-64 predictor, pooled to 2x2
         # tokens per view. Random-initialised encoder, like `tiny` and `small`.
         "vision_encoder": None,
         "vision_encoder_arch": SMALL_ENCODER,
@@ -63,7 +64,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "visual_pool_grid": 2,
         "tactile_dim": 32,
         "tactile_hidden": 64,
-        "dim": 32,
+        "dim": 64,
         "depth": 2,
         "heads": 2,
     },

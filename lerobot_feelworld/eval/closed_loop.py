@@ -73,8 +73,9 @@ STAGE_TIMEOUT_S = 6 * 3600
 
 @dataclass
 class Recipe:
-    """Sizes of one run. `cpu` fits the shared 2-core machine in about an hour for one task with
-    `--jobs 2` (the realtime_cpu preset, the paper's CEM); `gpu` is the paper's size (base preset:
+    """Sizes of one run. `cpu` fitted the shared 2-core machine in about an hour for one task with
+    `--jobs 2` (the realtime_cpu preset, then width 32; at width 64 a replan at N 400 takes about
+    twice as long); `gpu` is the paper's size (base preset:
     V-JEPA 2 ViT-L, 40 episodes per planner)."""
 
     preset: str = "realtime_cpu"
