@@ -53,11 +53,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "realtime_cpu": {
         # Replans within 333 ms (6 fps, 2 actions per plan) at H 6, K 8, I 8 with cem_samples=64 on
-        # the 2-core benchmark CPU (`benchmarks/bench_plan.py --presets realtime_cpu --threads 1
-        # --sweep-samples 64 100 128`): the widest of the sizes measured that fits (width 32 fits
-        # N 100; width 48 / 64 and depth 3 / a 3x3 pool were timed too, see the issue 12 notes).
-        # The `small` encoder's 64 px input with a 2-layer width-64 predictor, pooled to 2x2
-        # tokens per view. Random-initialised encoder, like `tiny` and `small`.
+        # the 2-core benchmark CPU: 283-319 ms, one thread, quiet machine, 5 runs of
+        # `benchmarks/bench_plan.py --presets realtime_cpu --threads 1 --sweep-samples 64 100 128`.
+        # The widest of the sizes measured that fits (width 32 fits N 100; width 48 / 64, depth 3
+        # and a 3x3 pool were timed too, see the issue 12 notes). The `small` encoder's 64 px
+        # input with a 2-layer width-64 predictor, pooled to 2x2 tokens per view.
+        # Random-initialised encoder, like `tiny` and `small`.
         "vision_encoder": None,
         "vision_encoder_arch": SMALL_ENCODER,
         "image_size": 64,
