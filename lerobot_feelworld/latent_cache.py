@@ -34,16 +34,36 @@ def write_info(root: str | Path, info: dict[str, Any]) -> None:
     info_path(root).write_text(json.dumps(info, indent=1))
 
 
+def same_encoder(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    """Whether two encoder fingerprints (`VisionEncoder.fingerprint()`, `TactileEncoder.fingerprint()`)
+    name the same encoder: every field but `source` must match, the weights' hash included.
+    `source` is where the weights were loaded from (provenance, not identity), so a cache or a
+    decoder still applies after its encoder's file has moved."""
+    if a is None or b is None:
+        return a is None and b is None
+
+    def identity(fp: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in fp.items() if k != "source"}
+
+    return identity(a) == identity(b)
+
+
 def check_encoders(root: str | Path, fingerprint: dict[str, Any]) -> None:
     """Refuse a cache whose recorded encoders differ from `fingerprint` in any part the policy
-    reads. A policy without tactile input (no tactile encoder, no sensors: the visual_only
-    ablation) reads only the visual latents, so the cache's tactile parts do not concern it."""
+    reads (`same_encoder` for the encoders). A policy without tactile input (no tactile
+    encoder, no sensors: the visual_only ablation) reads only the visual latents, so the
+    cache's tactile parts do not concern it."""
     made_by = read_info(root)["encoders"]
     vision_only = fingerprint.get("tactile") is None and not fingerprint.get("sensors")
     for part in FINGERPRINT_PARTS:
         if vision_only and part in ("tactile", "sensors"):
             continue
-        if made_by.get(part) != fingerprint[part]:
+        same = (
+            same_encoder(made_by.get(part), fingerprint[part])
+            if part in ("visual", "tactile")
+            else made_by.get(part) == fingerprint[part]
+        )
+        if not same:
             raise ValueError(
                 f"latent cache {root} was made with {part} = {made_by.get(part)}, but this policy uses "
                 f"{fingerprint[part]}; rebuild the cache with feelworld-cache-latents"

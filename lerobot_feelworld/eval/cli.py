@@ -23,6 +23,7 @@ from lerobot_feelworld.cli_common import add_dataset_args, check_dataset_args, l
 from lerobot_feelworld.eval import data as D
 from lerobot_feelworld.eval import evaluate as E
 from lerobot_feelworld.eval import metrics as M
+from lerobot_feelworld.latent_cache import same_encoder
 
 logger = logging.getLogger(__name__)
 
@@ -114,7 +115,7 @@ def check_decoders(policies, args) -> tuple[Any, dict[str, tuple]]:
         for name, policy, _, path in policies:
             ours = policy.vision_encoder.fingerprint()
             cams = [F.camera_of(k) for k in policy.camera_keys]
-            if venc != ours or vcfg["cameras"] != cams:
+            if not same_encoder(venc, ours) or vcfg["cameras"] != cams:
                 raise E.EvalInputError(
                     f"decoder {args.decoder} decodes latents of visual encoder {venc} for cameras {vcfg['cameras']}, "
                     f"but checkpoint {name} ({path}) uses {ours} for cameras {cams}: checkpoints with different "
@@ -128,7 +129,7 @@ def check_decoders(policies, args) -> tuple[Any, dict[str, tuple]]:
             if policy.tactile_encoder is None:
                 continue
             ours = policy.tactile_encoder.fingerprint()
-            if ours != tenc:
+            if not same_encoder(tenc, ours):
                 tdecs[name] = (
                     None,
                     f"tactile decoder {args.tactile_decoder} belongs to tactile encoder "

@@ -251,6 +251,23 @@ def test_latent_cache_from_another_encoder_is_refused(tmp_path):
         pol.check_latent_cache(tmp_path)
 
 
+def test_latent_cache_made_from_a_moved_encoder_file_is_accepted(tmp_path):
+    """The weights' hash identifies an encoder, not the path it was loaded from: a cache made
+    from the same tactile weights at another path (a copied run folder) is accepted."""
+    pol = _policy()
+    meta = tmp_path / "meta"
+    meta.mkdir()
+    fp = pol.encoder_fingerprint()
+    fp["tactile"] = {**fp["tactile"], "source": "/elsewhere/tactile_encoder.safetensors"}
+    fp["visual"] = {**fp["visual"], "source": "/elsewhere/vjepa2"}
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
+    pol.check_latent_cache(tmp_path)
+    fp["tactile"] = {**fp["tactile"], "latent_dim": fp["tactile"]["latent_dim"] + 1}
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
+    with pytest.raises(ValueError, match="tactile"):
+        pol.check_latent_cache(tmp_path)
+
+
 def test_latent_cache_tactile_parts_do_not_concern_a_vision_only_policy(tmp_path):
     full = _policy()
     meta = tmp_path / "meta"
