@@ -100,9 +100,9 @@ class LayerCache:
 
     Single-frame steps (imagined steps) keep a row's own frames in a ring of window - 1 slots
     instead (`ring_k`, `ring_v` (slots, B, P, heads, head_dim), slot-major so that a step's
-    write and each slot's read are contiguous): one in-place write per step, no concatenation. The ring's frames are not kept in time
-    order; a single query needs no order (every key carries its own rotation and every held
-    frame is inside the window).
+    write and each slot's read are contiguous): one in-place write per step, no concatenation.
+    The ring's frames are not kept in time order; a single query needs no order (every key
+    carries its own rotation and every held frame is inside the window).
     """
 
     shared_k: Tensor | None = None
@@ -388,7 +388,7 @@ class TemporalAttention(nn.Module):
             )  # (Bs, P, h, r, ns)
             y = y + (a @ cache.shared_v).permute(0, 3, 1, 2, 4).reshape(b, p, h, hd)
         for i in range(n_ring):  # slot by slot: contiguous reads, in place
-            y = y.addcmul_(attn[..., n_shared + i : n_shared + i + 1], cache.ring_v[i])
+            y.addcmul_(attn[..., n_shared + i : n_shared + i + 1], cache.ring_v[i])
         # Append this frame; drop the oldest held frame once window - 1 are held.
         if slots:
             if cache.ring_k is None:
