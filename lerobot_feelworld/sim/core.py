@@ -49,7 +49,9 @@ class TwinSim:
         self._mj = mujoco
         self.task = make_task(task) if isinstance(task, str) else task
         self.image_size = image_size
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.task.objects_xml(), image_size))
+        self.model = mujoco.MjModel.from_xml_string(
+            build_mjcf(self.task.objects_xml(), image_size, equality_xml=self.task.equality_xml())
+        )
         self.data = mujoco.MjData(self.model)
         self._ik_data = mujoco.MjData(self.model)
         self.substeps = PHYSICS_HZ // TICK_HZ
@@ -70,13 +72,15 @@ class TwinSim:
         self.reset(0)
 
     # ---------------------------------------------------------------- episode
-    def reset(self, seed: int) -> None:
-        """Deterministic start for `seed`: hidden properties, object poses, arm at its ready pose."""
+    def reset(self, seed: int, hidden: dict | None = None) -> None:
+        """Deterministic start for `seed`: hidden properties, object poses, arm at its ready pose.
+
+        `hidden` replaces some of the drawn hidden properties (by name), all else as drawn."""
         mj = self._mj
         rng = np.random.default_rng(seed)
         mj.mj_resetData(self.model, self.data)
         self.place_gripper(READY_TCP, opening_mm=70.0)
-        self.task.reset(self.model, self.data, rng, self)
+        self.task.reset(self.model, self.data, rng, self, overrides=hidden)
         mj.mj_forward(self.model, self.data)
         self.time_ticks = 0
         self._readings: dict[str, PadReading] | None = None

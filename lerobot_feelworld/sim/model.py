@@ -140,8 +140,14 @@ def _arm_xml() -> str:
     return "\n".join(out)
 
 
-def build_mjcf(objects_xml: str, size: RenderSize | None = None, timestep: float = 1.0 / 600.0) -> str:
-    """The scene: table, arm, cameras, and `objects_xml` (worldbody elements of one task)."""
+def build_mjcf(
+    objects_xml: str,
+    size: RenderSize | None = None,
+    timestep: float = 1.0 / 600.0,
+    equality_xml: str = "",
+) -> str:
+    """The scene: table, arm, cameras, `objects_xml` (worldbody elements of one task) and
+    `equality_xml` (its equality constraints)."""
     size = RenderSize() if size is None else size
     return f"""
 <mujoco model="imeta_y1_twin">
@@ -173,6 +179,9 @@ def build_mjcf(objects_xml: str, size: RenderSize | None = None, timestep: float
     </body>
     {objects_xml}
   </worldbody>
+  <equality>
+    {equality_xml}
+  </equality>
   <actuator>
     {"".join(f'<position name="{n}" joint="{n}" kp="{400 * e / 30:.6g}" kv="{8 * e / 30:.6g}" forcerange="{-e} {e}" ctrlrange="{lim[0]} {lim[1]}"/>' for (n, _, _, _, lim, _), e in zip(ARM_JOINTS, JOINT_EFFORT, strict=True))}
     <position name="left_finger" joint="left_finger" kp="{FINGER_KP}" kv="20" forcerange="{-FINGER_FORCE_LIMIT} {FINGER_FORCE_LIMIT}" ctrlrange="0 {GRIPPER_STROKE_M / 2}"/>

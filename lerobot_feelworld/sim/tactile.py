@@ -11,9 +11,11 @@ Per pad and per frame (units and frames as the DM sensor features in CARD.md):
   SHEAR_MM_PER_N x the tangential force on the pad, times the same weight. Several contacts of
   one pair (a face contact, reported by MuJoCo as the corners of the overlap) also fill the box
   they span with their mean depth. Depths are the larger of the fields, shears add.
-- `contact`: total normal force on the pad above CONTACT_FORCE_N.
-- `slip`: in contact, the force-weighted tangential speed of the contact points relative to the
-  pad (from the bodies' Jacobians at the contact points) above SLIP_SPEED_MM_S.
+- `contact`: total normal force on the pad above CONTACT_FORCE_N, the sensor's noise floor (not
+  a grasp threshold: contact shows from the first touch on).
+- `slip`: at any normal force above the same noise floor, the force-weighted tangential speed of
+  the contact points relative to the pad (from the bodies' Jacobians at the contact points)
+  above SLIP_SPEED_MM_S: the contact patch moving along the gel.
 
 Nothing here integrates physics: penetration, forces and velocities are MuJoCo's.
 """
@@ -25,8 +27,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-CONTACT_FORCE_N = 0.2  # contact threshold on the pad's total normal force (N)
-SLIP_SPEED_MM_S = 8.0  # slip threshold on the tangential speed of the contact point (mm/s)
+CONTACT_FORCE_N = 0.05  # noise floor of the pad's total normal force (N): contact, and slip, above it
+SLIP_SPEED_MM_S = 3.0  # slip threshold on the tangential speed of the contact patch along the pad (mm/s)
 SPREAD_MM = 1.5  # smallest radius of a contact's indentation footprint (mm)
 SHEAR_MM_PER_N = 0.15  # tangential displacement of the gel per newton of shear (mm/N)
 SHEAR_MAX_MM = 1.5  # the gel's shear saturates here (mm)
