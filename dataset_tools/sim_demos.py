@@ -7,7 +7,8 @@ tactile extension (point clouds, contact and slip per finger), with every path f
 `imeta_layout`. Each file also carries what happened:
 
     attrs["outcome"]        "success", or the failure: broken, bruised, dropped, jammed, missed
-    attrs["perturbation"]   "none", or the perturbed attempt: weak, strong, off_centre, misaligned
+    attrs["perturbation"]   "none", a failed attempt (weak, strong, off_centre, misaligned), or
+                            slip_recover (a caught slip: the grasp slides and holds, success)
     attrs["sim_seed"]       the twin's seed of the episode (same seed, same episode)
     attrs["sim_hidden"]     JSON of the hidden properties drawn from it (forces in N, m, s)
 
@@ -15,7 +16,8 @@ Sample i of every stream is at i / 30 s: the observation before tick i and the c
 tick i (the control step's target, bounded per tick by the safety module).
 
     feelworld-sim-demos --task chip --episodes 20 --out raw/chip --seed 0 [--steps 96]
-        [--failure-share 0.3] [--height 224 --width 224] [--cameras cam_high,cam_right_wrist]
+        [--failure-share 0.3] [--slip-share 0.3] [--height 224 --width 224]
+        [--cameras cam_high,cam_right_wrist]
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ class DemoConfig:
     task: str = "chip"
     steps: int = 96  # control steps at 6 fps per episode (96 -> 480 raw frames, 16 s)
     failure_share: float = 0.3
+    # Of the episodes that are not failed attempts, the share with a caught slip (lift tasks).
+    slip_share: float = 0.3
     height: int = 224
     width: int = 224
     cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist")
@@ -62,6 +66,8 @@ class DemoConfig:
             raise ValueError(f"steps must be >= 2 control steps, got {self.steps}")
         if not 0.0 <= self.failure_share <= 1.0:
             raise ValueError(f"failure_share must be in [0, 1], got {self.failure_share}")
+        if not 0.0 <= self.slip_share <= 1.0:
+            raise ValueError(f"slip_share must be in [0, 1], got {self.slip_share}")
         bad = [c for c in self.cameras if c not in IMETA_CAMERAS]
         if bad or not self.cameras:
             raise ValueError(f"cameras must be among {', '.join(IMETA_CAMERAS)}, got {list(self.cameras)}")
@@ -72,16 +78,25 @@ def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
-def perturbations(task: str, episodes: int, share: float, seed: int) -> list[str | None]:
-    """Which episodes are perturbed attempts: round(share * episodes) of them, chosen and given
-    a kind from `seed`."""
-    from lerobot_feelworld.sim.expert import PERTURBATIONS
+def perturbations(
+    task: str, episodes: int, share: float, seed: int, slip_share: float = 0.0
+) -> list[str | None]:
+    """Which episodes are perturbed attempts: round(share * episodes) failed attempts, chosen and
+    given a kind from `seed`; then, for the lift tasks, round(slip_share x the rest) caught
+    slips (`slip_recover`), also chosen from `seed`."""
+    from lerobot_feelworld.sim.expert import FAILURES, PERTURBATIONS, SLIP_RECOVER
 
     rng = np.random.default_rng([seed, 7])
     n = int(round(share * episodes))
-    chosen = set(rng.permutation(episodes)[:n].tolist())
-    kinds = PERTURBATIONS[task]
-    return [str(kinds[rng.integers(len(kinds))]) if i in chosen else None for i in range(episodes)]
+    order = rng.permutation(episodes).tolist()
+    chosen = set(order[:n])
+    kinds = FAILURES[task]
+    out = [str(kinds[rng.integers(len(kinds))]) if i in chosen else None for i in range(episodes)]
+    if SLIP_RECOVER in PERTURBATIONS[task]:
+        rest = order[n:]
+        for i in rest[: int(round(slip_share * len(rest)))]:
+            out[i] = SLIP_RECOVER
+    return out
 
 
 def record_episode(sim, cfg: DemoConfig, perturbation: str | None, sim_seed: int) -> dict:
@@ -170,7 +185,7 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
     from lerobot_feelworld.sim.model import RenderSize
 
     sim = TwinSim(cfg.task, image_size=RenderSize(cfg.height, cfg.width), taxels=cfg.taxels)
-    kinds = perturbations(cfg.task, episodes, cfg.failure_share, cfg.seed)
+    kinds = perturbations(cfg.task, episodes, cfg.failure_share, cfg.seed, cfg.slip_share)
     summaries = []
     try:
         for i in tqdm(range(episodes), desc=f"sim demos ({cfg.task})", disable=not progress):
@@ -218,6 +233,12 @@ def main(argv: list[str] | None = None) -> None:
         "--steps", type=int, default=96, help="control steps at 6 fps per episode (x5 raw frames)"
     )
     ap.add_argument("--failure-share", type=float, default=0.3, help="share of perturbed (failed) attempts")
+    ap.add_argument(
+        "--slip-share",
+        type=float,
+        default=0.3,
+        help="share of the other episodes with a caught slip (chip, fruit): the grasp slides and holds",
+    )
     ap.add_argument("--height", type=int, default=224)
     ap.add_argument("--width", type=int, default=224)
     ap.add_argument("--cameras", default="cam_high,cam_right_wrist", help="comma-separated")
@@ -235,6 +256,7 @@ def main(argv: list[str] | None = None) -> None:
             task=args.task,
             steps=args.steps,
             failure_share=args.failure_share,
+            slip_share=args.slip_share,
             height=args.height,
             width=args.width,
             cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),

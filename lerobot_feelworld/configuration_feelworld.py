@@ -144,10 +144,10 @@ class FeelWorldConfig(PreTrainedConfig):
     action_high: list[float] | None = None
     # Largest change of each action dimension from one control step to the next, in the
     # dataset's units (None = unbounded). Candidates are clipped step by step, from the last
-    # executed action (the current state before the first). Use the value the robot / twin
-    # enforces (`features.IMETA_Y1_MAX_STEP_DELTA` for the Imeta-Y1), so that what is executed
-    # equals what was planned.
-    action_max_delta: list[float] | None = None
+    # executed action (the current state before the first). The default is the bound the
+    # Imeta-Y1 robot and its twin enforce (`features.IMETA_Y1_MAX_STEP_DELTA`; for a 14-D
+    # two-arm action, the same per arm), so that what is executed equals what was planned.
+    action_max_delta: list[float] | None = field(default_factory=lambda: list(F.IMETA_Y1_MAX_STEP_DELTA))
     # Goal of planning, stored with the checkpoint by `set_goal` (see `planning/goals.py`).
     goal_dataset_root: str | None = None
     goal_dataset_repo_id: str | None = None
@@ -234,6 +234,18 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError("action_low and action_high must be given together")
 
     # Resolved sizes (preset values unless overridden), one name each: the config field's.
+    def step_bound(self, action_dim: int) -> list[float] | None:
+        """`action_max_delta` for an action of `action_dim` values (None = unbounded); the
+        Imeta-Y1 default applies to each arm of a 14-D two-arm action."""
+        d = self.action_max_delta
+        if d is None or len(d) == action_dim:
+            return None if d is None else list(d)
+        if action_dim == 2 * len(d) and tuple(d) == F.IMETA_Y1_MAX_STEP_DELTA:
+            return list(d) * 2
+        raise ValueError(
+            f"action_max_delta needs {action_dim} values (one per action dimension), got {len(d)}"
+        )
+
     @property
     def sizes(self) -> Sizes:
         """The preset's sizes with every field set here taking precedence."""

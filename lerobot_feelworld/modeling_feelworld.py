@@ -107,11 +107,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 f"and the action in one layout; got state {state_dim}, action {action_dim} "
                 "(use cem_init_mean='last_action' or 'auto')"
             )
-        if cfg.action_max_delta is not None and len(cfg.action_max_delta) != action_dim:
-            raise ValueError(
-                f"action_max_delta needs {action_dim} values (one per action dimension), "
-                f"got {len(cfg.action_max_delta)}"
-            )
+        cfg.step_bound(action_dim)  # refuses a bound of the wrong length here, not at the first plan
         self.model = FeelWorldModel(
             visual_dim=self.vision_encoder.dim,
             n_visual_tokens=self.n_visual_tokens,
@@ -470,11 +466,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
     @property
     def max_delta(self) -> Tensor | None:
         """`action_max_delta` (dataset units) in normalised units, (A,), or None."""
-        if self.config.action_max_delta is None:
+        bound = self.config.step_bound(self.action_std.shape[0])
+        if bound is None:
             return None
-        d = torch.tensor(
-            self.config.action_max_delta, dtype=self.action_std.dtype, device=self.action_std.device
-        )
+        d = torch.tensor(bound, dtype=self.action_std.dtype, device=self.action_std.device)
         return d / self.action_std
 
     def initial_mean(self, pose: Tensor | None, last_action: Tensor | None, b: int) -> Tensor:

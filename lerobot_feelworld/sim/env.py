@@ -2,7 +2,9 @@
 
 One `step` is one control step at 6 fps (1/6 s): five 30 Hz ticks toward the action, which
 the safety module checks (a NaN, inf or wrongly shaped action raises `UnsafeActionError` and
-the arm holds), clips to the joint limits and the gripper stroke, and bounds per tick.
+the arm holds), clips to the joint limits and the gripper stroke, and bounds per tick. The
+per-step bound defaults to the data contract's (`IMETA_Y1_MAX_STEP_DELTA`), the same as
+LeRobot's env config and the policy's `action_max_delta`; `max_step_delta=None` lifts it.
 
 Observation (what LeRobot's `preprocess_observation` turns into the data contract's keys):
 
@@ -39,7 +41,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_feelworld.features import DEFAULT_TACTILE_SENSORS, IMETA_Y1_ACTION_HIGH, IMETA_Y1_ACTION_LOW
+from lerobot_feelworld.features import (
+    DEFAULT_TACTILE_SENSORS,
+    IMETA_Y1_ACTION_HIGH,
+    IMETA_Y1_ACTION_LOW,
+    IMETA_Y1_MAX_STEP_DELTA,
+)
 
 from .core import TwinSim
 from .model import RenderSize
@@ -63,7 +70,7 @@ class ImetaY1SimEnv(gym.Env):
         render_camera: str = "cam_high",
         action_low: tuple[float, ...] = IMETA_Y1_ACTION_LOW,
         action_high: tuple[float, ...] = IMETA_Y1_ACTION_HIGH,
-        max_step_delta: tuple[float, ...] | None = None,
+        max_step_delta: tuple[float, ...] | None = IMETA_Y1_MAX_STEP_DELTA,
         render_mode: str = "rgb_array",
         episode_log: str | None = None,
         expert_action: bool = False,

@@ -188,3 +188,30 @@ class Expert:
         self.slip_stage = None
         self.loosened += 1
         return True
+
+    def _act_usb(self) -> np.ndarray:
+        sim, task = self.sim, self.sim.task
+        tip = task.tip(sim.data)
+        goal_xy = task.socket_xy(sim.data)
+        if self.perturbation == "misaligned":
+            if not hasattr(self, "_mis"):
+                self._mis = np.array([self.rng.choice([-1, 1]) * 0.0025, 0.0])
+            goal_xy = goal_xy + self._mis
+        # Where the commanded tool point must go so that the tip reaches `tip_goal`.
+        tip_from_tcp = tip - sim.tcp()[0]
+        if self.phase == "approach":
+            tip_goal = np.array([*goal_xy, task.SOCKET_TOP + 0.02])
+            if self._move_towards(tip_goal - tip_from_tcp):
+                self.phase = "align"
+        elif self.phase == "align":
+            tip_goal = np.array([*goal_xy, task.SOCKET_TOP + 0.003])
+            err = tip_goal - tip
+            if self._move_towards(self.pos + err, speed=0.006) and np.linalg.norm(err[:2]) < 1.5e-4:
+                self.phase = "insert"
+        elif self.phase == "insert":
+            err_xy = goal_xy - tip[:2]
+            target = self.pos + np.array([0.5 * err_xy[0], 0.5 * err_xy[1], -0.002])
+            self._move_towards(target, speed=0.003)
+            if tip[2] < task.SOCKET_TOP - task.SOCKET_DEPTH + 0.0015:
+                self.phase = "hold"
+        return self._action()

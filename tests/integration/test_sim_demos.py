@@ -82,15 +82,19 @@ def test_commands_are_the_bounded_per_tick_targets(tmp_path):
 def test_failure_share_and_outcomes(tmp_path):
     summaries = _demos(tmp_path, "fruit", episodes=4, steps=60, share=0.5, seed=3)
     kinds = [s["perturbation"] for s in summaries]
-    assert sum(k != "none" for k in kinds) == 2
+    # Half failed attempts; of the other two, round(0.3 x 2) = 1 caught slip (the default share).
+    assert sum(k not in ("none", "slip_recover") for k in kinds) == 2 and kinds.count("slip_recover") == 1
     for s in summaries:
         with h5py.File(tmp_path / f"episode_{s['episode']}.hdf5") as f:
             assert f.attrs["outcome"] == s["outcome"] and f.attrs["perturbation"] == s["perturbation"]
-        if s["perturbation"] == "none":
+        if s["perturbation"] in ("none", "slip_recover"):
             assert s["outcome"] == "success"
+        if s["perturbation"] == "slip_recover":
+            assert s["slip_frames"] >= 1  # the caught slip is in a successful demo
         elif s["perturbation"] in ("weak", "strong"):
             assert s["outcome"] == {"weak": "dropped", "strong": "bruised"}[s["perturbation"]]
-    assert sim_demos.perturbations("fruit", 4, 0.5, 3) == [None if k == "none" else k for k in kinds]
+    assert sim_demos.perturbations("fruit", 4, 0.5, 3, 0.3) == [None if k == "none" else k for k in kinds]
+    assert "slip_recover" not in sim_demos.perturbations("usb", 10, 0.3, 3, 1.0)  # lift tasks only
 
 
 def test_cli_errors_are_one_line(tmp_path):

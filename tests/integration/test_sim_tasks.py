@@ -80,21 +80,19 @@ def test_break_force_is_the_seeds_hidden_property(sims):
     weak_chip = dict(sim.task.hidden)
     sim.reset(4)
     assert sim.task.hidden != weak_chip
-    assert sim.model.geom_friction[sim.task.chip_geom][0] == pytest.approx(sim.task.hidden["friction"])
+    for g in sim.task.geoms:
+        assert sim.model.geom_friction[g][0] == pytest.approx(sim.task.hidden["friction"])
     # A grip between two chips' breaking forces breaks one and not the other: the threshold is
     # the drawn one, not a constant.
     lo, hi = sorted([(weak_chip["break_force_n"], 3), (sim.task.hidden["break_force_n"], 4)])
     assert hi[0] - lo[0] > 0.5
-    from lerobot_feelworld.sim import expert as E
-
     middle = (lo[0] + hi[0]) / 2
-    old = E.GRIP_TARGET_N["chip"]
-    E.GRIP_TARGET_N["chip"] = middle
-    try:
-        assert run(sim, lo[1])[0] == "broken"
-        assert run(sim, hi[1])[0] == "success"
-    finally:
-        E.GRIP_TARGET_N["chip"] = old
+    for seed, expected in ((lo[1], "broken"), (hi[1], "success")):
+        sim.reset(seed)
+        expert = Expert(sim, None, np.random.default_rng(seed), grip_n=middle)
+        for _ in range(STEPS):
+            sim.step(expert.act())
+        assert sim.outcome() == expected, (seed, middle)
 
 
 def test_fruit_stiffness_reaches_the_contact(sims):
