@@ -16,7 +16,7 @@ Sample i of every stream is at i / 30 s: the observation before tick i and the c
 tick i (the control step's target, bounded per tick by the safety module).
 
     feelworld-sim-demos --task chip --episodes 20 --out raw/chip --seed 0 [--steps 96]
-        [--failure-share 0.3] [--slip-share 0.3] [--height 224 --width 224]
+        [--failure-share 0.3] [--slip-share 0.5] [--height 224 --width 224]
         [--cameras cam_high,cam_right_wrist]
 """
 
@@ -53,7 +53,7 @@ class DemoConfig:
     steps: int = 96  # control steps at 6 fps per episode (96 -> 480 raw frames, 16 s)
     failure_share: float = 0.3
     # Of the episodes that are not failed attempts, the share with a caught slip (lift tasks).
-    slip_share: float = 0.3
+    slip_share: float = 0.5
     height: int = 224
     width: int = 224
     cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist")
@@ -205,6 +205,11 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
                     "frames": frames,
                     "contact_frames": int(any_contact.sum()),
                     "slip_frames": int(any_slip.sum()),
+                    # At the converter's 6 fps: contact at each frame's first tick, slip if any
+                    # tick of its window slipped (dataset_tools.resample).
+                    "frames_6fps": frames // TICKS_PER_STEP,
+                    "contact_frames_6fps": int(any_contact[::TICKS_PER_STEP].sum()),
+                    "slip_frames_6fps": int(any_slip.reshape(-1, TICKS_PER_STEP).any(axis=1).sum()),
                     "seconds": time.perf_counter() - t0,
                 }
             )
@@ -236,7 +241,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--slip-share",
         type=float,
-        default=0.3,
+        default=0.5,
         help="share of the other episodes with a caught slip (chip, fruit): the grasp slides and holds",
     )
     ap.add_argument("--height", type=int, default=224)
@@ -288,6 +293,25 @@ def main(argv: list[str] | None = None) -> None:
         f"{len(summaries)} episodes, {frames} frames at 30 Hz -> {args.out}; outcomes {outcomes}; "
         f"contact frames {100 * contact:.1f}%, slip frames {100 * slip:.2f}%"
     )
+    print(summary_table(summaries))
+
+
+def summary_table(summaries: list[dict]) -> str:
+    """Per perturbation: episodes, outcomes, contact and slip shares of the 6 fps frames."""
+    rows = ["perturbation | episodes | outcomes | contact (6 fps) | slip (6 fps)"]
+    groups: dict[str, list[dict]] = {}
+    for s in summaries:
+        groups.setdefault(s["perturbation"], []).append(s)
+    for name, group in [*sorted(groups.items()), ("all", summaries)]:
+        n = sum(s["frames_6fps"] for s in group)
+        outcomes: dict[str, int] = {}
+        for s in group:
+            outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
+        contact = sum(s["contact_frames_6fps"] for s in group) / max(n, 1)
+        slip = sum(s["slip_frames_6fps"] for s in group) / max(n, 1)
+        shown = ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
+        rows.append(f"{name} | {len(group)} | {shown} | {100 * contact:.1f}% | {100 * slip:.2f}%")
+    return "\n".join(rows)
 
 
 if __name__ == "__main__":

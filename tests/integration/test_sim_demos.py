@@ -82,7 +82,7 @@ def test_commands_are_the_bounded_per_tick_targets(tmp_path):
 def test_failure_share_and_outcomes(tmp_path):
     summaries = _demos(tmp_path, "fruit", episodes=4, steps=60, share=0.5, seed=3)
     kinds = [s["perturbation"] for s in summaries]
-    # Half failed attempts; of the other two, round(0.3 x 2) = 1 caught slip (the default share).
+    # Half failed attempts; of the other two, round(0.5 x 2) = 1 caught slip (the default share).
     assert sum(k not in ("none", "slip_recover") for k in kinds) == 2 and kinds.count("slip_recover") == 1
     for s in summaries:
         with h5py.File(tmp_path / f"episode_{s['episode']}.hdf5") as f:
@@ -93,7 +93,7 @@ def test_failure_share_and_outcomes(tmp_path):
             assert s["slip_frames"] >= 1  # the caught slip is in a successful demo
         elif s["perturbation"] in ("weak", "strong"):
             assert s["outcome"] == {"weak": "dropped", "strong": "bruised"}[s["perturbation"]]
-    assert sim_demos.perturbations("fruit", 4, 0.5, 3, 0.3) == [None if k == "none" else k for k in kinds]
+    assert sim_demos.perturbations("fruit", 4, 0.5, 3, 0.5) == [None if k == "none" else k for k in kinds]
     assert "slip_recover" not in sim_demos.perturbations("usb", 10, 0.3, 3, 1.0)  # lift tasks only
 
 

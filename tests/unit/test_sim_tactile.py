@@ -30,7 +30,7 @@ class FixedBox(Task):
         super().bind(model)
         self.obj_geoms = {model.geom("box").id}
 
-    def reset(self, model, data, rng, sim):
+    def reset(self, model, data, rng, sim, overrides=None):
         sim.place_gripper(BOX + np.array([0, 0, 0.0]), opening_mm=60.0)
 
     def outcome(self, model, data):
