@@ -234,6 +234,19 @@ def test_no_outcome_flicker_on_the_way_to_success(sims, task):
         assert changes == ["missed", "success"], changes
 
 
+def test_success_needs_the_full_lift_height(sims):
+    from lerobot_feelworld.sim.tasks import LIFT_HEIGHT
+
+    sim = sims["chip"]
+    _, trace, outcome = expert_run(sim, 1, steps=50)
+    assert outcome == "success"
+    height = np.array(trace.obj)[:, 2] - sim.task.start_z
+    outcomes = np.array(trace.outcomes)
+    assert height.max() > LIFT_HEIGHT + 0.01  # the expert lifts well past it
+    assert not np.any(outcomes[height < LIFT_HEIGHT - 0.002] == "success")  # 2.8 cm is not enough
+    assert np.all(outcomes[height > LIFT_HEIGHT + 0.002] == "success")
+
+
 def test_one_bound_everywhere():
     import gymnasium as gym
 
