@@ -177,7 +177,10 @@ class Expert:
             mass = float(sum(sim.model.body_mass[b] for b in task.bodies))
             holding_n = mass * 9.81 / (2.0 * task.hidden["friction"])  # per pad, by friction
             self.loose_steps += 1
-            if self._close_on_force(LOOSE_GRIP_FACTOR[name] * holding_n) or self.loose_steps >= LOOSEN_MAX_STEPS:
+            if (
+                self._close_on_force(LOOSE_GRIP_FACTOR[name] * holding_n)
+                or self.loose_steps >= LOOSEN_MAX_STEPS
+            ):
                 self.slip_stage = "jerk"
             return True
         if self.slip_stage == "jerk":

@@ -10,12 +10,13 @@ import pytest
 
 import lerobot_feelworld.sim  # noqa: F401  (chooses the GL backend before mujoco loads)
 
-pytest.importorskip("mujoco")
+mujoco = pytest.importorskip("mujoco")
 
 from lerobot_feelworld import features as F  # noqa: E402
 from lerobot_feelworld.sim import tactile as T  # noqa: E402
 from lerobot_feelworld.sim.core import TwinSim  # noqa: E402
 from lerobot_feelworld.sim.expert import SLIP_RECOVER, Expert  # noqa: E402
+from lerobot_feelworld.sim.tasks import pad_normal_forces  # noqa: E402
 
 STEPS = 60
 
@@ -215,7 +216,10 @@ def test_contact_shows_at_the_first_touch_on_both_pads(sims, task):
     task_obj.monitor = spy
     try:
         for _ in range(40):
-            sim.step(expert.act(), lambda s, c: flags.append((s.time_ticks, [r.contact for r in s.tactile().values()])))
+            sim.step(
+                expert.act(),
+                lambda s, c: flags.append((s.time_ticks, [r.contact for r in s.tactile().values()])),
+            )
     finally:
         del task_obj.monitor
     for p in range(2):
@@ -235,7 +239,7 @@ def test_no_outcome_flicker_on_the_way_to_success(sims, task):
 
 
 def test_success_needs_the_full_lift_height(sims):
-    from lerobot_feelworld.sim.tasks import LIFT_HEIGHT
+    LIFT_HEIGHT = 0.03  # the task's definition (CARD.md: "lifted 3 cm"), not read from the code
 
     sim = sims["chip"]
     _, trace, outcome = expert_run(sim, 1, steps=50)
@@ -245,6 +249,28 @@ def test_success_needs_the_full_lift_height(sims):
     assert height.max() > LIFT_HEIGHT + 0.01  # the expert lifts well past it
     assert not np.any(outcomes[height < LIFT_HEIGHT - 0.002] == "success")  # 2.8 cm is not enough
     assert np.all(outcomes[height > LIFT_HEIGHT + 0.002] == "success")
+
+
+def test_one_pad_letting_go_is_not_a_drop(sims):
+    """Grasped, then one finger opens: the other pad still touches, so it is not `dropped`."""
+    from lerobot_feelworld.sim.core import N_ARM
+
+    sim = sims["chip"]
+    sim.reset(2)
+    expert = Expert(sim, None, np.random.default_rng(2))
+    while expert.phase != "lift":
+        sim.step(expert.act())
+    assert sim.task.events["grasped"] and sim.task.touched_by_both(sim.model, sim.data)
+    sim.data.ctrl[N_ARM] = 0.04  # the left finger opens fully, the right one keeps pressing
+    outcomes, touching = [], []
+    for _ in range(40):
+        mujoco.mj_step(sim.model, sim.data)
+        sim.task.monitor(sim.model, sim.data)
+        forces = pad_normal_forces(sim.model, sim.data, sim.task.pad_ids, sim.task.obj_geoms)
+        touching.append(sum(f > T.CONTACT_FORCE_N for f in forces))
+        outcomes.append(sim.outcome())
+    assert 1 in touching  # one pad only, at some step
+    assert "dropped" not in [o for o, n in zip(outcomes, touching, strict=True) if n >= 1]
 
 
 def test_one_bound_everywhere():
