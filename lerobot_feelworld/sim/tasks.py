@@ -51,28 +51,27 @@ PAD_CONTACT_SOLIMP = "0.775 0.97 0.002"
 
 def contact_force_between(model: mujoco.MjModel, data: mujoco.MjData, geoms_a, geoms_b) -> np.ndarray:
     """Total contact force (world, N) that geoms `geoms_b` exert on geoms `geoms_a`."""
-    f6 = np.zeros(6)
     total = np.zeros(3)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        if c.geom1 in geoms_a and c.geom2 in geoms_b:
-            sign = -1.0  # the force in the contact frame acts on geom2
-        elif c.geom2 in geoms_a and c.geom1 in geoms_b:
-            sign = 1.0
-        else:
-            continue
-        mujoco.mj_contactForce(model, data, i, f6)
-        total += sign * (c.frame.reshape(3, 3).T @ f6[:3])
+    n = data.ncon
+    if n == 0:
+        return total
+    # Select the contacts between the two sets without a Python loop over all of them.
+    g1, g2 = data.contact.geom1[:n], data.contact.geom2[:n]
+    in_a, in_b = np.zeros(model.ngeom, bool), np.zeros(model.ngeom, bool)
+    in_a[list(geoms_a)], in_b[list(geoms_b)] = True, True
+    on_b = in_a[g1] & in_b[g2]  # the force in the contact frame acts on geom2
+    on_a = in_a[g2] & in_b[g1]
+    f6 = np.zeros(6)
+    for i in np.flatnonzero(on_b | on_a):
+        mujoco.mj_contactForce(model, data, int(i), f6)
+        sign = -1.0 if on_b[i] else 1.0
+        total += sign * (data.contact.frame[i].reshape(3, 3).T @ f6[:3])
     return total
 
 
 def pad_normal_forces(model, data, pads, obj_geoms) -> list[float]:
     """Normal force (N) of the object on each pad: the squeeze."""
-    out = []
-    for pad in pads:
-        f = contact_force_between(model, data, {pad}, obj_geoms)
-        out.append(float(np.linalg.norm(f)))
-    return out
+    return [float(np.linalg.norm(contact_force_between(model, data, {pad}, obj_geoms))) for pad in pads]
 
 
 def relative_pose(data: mujoco.MjData, body1: int, body2: int) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +152,8 @@ class LiftTask(Task):
         """What the damage does to the physics (beyond showing)."""
 
     def monitor(self, model, data):
-        f = self.grip_force(model, data)
+        forces = pad_normal_forces(model, data, self.pad_ids, self.obj_geoms)
+        f = float(np.mean(forces))
         self.events["peak_grip_n"] = max(self.events["peak_grip_n"], f)
         if not self.events[self.DAMAGE] and f > self.hidden[self.DAMAGE_FORCE]:
             self.events[self.DAMAGE] = True
@@ -162,7 +162,7 @@ class LiftTask(Task):
             self.on_damage(model, data)
         if self.lifted(data):
             self.events["lifted"] = True
-        self.events["grasped"] |= self.touched_by_both(model, data)
+        self.events["grasped"] |= min(forces) > CONTACT_FORCE_N  # both pads touch it
 
     def object_pos(self, data) -> np.ndarray:
         return data.xpos[self.bodies].mean(axis=0)
