@@ -4,16 +4,16 @@ the seeded global generator), gradient statistics per parameter after one backwa
 fixed-seed CEM plan. `tests/integration/test_golden.py` compares a fresh run with
 `feelworld_tiny.json`. Regenerate only when a change is meant to alter them, and say why:
 
-    python tests/artifacts/policies/feelworld_tiny.py --why "what changed and why"
+    PYTHONPATH=tests python tests/artifacts/policies/feelworld_tiny.py --why "what changed and why"
 
-(run from the repository root with the project installed; it imports `tests/helpers.py`).
+(from the repository root with the project installed: it builds the policy with `tests/helpers.py`,
+as the test does).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -23,10 +23,9 @@ ARTIFACT = HERE / "feelworld_tiny.json"
 def compute() -> dict:
     import torch
 
-    sys.path.insert(0, str(HERE.parents[1]))  # tests/, for helpers
-    from helpers import plan_latents, tiny_policy, training_batch
-
     from lerobot_feelworld import features as F
+
+    from helpers import plan_latents, tiny_policy, training_batch  # tests/ on the path (see above)
 
     # Statistics with mean != 0 and std != 1, so that a value left in the wrong units shows.
     q_mean = torch.tensor([0.5, -1.0, 1.5, 0.2, -0.3, 0.1, 40.0])
