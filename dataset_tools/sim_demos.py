@@ -35,6 +35,7 @@ import h5py
 import numpy as np
 
 from lerobot_feelworld.features import IMETA_CAMERAS
+from lerobot_feelworld.sim.model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH
 
 from . import imeta_layout as L
 
@@ -54,9 +55,9 @@ class DemoConfig:
     failure_share: float = 0.3
     # Of the episodes that are not failed attempts, the share with a caught slip (lift tasks).
     slip_share: float = 0.5
-    height: int = 224
-    width: int = 224
-    cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist")
+    height: int = TWIN_IMAGE_HEIGHT
+    width: int = TWIN_IMAGE_WIDTH
+    cameras: tuple[str, ...] = TWIN_CAMERAS
     taxels: tuple[int, int] = (16, 16)
     jpeg_quality: int = 90
     seed: int = 0
@@ -244,9 +245,9 @@ def main(argv: list[str] | None = None) -> None:
         default=0.5,
         help="share of the other episodes with a caught slip (chip, fruit): the grasp slides and holds",
     )
-    ap.add_argument("--height", type=int, default=224)
-    ap.add_argument("--width", type=int, default=224)
-    ap.add_argument("--cameras", default="cam_high,cam_right_wrist", help="comma-separated")
+    ap.add_argument("--height", type=int, default=TWIN_IMAGE_HEIGHT)
+    ap.add_argument("--width", type=int, default=TWIN_IMAGE_WIDTH)
+    ap.add_argument("--cameras", default=",".join(TWIN_CAMERAS), help="comma-separated")
     ap.add_argument("--taxels", type=_size, default=(16, 16), help="taxel grid per pad, ROWSxCOLS")
     ap.add_argument("--jpeg-quality", type=int, default=90)
     ap.add_argument("--no-progress", action="store_true")

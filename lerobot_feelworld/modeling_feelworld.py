@@ -437,7 +437,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if cfg.goal_dataset_root is None and cfg.goal_dataset_repo_id is None:
             raise RuntimeError(
                 "FeelWorld has no planning goal: call policy.set_goal(observation), or set "
-                "--policy.goal_dataset_root / --policy.goal_dataset_repo_id (with goal_episode, goal_frame)"
+                "--policy.goal_dataset_root / --policy.goal_dataset_repo_id (with goal_episode, goal_frame; "
+                "without goal_episode the first successful episode, or episode 0, is chosen)"
             )
         from lerobot_feelworld.goals import goal_from_dataset
 
@@ -615,7 +616,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 if abs(h * tw - w * th) > 0.01 * th * w:
                     raise ValueError(
                         f"observation '{key}' is {h}x{w}; this checkpoint was trained on {th}x{tw} images "
-                        "and resizes only images of the same aspect ratio"
+                        "and resizes only images of the same aspect ratio: send that size "
+                        f"(--env.image_height={th} --env.image_width={tw} for lerobot-eval on the twin, "
+                        f"--robot.image_height={th} --robot.image_width={tw} for the imeta_y1 sim "
+                        "backend, or the cameras' width / height in --robot.cameras)"
                     )
         for key in F.LABEL_KEYS:
             if key in obs:

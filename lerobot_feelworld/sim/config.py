@@ -19,6 +19,7 @@ from lerobot.envs.configs import EnvConfig
 
 from lerobot_feelworld import features as F
 
+from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH
 from .tasks import TASKS
 
 ENV_TYPE = "imeta_y1_sim"
@@ -50,9 +51,10 @@ class ImetaY1SimEnvConfig(EnvConfig):
     fps: int = 6
     # Control steps per evaluation episode, as in the paper.
     episode_length: int = 50
-    image_height: int = 480
-    image_width: int = 640
-    cameras: list[str] = field(default_factory=lambda: ["cam_high", "cam_right_wrist"])
+    # The twin's one default image size and cameras (sim/model.py), those of the demos too.
+    image_height: int = TWIN_IMAGE_HEIGHT
+    image_width: int = TWIN_IMAGE_WIDTH
+    cameras: list[str] = field(default_factory=lambda: list(TWIN_CAMERAS))
     taxels: list[int] = field(default_factory=lambda: [16, 16])
     render_camera: str = "cam_high"  # what LeRobot's eval videos show
     # Command limits and per-step change bound, in the state layout (rad, mm); the defaults are

@@ -49,7 +49,7 @@ from lerobot_feelworld.features import (
 )
 
 from .core import TwinSim
-from .model import RenderSize
+from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH, RenderSize
 from .safety import SafetyLimits
 from .tasks import BROKEN, BRUISED, JAMMED, SUCCESS
 
@@ -63,9 +63,9 @@ class ImetaY1SimEnv(gym.Env):
     def __init__(
         self,
         task: str = "chip",
-        image_height: int = 480,
-        image_width: int = 640,
-        cameras: tuple[str, ...] = ("cam_high", "cam_right_wrist"),
+        image_height: int = TWIN_IMAGE_HEIGHT,
+        image_width: int = TWIN_IMAGE_WIDTH,
+        cameras: tuple[str, ...] = TWIN_CAMERAS,
         taxels: tuple[int, int] = (16, 16),
         render_camera: str = "cam_high",
         action_low: tuple[float, ...] = IMETA_Y1_ACTION_LOW,

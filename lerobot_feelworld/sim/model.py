@@ -71,10 +71,20 @@ def _lookat(pos, target) -> str:
     return _v(np.concatenate([x, y]))
 
 
+# One default image size and camera set for everything the twin renders: the demos of
+# `feelworld-sim-demos`, the `imeta_y1_sim` env (class, gym ids and LeRobot's env config) and the
+# robot's sim backend, so a policy trained on the demos takes the env's and the robot's frames as
+# they come. 224 x 224 is the visual encoders' input size, and renders about 2x faster than
+# 480 x 640 on CPU (CARD.md).
+TWIN_IMAGE_HEIGHT = 224
+TWIN_IMAGE_WIDTH = 224
+TWIN_CAMERAS: tuple[str, ...] = ("cam_high", "cam_right_wrist")
+
+
 @dataclass(frozen=True)
 class RenderSize:
-    height: int = 480
-    width: int = 640
+    height: int = TWIN_IMAGE_HEIGHT
+    width: int = TWIN_IMAGE_WIDTH
 
 
 def _arm_xml() -> str:

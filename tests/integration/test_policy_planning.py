@@ -233,7 +233,11 @@ def test_all_non_finite_costs_are_refused():
     [
         (lambda o: o.update({F.tactile_key("left_finger"): torch.zeros(1, N_POINTS + 4, 3)}), "trained on"),
         (lambda o: o.update({F.image_key("cam_high"): o[F.image_key("cam_high")] * 255}), r"\[0, 1\]"),
-        (lambda o: o.update({F.image_key("cam_high"): torch.rand(1, 3, 30, 30)}), "aspect ratio"),
+        # The refusal names the flags that send the trained size (IMAGE_HW = 24 x 32).
+        (
+            lambda o: o.update({F.image_key("cam_high"): torch.rand(1, 3, 30, 30)}),
+            "aspect ratio.*--env.image_height=24 --env.image_width=32.*--robot.image_height=24",
+        ),
         (lambda o: o.update({F.CONTACT_KEY: torch.full((1, 1), 0.5)}), "0 or 1"),
         (lambda o: o.update({F.STATE_KEY: torch.zeros(1, 6)}), "trained on"),
     ],

@@ -306,3 +306,28 @@ def test_a_two_arm_action_takes_the_bound_per_arm_and_a_wrong_length_is_refused(
     with pytest.raises(ValueError, match="action_max_delta needs 6 values"):
         cfg.step_bound(6)
     assert FeelWorldConfig(action_max_delta=None).step_bound(7) is None
+
+
+def test_one_default_image_size_and_camera_set():
+    """The demos, the env (class, gym id, LeRobot's env config) and the robot's sim backend
+    render the same size and cameras by default, so a policy trained on the demos takes them."""
+    import gymnasium as gym
+
+    from dataset_tools.sim_demos import DemoConfig
+    from lerobot_feelworld.robots.imeta_y1.config_imeta_y1 import ImetaY1Config
+    from lerobot_feelworld.sim.config import ImetaY1SimEnvConfig, gym_id
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+
+    demo = DemoConfig()
+    want = (demo.height, demo.width, tuple(demo.cameras))
+    env_cfg = ImetaY1SimEnvConfig()
+    robot = ImetaY1Config()
+    assert (env_cfg.image_height, env_cfg.image_width, tuple(env_cfg.cameras)) == want
+    assert (robot.image_height, robot.image_width, tuple(robot.sim_cameras)) == want
+    for env in (ImetaY1SimEnv(taxels=(4, 4)), gym.make(gym_id("chip"), taxels=(4, 4)).unwrapped):
+        try:
+            obs, _ = env.reset(seed=0)
+            assert tuple(obs["pixels"]) == want[2]
+            assert all(img.shape == (*want[:2], 3) for img in obs["pixels"].values())
+        finally:
+            env.close()

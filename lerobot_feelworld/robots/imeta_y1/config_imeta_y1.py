@@ -15,6 +15,7 @@ from lerobot.cameras import CameraConfig
 from lerobot.robots import RobotConfig
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.sim.model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH
 
 BACKENDS = ("sim", "sdk")
 TASKS = ("chip", "fruit", "usb")
@@ -51,9 +52,10 @@ class ImetaY1Config(RobotConfig):
     # sim backend
     task: str = "chip"
     seed: int = 0  # the first episode's scene; episode k uses seed + k
-    sim_cameras: list[str] = field(default_factory=lambda: ["cam_high", "cam_right_wrist"])
-    image_height: int = 480
-    image_width: int = 640
+    # The twin's one default image size and cameras (sim/model.py), those of its demos and env.
+    sim_cameras: list[str] = field(default_factory=lambda: list(TWIN_CAMERAS))
+    image_height: int = TWIN_IMAGE_HEIGHT
+    image_width: int = TWIN_IMAGE_WIDTH
 
     # sdk backend
     can_id: str = "can0"
