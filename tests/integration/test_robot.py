@@ -173,6 +173,25 @@ def test_missed_deadline_holds_counts_and_never_replays(caplog):
         r.disconnect()
 
 
+def test_the_first_timed_miss_says_once_what_would_fit(caplog):
+    clock = Clock()
+    r = make(clock, planner_deadline_s=0.2)
+    r.connect()
+    try:
+        target = r.backend.sim.command.copy()
+        with caplog.at_level("ERROR"):
+            for _ in range(3):
+                r.get_observation()
+                clock.t += 0.8  # every plan takes 0.8 s: 4x the 0.2 s deadline
+                r.send_action(joints(target))
+        hints = [rec.getMessage() for rec in caplog.records if rec.levelname == "ERROR"]
+        assert len(hints) == 1, hints  # said once, not at every miss
+        assert "0.800 s" in hints[0] and "0.25x" in hints[0] and "--policy.cem_samples" in hints[0]
+        assert r.n_missed == 3 and r.n_actions == 0  # the deadline still holds
+    finally:
+        r.disconnect()
+
+
 def test_no_deadline_when_disabled():
     clock = Clock()
     r = make(clock, planner_deadline_s=None)

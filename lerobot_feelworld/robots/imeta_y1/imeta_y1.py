@@ -60,6 +60,21 @@ def flat_state_layout(sensors: list[str], n_points: int) -> list[str]:
     return names + [CONTACT_NAME, SLIP_NAME]
 
 
+def deadline_hint(late_s: float, deadline_s: float) -> str:
+    """What to do when the first timed action missed the planner deadline: the measured time,
+    the factor a replan must shrink by, and the knobs that scale it. The deadline stays."""
+    factor = deadline_s / late_s
+    return (
+        f"the first timed action came {late_s:.3f} s after its observation, over the planner deadline of "
+        f"{deadline_s:.3f} s: on this machine every replan will miss it and its action will be dropped (the arm "
+        f"holds; the deadline is not lifted). A replan must take {factor:.2f}x its time or less: the CEM's time "
+        f"is about linear in --policy.cem_samples and --policy.cem_iterations (benchmarks/bench_plan.py "
+        f"--sweep-samples measures it), so scale them by {factor:.2f} or below, or use a smaller "
+        "--policy.preset (realtime_cpu on a CPU) or a GPU; a longer --robot.planner_deadline_s only if "
+        "the task tolerates acting on older observations"
+    )
+
+
 class ImetaY1(Robot):
     config_class = ImetaY1Config
     name = "imeta_y1"
@@ -82,6 +97,7 @@ class ImetaY1(Robot):
         self._held: np.ndarray | None = None
         self._ignored_logged: set[str] = set()
         self.n_missed = 0  # actions dropped for missing the deadline
+        self._slow_planner_logged = False  # the hint of the first timed miss, said once
         self.n_refused = 0  # actions refused (NaN / inf / missing key)
         self.n_actions = 0  # actions executed
         self.episode = 0
@@ -229,6 +245,9 @@ class ImetaY1(Robot):
                     else f"planner deadline missed ({late:.3f} s after the observation > {deadline:.3f} s)"
                 )
                 logger.warning("%s: action dropped, holding (%d so far)", why, self.n_missed)
+                if late is not None and not self._slow_planner_logged:
+                    self._slow_planner_logged = True
+                    logger.error(deadline_hint(late, deadline))
                 self.backend.hold()
                 return self._as_dict(self._held)
         ticks = self.safety.ticks(self._held, target)
