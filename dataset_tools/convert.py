@@ -8,16 +8,23 @@ so a rerun skips finished episodes and an interrupted run leaves nothing half-wr
 
     feelworld-convert --raw-dir RAW --repo-id user/name --root OUT [--fps 6] [--cameras a,b]
         [--vision-only] [--skip-bad] [--workers N] [--vcodec h264] [--resize 240x320]
-        [--format v3.0|v2.1] [--push-to-hub]
+        [--format v3.0|v2.1] [--push-to-hub] [--verbose]
+
+Recordings that say what happened (the twin's demos: `attrs["outcome"]`, `perturbation`,
+`sim_seed`, `sim_hidden`) keep it: `<root>/meta/feelworld_episodes.jsonl` holds one record per
+episode index (source file, task, frames, origin, outcome, success, perturbation, seed,
+hidden; null where a recording says nothing, as real ones do).
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import logging
 import multiprocessing as mp
+import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -35,6 +42,7 @@ from lerobot_feelworld.features import (
     split_keys,
     tactile_points_of,
 )
+from lerobot_feelworld.goals import SUCCESS
 from lerobot_feelworld.video import video_backend
 
 from .episode import EpisodeSpec, PreparedEpisode, check_schema, label_totals, prepare_episode
@@ -48,6 +56,26 @@ logger = logging.getLogger(__name__)
 
 ROBOT_TYPE = "imeta_y1"
 FORMATS = ("v3.0", "v2.1")
+# Files this project's own tools write into a raw folder: no episode, and not worth a warning.
+OWN_RAW_FILES = ("sim_demos.json",)  # feelworld-sim-demos' run summary
+# Keys of each line of meta/feelworld_episodes.jsonl (after `episode_index`), from the journal record.
+EPISODE_RECORD_KEYS = (
+    "name",
+    "source",
+    "task",
+    "frames",
+    "origin",
+    "outcome",
+    "success",
+    "perturbation",
+    "seed",
+    "hidden",
+)
+# SVT-AV1 (LeRobot's default `libsvtav1`) prints its banner and settings, about 20 lines per
+# video file, to stderr from C: libav's log level and Python's logging do not reach it. Its own
+# `SVT_LOG` variable does (0 fatal, 1 error, 2 warning, 3 info); it is read each time an encoder
+# is created, so setting it before the writer starts covers every encoder of the run.
+SVT_LOG_ENV, SVT_LOG_QUIET = "SVT_LOG", "1"
 
 
 @dataclass
@@ -89,6 +117,7 @@ class ConvertConfig:
     robot_type: str = ROBOT_TYPE
     progress: bool = True
     verify: bool = True
+    verbose: bool = False  # show the video encoder's own log (SVT-AV1's banner, per video file)
 
     def __post_init__(self):
         self.raw_dir, self.root = Path(self.raw_dir), Path(self.root)
@@ -255,7 +284,30 @@ def _episode_record(path: Path, index: int, pe: PreparedEpisode) -> dict:
         "labels_out": pe.labels_out.as_dict(),
         "time_gaps": {k: {"frames": c, "max_s": g} for k, (c, g) in pe.time_gaps.items()},
         "origin": pe.origin,
+        **(pe.outcome or {}),  # outcome, perturbation, seed, hidden (raw.RawEpisode.outcome)
     }
+
+
+def episode_meta(record: dict) -> dict:
+    """A journal record as its line of meta/feelworld_episodes.jsonl (`EPISODE_RECORD_KEYS`; null
+    where the recording said nothing: records of real robots, or written before outcomes were kept)."""
+    out = {k: record.get(k) for k in EPISODE_RECORD_KEYS}
+    out["success"] = None if out["outcome"] is None else out["outcome"] == SUCCESS
+    return out
+
+
+@contextlib.contextmanager
+def quiet_video_encoder(verbose: bool):
+    """While inside, SVT-AV1 prints errors only (see `SVT_LOG_ENV`), unless `verbose` or the
+    user set `SVT_LOG` already (their value is left as it is)."""
+    if verbose or SVT_LOG_ENV in os.environ:
+        yield
+        return
+    os.environ[SVT_LOG_ENV] = SVT_LOG_QUIET
+    try:
+        yield
+    finally:
+        os.environ.pop(SVT_LOG_ENV, None)
 
 
 class _Progress:
@@ -312,26 +364,25 @@ def _session(cfg: ConvertConfig, sources: dict[str, str]) -> WriterSession:
         overwrite=cfg.overwrite,
         commit_every=cfg.commit_every,
         commit_seconds=cfg.commit_seconds,
+        episode_records=episode_meta,
     )
 
 
 def _list_sources(cfg: ConvertConfig, reader) -> tuple[list[Path], list[str]]:
-    """The raw episodes, and every other entry of the raw folder (listed as ignored)."""
+    """The raw episodes, and every other entry of the raw folder (listed as ignored) but the
+    files the project's own tools write there (`OWN_RAW_FILES`)."""
     if cfg.raw_dir.exists() and not cfg.raw_dir.is_dir():
         raise NotADirectoryError(f"--raw-dir {cfg.raw_dir} is a file, not a folder of recordings")
     sources = reader.list_episodes(cfg.raw_dir)
     names = {p.name for p in sources}
-    ignored = sorted(p.name for p in cfg.raw_dir.iterdir() if p.name not in names)
+    others = sorted(p.name for p in cfg.raw_dir.iterdir() if p.name not in names)
     if not sources:
         raise FileNotFoundError(
             f"--raw-dir {cfg.raw_dir}: no episodes found (expected files named episode_<i>.hdf5"
-            + (
-                f"; found {len(ignored)} other entries: {', '.join(ignored[:5])}"
-                if ignored
-                else "; it is empty"
-            )
+            + (f"; found {len(others)} other entries: {', '.join(others[:5])}" if others else "; it is empty")
             + ")"
         )
+    ignored = [n for n in others if n not in OWN_RAW_FILES]
     for name in ignored:
         logger.warning("%s: ignored (not named episode_<i>.hdf5)", cfg.raw_dir / name)
     return sources, ignored
@@ -457,11 +508,12 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
     sources, ignored = _list_sources(cfg, reader)
     report = ConversionReport(root=str(cfg.dataset_root), ignored=ignored)
     identities = {p.name: file_identity(p) for p in sources}
-    with _session(cfg, identities) as session:
-        todo = _pending(session, sources, report)
-        _write_episodes(cfg, session, sources, todo, report)
-    report.seconds = time.perf_counter() - t0
-    _finish(cfg, session, report)
+    with quiet_video_encoder(cfg.verbose):  # the writer's encoders and the v2.1 export's
+        with _session(cfg, identities) as session:
+            todo = _pending(session, sources, report)
+            _write_episodes(cfg, session, sources, todo, report)
+        report.seconds = time.perf_counter() - t0
+        _finish(cfg, session, report)
     return report
 
 
@@ -622,6 +674,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--citation", default=None, help="BibTeX on the dataset card (text, or @FILE to read it from a file)"
     )
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--verbose",
+        action="store_true",
+        help="show the video encoder's own log (SVT-AV1 prints about 20 lines per video file)",
+    )
     return ap.parse_args(argv)
 
 
@@ -668,6 +725,7 @@ def _config(args: argparse.Namespace) -> ConvertConfig:
         citation=_citation(args.citation),
         reader=args.reader,
         progress=not args.no_progress,
+        verbose=args.verbose,
     )
 
 

@@ -101,6 +101,7 @@ class PreparedEpisode:
     labels_out: LabelStats = field(default_factory=LabelStats)
     time_gaps: dict[str, tuple[int, float]] = field(default_factory=dict)  # stream -> (count, max s)
     origin: str = "real"  # see RawEpisode.origin
+    outcome: dict | None = None  # see RawEpisode.outcome
 
     @property
     def num_frames(self) -> int:
@@ -206,6 +207,7 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         labels_out=labels_out,
         time_gaps=pick.gaps,
         origin=raw.origin,
+        outcome=raw.outcome,
     )
 
 

@@ -21,6 +21,7 @@ from lerobot_feelworld.features import (
     split_keys,
     tactile_points_of,
 )
+from lerobot_feelworld.goals import EPISODES_FILE, episode_records
 from lerobot_feelworld.video import video_backend
 
 from .episode import label_totals
@@ -104,6 +105,18 @@ def _origin_lines(counts: Counter) -> list[str]:
     return [f"- Origin (episodes): {parts}"]
 
 
+def _outcome_lines(root: Path) -> list[str]:
+    """Outcome counts, where the recordings said what happened (the twin's demos)."""
+    outcomes = Counter(r["outcome"] for r in episode_records(root) if r.get("outcome") is not None)
+    if not outcomes:
+        return []
+    parts = ", ".join(f"{o} {n}" for o, n in sorted(outcomes.items()))
+    return [
+        f"- Outcomes (episodes): {parts}; per episode (source file, outcome, perturbation, seed) in "
+        f"`{EPISODES_FILE}`"
+    ]
+
+
 def card_description(root: Path) -> str:
     """Markdown for the card: what the dataset holds, its origin, features, tactile extension, labels."""
     from lerobot.datasets.io_utils import load_info
@@ -126,6 +139,7 @@ def card_description(root: Path) -> str:
         f"{what}, converted by `feelworld-convert` (lerobot-feelworld) from 30 Hz HDF5 recordings to {info.fps} fps.",
         "",
         *_origin_lines(counts),
+        *_outcome_lines(Path(root)),
         f"- Robot: Imeta-Y1 (`robot_type={info.robot_type}`)",
         f"- Episodes: {info.total_episodes}, frames: {info.total_frames}, fps: {info.fps}",
         "",

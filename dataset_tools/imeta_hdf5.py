@@ -16,6 +16,7 @@ convention; `"standard"` reads ordinary JPEGs (cv2 decodes them to BGR, converte
 from __future__ import annotations
 
 import functools
+import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -192,6 +193,49 @@ def _points(f: h5py.File, path: Path, name: str) -> np.ndarray:
     return arr
 
 
+def _text_attr(f: h5py.File, path: Path, name: str) -> str | None:
+    value = f.attrs.get(name)
+    if value is None:
+        return None
+    if isinstance(value, bytes):
+        value = value.decode(errors="replace")
+    if not isinstance(value, str) or not value:
+        raise RawDataError(path, f"attrs['{name}']", "a non-empty string", f"{value!r}")
+    return value
+
+
+def read_outcome(f: h5py.File, path: Path) -> dict | None:
+    """What happened in the episode (`imeta_layout.ATTR_OUTCOME` ...), None when the file says
+    nothing of it (a real recording): {"outcome", "perturbation", "seed", "hidden"}, each None
+    where its attribute is missing."""
+    names = (L.ATTR_OUTCOME, L.ATTR_PERTURBATION, L.ATTR_SIM_SEED, L.ATTR_SIM_HIDDEN)
+    if not any(n in f.attrs for n in names):
+        return None
+    seed = f.attrs.get(L.ATTR_SIM_SEED)
+    if seed is not None:
+        if not np.issubdtype(np.asarray(seed).dtype, np.integer) or np.asarray(seed).ndim:
+            raise RawDataError(path, f"attrs['{L.ATTR_SIM_SEED}']", "an integer seed", f"{seed!r}")
+        seed = int(seed)
+    hidden = _text_attr(f, path, L.ATTR_SIM_HIDDEN)
+    if hidden is not None:
+        try:
+            hidden = json.loads(hidden)
+        except json.JSONDecodeError as e:
+            raise RawDataError(
+                path, f"attrs['{L.ATTR_SIM_HIDDEN}']", "JSON text of an object", f"{hidden[:60]!r} ({e})"
+            ) from None
+        if not isinstance(hidden, dict):
+            raise RawDataError(
+                path, f"attrs['{L.ATTR_SIM_HIDDEN}']", "JSON text of an object", f"a {type(hidden).__name__}"
+            )
+    return {
+        "outcome": _text_attr(f, path, L.ATTR_OUTCOME),
+        "perturbation": _text_attr(f, path, L.ATTR_PERTURBATION),
+        "seed": seed,
+        "hidden": hidden,
+    }
+
+
 class ImetaHdf5Reader:
     """`episode_<i>.hdf5` files of the Imeta-Y1 recorder, with or without the tactile extension."""
 
@@ -248,6 +292,7 @@ class ImetaHdf5Reader:
             origin = origin.decode() if isinstance(origin, bytes) else str(origin)
             if origin not in L.ORIGINS:
                 raise RawDataError(path, f"attrs['{L.ATTR_ORIGIN}']", f"one of {L.ORIGINS}", repr(origin))
+            outcome = read_outcome(f, path)
 
             state = _joint_array(f, path, L.STATE)
             action = _joint_array(f, path, L.ACTION)
@@ -337,4 +382,5 @@ class ImetaHdf5Reader:
             frame_skipping=skipping,
             extra=extra,
             origin=origin,
+            outcome=outcome,
         )

@@ -27,6 +27,15 @@ Tactile extension (FeelWorld, attrs["feelworld_tactile_version"] = "1"):
       /timestamps/tactile/<sensor>           float64 (T_s,) optional
       attrs["skip_static_data"]              bool, optional (recorder option was on)
       attrs["feelworld_origin"]              "synthetic" | "twin", optional (absent: a real robot)
+
+What happened in the episode, where the writer knows it (the twin's `feelworld-sim-demos`;
+real recordings have none of these; the converter carries them into the dataset's
+`meta/feelworld_episodes.jsonl`):
+
+      attrs["outcome"]                       str: "success", or the failure (broken, bruised, ...)
+      attrs["perturbation"]                  str: "none", or how the attempt was perturbed
+      attrs["sim_seed"]                      int: the twin's seed of the episode
+      attrs["sim_hidden"]                    str: JSON object of the twin's hidden properties
 """
 
 from __future__ import annotations
@@ -46,6 +55,11 @@ ATTR_RAW_FPS = "fps"  # optional; the official recorder does not write it (30 Hz
 # writer); absent in the official recorder's files, which are read as "real" (a real robot).
 ATTR_ORIGIN = "feelworld_origin"
 ORIGINS = ("real", "twin", "synthetic")
+# The episode's outcome, written by `feelworld-sim-demos` (the names its `ATTR_*` constants hold).
+ATTR_OUTCOME = "outcome"
+ATTR_PERTURBATION = "perturbation"
+ATTR_SIM_SEED = "sim_seed"
+ATTR_SIM_HIDDEN = "sim_hidden"
 
 STATE = "/observation/state"
 VELOCITY = "/observation/velocity"

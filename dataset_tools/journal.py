@@ -29,6 +29,8 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
+from lerobot_feelworld.goals import EPISODES_FILE
+
 logger = logging.getLogger(__name__)
 
 STATE_DIR = ".feelworld_convert"
@@ -38,24 +40,44 @@ STATE_VERSION = 1
 SNAPSHOT_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet")
 # Folders whose files LeRobot only ever creates: files not in the commit are removed.
 MANAGED_DIRS = ("data", "videos", "images", "meta/episodes")
+# Files the session derives from the journal and rewrites after every commit: a view of the
+# committed episode records, never checked against a commit's sizes.
+DERIVED_FILES = (EPISODES_FILE,)
 
 
 def _files(root: Path) -> dict[str, int]:
     out = {}
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root).as_posix()
-        if p.is_file() and not rel.startswith(STATE_DIR + "/") and rel not in SNAPSHOT_FILES:
+        if (
+            p.is_file()
+            and not rel.startswith(STATE_DIR + "/")
+            and rel not in SNAPSHOT_FILES
+            and rel.removesuffix(".tmp") not in DERIVED_FILES  # with a temp file of an interrupted write
+        ):
             out[rel] = p.stat().st_size
     return out
 
 
-def _atomic_write_json(path: Path, obj: dict) -> None:
+def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _atomic_write_json(path: Path, obj: dict) -> None:
+    _atomic_write(path, json.dumps(obj, indent=1))
+
+
+def write_episode_records(root: Path, records: Iterable[dict]) -> Path:
+    """`<root>/meta/feelworld_episodes.jsonl`, one JSON object per line, replaced atomically."""
+    path = Path(root) / EPISODES_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path, "".join(json.dumps(r) + "\n" for r in records))
+    return path
 
 
 def _remove_tree_files(path: Path) -> None:
@@ -164,6 +186,8 @@ class Journal:
                 dst.unlink()
                 removed.append(rel)
         for rel, size in committed.items():
+            if rel in DERIVED_FILES:  # committed by a version that tracked it; rewritten at the next commit
+                continue
             p = self.root / rel
             if not p.is_file() or p.stat().st_size != size:
                 found = p.stat().st_size if p.is_file() else "no file"
@@ -197,7 +221,7 @@ class Journal:
                 f"{', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}; move them away first"
             )
         removed = []
-        for rel in [*self.state["files"], *SNAPSHOT_FILES]:
+        for rel in [*self.state["files"], *SNAPSHOT_FILES, *DERIVED_FILES]:
             p = self.root / rel
             if p.is_file():
                 p.unlink()
@@ -339,6 +363,12 @@ class WriterSession:
 
     Each episode record is stored in the journal as given; `name` is required, and `source_id`
     is added from `sources` when the name is there.
+
+    With `episode_records` (journal record -> public record), the session keeps
+    `<root>/meta/feelworld_episodes.jsonl` (`lerobot_feelworld.goals.EPISODES_FILE`) as a view of
+    the committed episodes: one line `{"episode_index": i, **episode_records(record)}` per
+    episode, rewritten atomically after every commit, the one on exit included (so a run killed
+    between a commit and the rewrite, or rolled back, leaves it right the next time).
     """
 
     def __init__(
@@ -354,6 +384,7 @@ class WriterSession:
         commit_every: int = 10,
         commit_seconds: float = 60.0,
         check_existing: Callable[[Journal], None] | None = None,
+        episode_records: Callable[[dict], dict] | None = None,
     ):
         if commit_every < 1 or commit_seconds < 0:
             raise ValueError(
@@ -368,6 +399,7 @@ class WriterSession:
         self.commit_every = commit_every
         self.commit_seconds = commit_seconds
         self._check_existing = check_existing
+        self._episode_records = episode_records
         self.journal: Journal | None = None
         self.writer = None
         self.pending: list[dict] = []
@@ -482,6 +514,15 @@ class WriterSession:
         ):
             self.commit()
 
+    def _write_records(self) -> None:
+        """Rewrite the public episode records from the journal's committed episodes."""
+        if self._episode_records is None or self.journal is None:
+            return
+        write_episode_records(
+            self.root,
+            ({"episode_index": i, **self._episode_records(e)} for i, e in enumerate(self.journal.episodes)),
+        )
+
     def skip(self, record: dict) -> None:
         """Note a source that was not written (bad input); kept in the journal's `skipped`."""
         self.skipped.append(record)
@@ -493,6 +534,7 @@ class WriterSession:
             self.writer = None
         if self.journal is not None:
             self.journal.commit(self.pending, self.skipped)
+            self._write_records()
         self.pending = []
         self._last_commit = time.monotonic()
 
@@ -506,9 +548,11 @@ class WriterSession:
                 if self.phase == "saving":  # inside LeRobot's save_episode: undo to the last commit
                     self.journal.rollback()
                     self.pending = []
+                    self._write_records()
                     return
             if self.journal is not None:
                 self.journal.commit(self.pending, self.skipped)
                 self.pending = []
+                self._write_records()
         finally:
             self._lock.release()

@@ -58,6 +58,9 @@ class RawEpisode:
     frame_skipping: bool = False  # the recorder dropped frames (e.g. `skip_static_data`)
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # velocity, effort: kept, unused
     origin: str = "real"  # "real" robot, the MuJoCo "twin", or "synthetic" (imeta_layout.ORIGINS)
+    # What happened, where the recording says (the twin's demos do, real recordings do not):
+    # {"outcome": str, "perturbation": str | None, "seed": int | None, "hidden": dict | None}.
+    outcome: dict | None = None
 
     @property
     def num_frames(self) -> int:

@@ -25,13 +25,13 @@ Episodes are `episode_time_s * fps` control steps. On the sim backend the clock 
 (one step per action, no waiting) and the scene is reset (seed `robot.seed + k`) before episode
 k; on the sdk backend each step is paced at `--dataset.fps` on the wall clock, and the arm holds
 for `--dataset.reset_time_s` between episodes while a person resets the scene. The per-episode
-record (outcome, seed, deadline misses) is kept in the writer's journal and in
-`<root>/meta/feelworld_episodes.jsonl`.
+record (outcome, seed, deadline misses) is kept in the writer's journal and, with its
+`episode_index`, in `<root>/meta/feelworld_episodes.jsonl` (rewritten from the journal at every
+commit, the format `feelworld-convert` writes too).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import time
@@ -59,7 +59,6 @@ PLANNER_KEYS = {
     "planner.gate": "gate",
 }
 REPLANNED_KEY = "planner.replanned"
-EPISODES_FILE = "meta/feelworld_episodes.jsonl"
 
 
 def record_features(robot, *, use_videos: bool, tactile_storage: str, with_policy: bool) -> dict:
@@ -241,6 +240,7 @@ def record(cfg) -> list[dict]:
         resume=lambda: LeRobotDataset.resume(ds.repo_id, root=root, **writer_kw),
         commit_every=cfg.commit_every,
         overwrite=cfg.overwrite,
+        episode_records=dict,  # meta/feelworld_episodes.jsonl: the whole record
     )
     source = load_policy(cfg.policy, robot.config.n_points) if cfg.policy is not None else None
     if cfg.policy is not None and list(cfg.policy.action_max_delta or []) != list(
@@ -302,8 +302,6 @@ def record(cfg) -> list[dict]:
                 rec["labels_raw"] = rec["labels_out"] = labels
                 session.add_episode(frames, rec, features=features)
                 records.append(rec)
-                with open(root / EPISODES_FILE, "a") as f:
-                    f.write(json.dumps(rec) + "\n")
                 logger.info("episode %d: %s", k, rec)
         finally:
             robot.disconnect()  # the arm holds (see the robot's safety rules)

@@ -11,6 +11,7 @@ tactile extension (point clouds, contact and slip per finger), with every path f
                             slip_recover (a caught slip: the grasp slides and holds, success)
     attrs["sim_seed"]       the twin's seed of the episode (same seed, same episode)
     attrs["sim_hidden"]     JSON of the hidden properties drawn from it (forces in N, m, s)
+    attrs["feelworld_origin"]  "twin" (the converter and the dataset card tell it from real data)
 
 Sample i of every stream is at i / 30 s: the observation before tick i and the command sent at
 tick i (the control step's target, bounded per tick by the safety module).
@@ -157,6 +158,7 @@ def write_episode(path: Path, ep: dict, perturbation: str | None, sim_seed: int)
     tmp = path.with_suffix(".hdf5.partial")
     with h5py.File(tmp, "w") as f:
         f.attrs[L.ATTR_TASK] = ep["description"]
+        f.attrs[L.ATTR_ORIGIN] = "twin"  # not a real robot: the dataset card says so
         f.attrs[L.ATTR_TACTILE_VERSION] = L.TACTILE_VERSION
         f.attrs[ATTR_OUTCOME] = ep["outcome"]
         f.attrs[ATTR_PERTURBATION] = perturbation or "none"

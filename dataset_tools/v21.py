@@ -6,6 +6,7 @@ v2.1 stores one parquet file and one mp4 per episode and its metadata as JSON li
     meta/episodes.jsonl         {"episode_index", "tasks", "length"}
     meta/tasks.jsonl            {"task_index", "task"}
     meta/episodes_stats.jsonl   {"episode_index", "stats": {key: {min, max, mean, std, count}}}
+    meta/feelworld_episodes.jsonl   this project's per-episode records, copied as they are
     data/chunk-XXX/episode_XXXXXX.parquet
     videos/chunk-XXX/<video_key>/episode_XXXXXX.mp4
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 from fractions import Fraction
 from pathlib import Path
 
@@ -28,6 +30,8 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from lerobot_feelworld.goals import EPISODES_FILE
 
 logger = logging.getLogger(__name__)
 
@@ -205,6 +209,8 @@ def export_v21(src: Path, dst: Path) -> Path:
     for key in (k for k, ft in info["features"].items() if ft["dtype"] == "video"):
         _export_videos(src, tmp, info, key, episodes)
     _write_v21_meta(tmp, info, pd.read_parquet(src / "meta/tasks.parquet"), ep_rows, stats_rows)
+    if (src / EPISODES_FILE).is_file():  # same episode indices in both layouts
+        shutil.copy2(src / EPISODES_FILE, tmp / EPISODES_FILE)
     if dst.exists():
         _remove_own_export(dst)
     os.replace(tmp, dst)

@@ -15,7 +15,9 @@ contact and slip. This viewer logs one episode to rerun:
 
 The contact sheet has one row per chosen frame (cameras, then each sensor's cloud seen from
 above, coloured by displacement) and, below, the contact, slip and state timelines with the
-chosen frames marked.
+chosen frames marked. Its title gives the task and, where the dataset records them
+(`meta/feelworld_episodes.jsonl`, e.g. for the twin's demos), the episode's outcome and
+perturbation.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from lerobot_feelworld.features import (
     split_keys,
     tactile_points_of,
 )
+from lerobot_feelworld.goals import episode_records
 from lerobot_feelworld.video import video_backend
 
 logger = logging.getLogger(__name__)
@@ -43,7 +46,8 @@ DISPLACEMENT_SCALE_MM = 1.5  # displacement shown at full colour
 
 
 def load_episode(repo_id: str, root: Path, episode: int) -> dict:
-    """One episode as arrays: images (K, H, W, 3) uint8, clouds (K, N, 3), labels, state, action."""
+    """One episode as arrays: images (K, H, W, 3) uint8, clouds (K, N, 3), labels, state, action;
+    its `outcome` and `perturbation` (None where the dataset does not record them)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset(repo_id, root=root, episodes=[episode], video_backend=video_backend())
@@ -54,7 +58,11 @@ def load_episode(repo_id: str, root: Path, episode: int) -> dict:
     feats = ds.meta.features
     groups = split_keys(list(feats))
     items = [ds[i] for i in range(len(ds))]
+    record = next((r for r in episode_records(root) if r.get("episode_index") == episode), {})
     out: dict = {
+        "episode": episode,
+        "outcome": record.get("outcome"),
+        "perturbation": record.get("perturbation"),
         "fps": ds.fps,
         "times": np.array([float(it["timestamp"]) for it in items]),
         "task": items[0].get("task", ""),
@@ -118,6 +126,12 @@ def log_rerun(ep: dict, recording) -> None:
                 recording.log(f"action/{name}", rr.Scalars(float(ep["action"][k, i])))
 
 
+def sheet_title(ep: dict) -> str:
+    """The task, then the episode and, when known, its outcome and perturbation."""
+    known = [f"{k} {ep[k]}" for k in ("outcome", "perturbation") if ep.get(k) is not None]
+    return f"{ep['task']}\nepisode {ep.get('episode', '?')}" + (": " + ", ".join(known) if known else "")
+
+
 def contact_sheet(ep: dict, path: Path, frames: int = 6) -> list[int]:
     """Write a PNG of `frames` evenly spaced frames and the label / state timelines; returns them."""
     import matplotlib
@@ -162,9 +176,10 @@ def contact_sheet(ep: dict, path: Path, frames: int = 6) -> list[int]:
         for k in chosen:
             a.axvline(t[k], color="0.6", lw=0.6, ls="--")
         a.tick_params(labelsize=6)
-    fig.suptitle(f"{ep['task']}", fontsize=9)
+    title = sheet_title(ep)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, metadata={"Title": title})  # the PNG's Title text too
     plt.close(fig)
     return chosen
 

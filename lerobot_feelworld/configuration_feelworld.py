@@ -148,10 +148,13 @@ class FeelWorldConfig(PreTrainedConfig):
     # Imeta-Y1 robot and its twin enforce (`features.IMETA_Y1_MAX_STEP_DELTA`; for a 14-D
     # two-arm action, the same per arm), so that what is executed equals what was planned.
     action_max_delta: list[float] | None = field(default_factory=lambda: list(F.IMETA_Y1_MAX_STEP_DELTA))
-    # Goal of planning, stored with the checkpoint by `set_goal` (see `planning/goals.py`).
+    # Goal of planning, stored with the checkpoint by `set_goal` (see `goals.py`): frame
+    # `goal_frame` (-1 = the last) of episode `goal_episode` of the goal dataset. `goal_episode`
+    # None = chosen (`goals.choose_goal_episode`): the first successful episode when the dataset
+    # records outcomes (`meta/feelworld_episodes.jsonl`), else episode 0.
     goal_dataset_root: str | None = None
     goal_dataset_repo_id: str | None = None
-    goal_episode: int = 0
+    goal_episode: int | None = None
     goal_frame: int = -1
     # Opt-in per-replan trace (Fig. 6): path of a JSON-lines file to which every replan appends
     # the executed plan's cost, its tactile part and the predicted contact / gate over the
@@ -232,6 +235,10 @@ class FeelWorldConfig(PreTrainedConfig):
             )
         if (self.action_low is None) != (self.action_high is None):
             raise ValueError("action_low and action_high must be given together")
+        if self.goal_episode is not None and self.goal_episode < 0:
+            raise ValueError(
+                f"goal_episode must be an episode index >= 0 (or None to choose), got {self.goal_episode}"
+            )
 
     # Resolved sizes (preset values unless overridden), one name each: the config field's.
     def step_bound(self, action_dim: int) -> list[float] | None:

@@ -1,9 +1,19 @@
-"""Planning goals from a dataset frame or from files."""
+"""Planning goals from a dataset frame or from files.
+
+When no goal episode is given, the goal comes from the first successful episode of a dataset
+that records outcomes, else from episode 0. Outcomes are read from the dataset's per-episode
+records, `meta/feelworld_episodes.jsonl` (one JSON object per line, `episode_index` and
+`outcome` among its keys), which `feelworld-convert` writes for recordings that carry their
+outcome (the twin's demos) and `feelworld-record` for what it records.
+"""
 
 from __future__ import annotations
 
+import json
 import logging
+from collections import Counter
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -14,14 +24,95 @@ from lerobot_feelworld import features as F
 logger = logging.getLogger(__name__)
 
 
+# Per-episode records of a dataset, beside LeRobot's own meta files (written by dataset_tools).
+EPISODES_FILE = "meta/feelworld_episodes.jsonl"
+SUCCESS = "success"
+
+
+def episode_records(root: str | Path) -> list[dict]:
+    """The records of `<root>/meta/feelworld_episodes.jsonl` in file order; [] without the file.
+
+    A record without `episode_index` (files written before it was recorded) is the episode of
+    its line number.
+    """
+    path = Path(root) / EPISODES_FILE
+    if not path.is_file():
+        return []
+    records = []
+    for n, line in enumerate(path.read_text().splitlines()):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ValueError(
+                f"{path}: line {n + 1}: expected a JSON object, found {line[:60]!r} ({e})"
+            ) from None
+        if not isinstance(rec, dict):
+            raise ValueError(f"{path}: line {n + 1}: expected a JSON object, found a {type(rec).__name__}")
+        records.append({"episode_index": len(records), **rec})
+    return records
+
+
+class GoalChoice(NamedTuple):
+    episode: int
+    reason: str
+    warn: bool = False  # outcomes are known and none is a success: the goal shows a failure
+
+
+def choose_goal_episode(records: list[dict], num_episodes: int) -> GoalChoice:
+    """The episode to take the goal from when none is given (pure): the first successful one
+    when the records say outcomes, episode 0 otherwise.
+
+    Records that do not describe the dataset's `num_episodes` episodes one by one (a dataset
+    edited after it was written) are not trusted: episode 0, with a warning.
+    """
+    if not records:
+        return GoalChoice(0, f"the dataset records no outcomes (no {EPISODES_FILE})")
+    indices = sorted(int(r["episode_index"]) for r in records)
+    if indices != list(range(num_episodes)):
+        return GoalChoice(
+            0,
+            f"its {EPISODES_FILE} does not hold one record per episode ({len(records)} records, indices "
+            f"{indices[0]}..{indices[-1]}; the dataset has {num_episodes} episodes): its outcomes are not used",
+            warn=True,
+        )
+    outcomes = {int(r["episode_index"]): r.get("outcome") for r in records}
+    if all(o is None for o in outcomes.values()):
+        return GoalChoice(0, f"the dataset records no outcomes ({EPISODES_FILE} has none)")
+    wins = [i for i in sorted(outcomes) if outcomes[i] == SUCCESS]
+    if not wins:
+        seen = ", ".join(f"{o} {n}" for o, n in sorted(Counter(map(str, outcomes.values())).items()))
+        return GoalChoice(
+            0, f"no episode succeeded (outcomes: {seen}); pass --policy.goal_episode to choose one", warn=True
+        )
+    first = wins[0]
+    before = Counter(str(outcomes[i]) for i in range(first))
+    after = f", after {first} that did not: " + ", ".join(f"{o} {n}" for o, n in sorted(before.items()))
+    return GoalChoice(first, f"the first successful episode in {EPISODES_FILE}" + (after if first else ""))
+
+
 def goal_from_dataset(
-    *, repo_id: str | None, root: str | Path | None, episode: int, frame: int, keys: list[str]
+    *, repo_id: str | None, root: str | Path | None, episode: int | None, frame: int, keys: list[str]
 ) -> dict[str, Tensor]:
     """Observation `keys` of frame `frame` (negative counts from the end, -1 = last frame) of
-    episode `episode` of a LeRobot dataset (local `root`, or `repo_id` from the Hub cache)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    episode `episode` of a LeRobot dataset (local `root`, or `repo_id` from the Hub cache).
 
-    ds = LeRobotDataset(repo_id or Path(root).name, root=root, episodes=[episode])
+    `episode=None` chooses it (`choose_goal_episode`): the first successful episode when the
+    dataset records outcomes, else episode 0; the log says which and why.
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    name = repo_id or Path(root).name
+    if episode is None:
+        meta = LeRobotDatasetMetadata(name, root=root)
+        choice = choose_goal_episode(episode_records(meta.root), meta.total_episodes)
+        episode, why = choice.episode, choice.reason
+        if choice.warn:
+            logger.warning("Planning goal from episode %d of %s: %s", episode, root or repo_id, why)
+    else:
+        why = "given by goal_episode"
+    ds = LeRobotDataset(name, root=root, episodes=[episode])
     n = ds.num_frames
     if not -n <= frame < n:
         raise IndexError(f"goal frame {frame} is outside episode {episode} of {root or repo_id} ({n} frames)")
@@ -29,7 +120,7 @@ def goal_from_dataset(
     missing = [k for k in keys if k not in item]
     if missing:
         raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
-    logger.info("Planning goal: episode %d frame %d of %s", episode, frame % n, root or repo_id)
+    logger.info("Planning goal: episode %d frame %d of %s (%s)", episode, frame % n, root or repo_id, why)
     return {k: item[k] for k in keys}
 
 
