@@ -42,6 +42,7 @@ def test_layout_colour_and_outcome(tmp_path):
         assert f[L.ACTION].shape == (T, 7)
         assert f.attrs[L.ATTR_TASK] == "Grasp the fragile chip gently and lift it without breaking it"
         assert f.attrs[L.ATTR_TACTILE_VERSION] == L.TACTILE_VERSION
+        assert f.attrs[L.ATTR_ORIGIN] == "twin"  # twin demos are never taken for real-robot data
         assert f.attrs["outcome"] == summaries[0]["outcome"] and f.attrs["perturbation"] == "none"
         assert "break_force_n" in json.loads(f.attrs["sim_hidden"])
         for s in ("left_finger", "right_finger"):

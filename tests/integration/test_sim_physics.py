@@ -69,6 +69,7 @@ def replay(sim, seed, actions, hidden=None):
     return trace, sim.outcome()
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_replay_of_the_experts_actions_is_the_same_episode(sims):
     sim = sims["chip"]
     actions, run, outcome = expert_run(sim, 2, steps=40)
@@ -108,6 +109,7 @@ def test_the_objects_friction_is_the_contacts(sims, task):
     assert seen and np.allclose(seen, 0.35), seen
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 @pytest.mark.parametrize("task,light_n,weight", [("chip", 0.3, "holds"), ("fruit", 1.0, "holds")])
 def test_a_light_grip_holds_a_rough_object_and_drops_a_slippery_one(sims, task, light_n, weight):
     sim = sims[task]
@@ -120,6 +122,7 @@ def test_a_light_grip_holds_a_rough_object_and_drops_a_slippery_one(sims, task, 
     assert np.array(slippery.slip).any()  # the pads feel it slide
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_a_chip_above_its_breaking_force_falls_apart(sims):
     sim = sims["chip"]
     actions, strong_chip, outcome = expert_run(sim, 4, hidden={"break_force_n": 10.0}, grip_n=7.0)
@@ -229,6 +232,7 @@ def test_contact_shows_at_the_first_touch_on_both_pads(sims, task):
         assert first_flag - (first_touch + 1) <= 1, (p, first_touch, first_flag)
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 @pytest.mark.parametrize("task", ["chip", "fruit"])
 def test_no_outcome_flicker_on_the_way_to_success(sims, task):
     for seed in (0, 1):
