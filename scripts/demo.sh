@@ -37,7 +37,7 @@ print(f"CEM best cost per iteration: {[round(x, 3) for x in c['best_so_far']]}")
 print(f"predicted contact gate over the horizon: {r['gate_over_horizon']}")
 print(f"mean |planned - demonstrated action| (normalised): {r['action_l1_planned_vs_demonstrated_normalised']:.3f}")
 PY
-echo "== 5/6 lerobot-eval on the twin: one closed-loop chip episode (goal: last frame of a demo) -> $OUT/eval"
+echo "== 5/6 lerobot-eval on the twin: one closed-loop chip episode (goal: last frame of the first successful demo) -> $OUT/eval"
 lerobot-eval --policy.path="$CKPT" \
   --policy.goal_dataset_root="$OUT/dataset" --policy.goal_dataset_repo_id=local/feelworld_demo \
   --policy.cem_samples=32 --policy.cem_iterations=2 --policy.device=cpu \
