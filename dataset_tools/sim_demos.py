@@ -28,6 +28,7 @@ import json
 import logging
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -282,9 +283,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(2) from None
     summaries = generate(args.out, args.episodes, cfg, progress=not args.no_progress)
     frames = sum(s["frames"] for s in summaries)
-    outcomes: dict[str, int] = {}
-    for s in summaries:
-        outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
+    outcomes = dict(Counter(s["outcome"] for s in summaries))
     contact = sum(s["contact_frames"] for s in summaries) / max(frames, 1)
     slip = sum(s["slip_frames"] for s in summaries) / max(frames, 1)
     (args.out / "sim_demos.json").write_text(
@@ -307,9 +306,7 @@ def summary_table(summaries: list[dict]) -> str:
         groups.setdefault(s["perturbation"], []).append(s)
     for name, group in [*sorted(groups.items()), ("all", summaries)]:
         n = sum(s["frames_6fps"] for s in group)
-        outcomes: dict[str, int] = {}
-        for s in group:
-            outcomes[s["outcome"]] = outcomes.get(s["outcome"], 0) + 1
+        outcomes = Counter(s["outcome"] for s in group)
         contact = sum(s["contact_frames_6fps"] for s in group) / max(n, 1)
         slip = sum(s["slip_frames_6fps"] for s in group) / max(n, 1)
         shown = ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))

@@ -146,13 +146,6 @@ class Expert:
             return STRONG_GRIP_N
         return GRIP_TARGET_N[name]
 
-    def _set_grip(self, target_n: float) -> None:
-        """Command the opening that squeezes with about `target_n` per finger: the measured
-        opening less what the finger servo needs for that force (the pads' own compliance
-        is already in the measured opening)."""
-        opening_mm = float(self.sim.state()[6])
-        self.opening = float(np.clip(opening_mm - 2000.0 * target_n / FINGER_KP, 0.0, 80.0))
-
     def _caught_slip(self, name: str) -> bool:
         """The `slip_recover` schedule; True when it set this step's action.
 

@@ -127,10 +127,6 @@ class Task:
         """Both pads touch the object above the tactile noise floor."""
         return min(pad_normal_forces(model, data, self.pad_ids, self.obj_geoms)) > CONTACT_FORCE_N
 
-    def untouched(self, model, data) -> bool:
-        """Neither pad touches the object above the tactile noise floor."""
-        return max(pad_normal_forces(model, data, self.pad_ids, self.obj_geoms)) <= CONTACT_FORCE_N
-
     def grip_force(self, model, data) -> float:
         return float(np.mean(pad_normal_forces(model, data, self.pad_ids, self.obj_geoms)))
 
@@ -177,12 +173,13 @@ class LiftTask(Task):
     def outcome(self, model, data):
         if self.events[self.DAMAGE]:
             return self.DAMAGE
-        if self.lifted(data) and self.touched_by_both(model, data):
+        forces = pad_normal_forces(model, data, self.pad_ids, self.obj_geoms)
+        if self.lifted(data) and min(forces) > CONTACT_FORCE_N:  # held by both pads
             return SUCCESS
         if self.knocked_off(data):
             return DROPPED
-        if self.events["grasped"] and self.untouched(model, data):
-            return DROPPED  # slipped out of the grasp
+        if self.events["grasped"] and max(forces) <= CONTACT_FORCE_N:
+            return DROPPED  # slipped out of the grasp: neither pad touches it
         return MISSED
 
 
