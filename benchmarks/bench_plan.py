@@ -30,8 +30,10 @@ from dataclasses import replace
 
 import torch
 
-from lerobot_feelworld.planning.latent_planner import PlannerSettings, auto_chunk, plan
+from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
 from lerobot_feelworld.presets import PRESETS
+from lerobot_feelworld.world import Goal, WorldModel
+from lerobot_feelworld.world_model.kernels import Kernels
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
 from common import count_flops, describe_device, hold_freed_memory, matmul_peak, sync, timed
@@ -75,56 +77,67 @@ def build(preset: str, device, dtype=torch.float32):
         state=rnd(1, CONTEXT, 7),
         contact=torch.tensor([[0.0] * 6 + [1.0] * 3], device=device, dtype=dtype),
     )
-    goal = (rnd(tokens, encoder_dim(preset)), rnd(N_SENSORS, p["tactile_dim"]))
+    goal = Goal(rnd(tokens, encoder_dim(preset)), rnd(N_SENSORS, p["tactile_dim"]))
     params = sum(t.numel() for t in model.parameters())
     return model, ctx, rnd(1, CONTEXT - 1, 7), goal, params, tokens
 
 
-def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, args) -> dict:
-    model, ctx, past, goal, params, tokens = build(preset, device)
+def world(model: FeelWorldModel, kernels: Kernels) -> WorldModel:
+    """The planner's view of a bare dynamics model (no encoders: the benchmark feeds latents)."""
+    sensors = [f"sensor{i}" for i in range(N_SENSORS)]
+    return WorldModel(
+        model=model, vision_encoder=None, tactile_encoder=None, camera_keys=[], sensors=sensors,
+        tactile_points={}, n_context=CONTEXT, kernels=kernels,
+    )  # fmt: skip
 
-    def replan(s=settings, reference=False):
+
+def bench_preset(preset: str, settings: PlannerSettings, kernels: Kernels, device, peak: float, args) -> dict:
+    model, ctx, past, goal, params, tokens = build(preset, device)
+    worlds: dict[Kernels, WorldModel] = {}
+
+    def replan(s=settings, k=kernels, reference=False):
+        w = worlds.setdefault(k, world(model, k))  # one world model (and compiled graph) per choice
         return plan(
-            model,
+            w,
             ctx,
             past,
-            *goal,
+            goal,
             s,
             generator=torch.Generator(device=device).manual_seed(0),
             reference=reference,
         )
 
-    one_iter = replace(settings, iterations=1)
+    one_iter = replace(settings, cem_iterations=1)
     replan(one_iter)  # warm-up
     t_iter = timed(lambda: replan(one_iter), device, repeat=1)
-    repeat = 3 if t_iter * settings.iterations < 20 else 1
+    repeat = 3 if t_iter * settings.cem_iterations < 20 else 1
     t_fast = timed(replan, device, repeat=repeat)
-    flops = count_flops(lambda: replan(one_iter)) * settings.iterations
+    flops = count_flops(lambda: replan(one_iter)) * settings.cem_iterations
     # The plain attention path: same plan, no fast paths.
-    plain = replace(settings, fast_paths=False)
-    replan(replace(plain, iterations=1))
-    t_plain = timed(lambda: replan(plain), device, repeat=repeat)
-    fast_plan, plain_plan = replan(), replan(plain)
+    plain = replace(kernels, fast_paths=False)
+    replan(one_iter, plain)
+    t_plain = timed(lambda: replan(k=plain), device, repeat=repeat)
+    fast_plan, plain_plan = replan(), replan(k=plain)
     plan_diff = (fast_plan.best - plain_plan.best).abs().max().item()
-    chunk = settings.chunk or auto_chunk(model, settings.samples, device.type)
-    if chunk < settings.samples:  # the same fast paths with every candidate at once
-        whole = replace(settings, chunk=settings.samples)
-        replan(replace(whole, iterations=1))
-        t_whole = timed(lambda: replan(whole), device, repeat=repeat)
+    chunk = world(model, kernels).chunk(settings.cem_samples, device.type)
+    if chunk < settings.cem_samples:  # the same fast paths with every candidate at once
+        whole = replace(kernels, chunk=settings.cem_samples)
+        replan(one_iter, whole)
+        t_whole = timed(lambda: replan(k=whole), device, repeat=repeat)
     if args.compile:  # torch.compile of the imagined frames' per-frame steps
-        compiled = replace(settings, compile=True)
+        compiled = replace(kernels, compile=True)
         start = time.perf_counter()
-        replan(replace(compiled, iterations=1))
+        replan(one_iter, compiled)
         compile_s = time.perf_counter() - start
-        t_compiled = timed(lambda: replan(compiled), device, repeat=repeat)
-        compiled_diff = (replan(compiled).best - fast_plan.best).abs().max().item()
+        t_compiled = timed(lambda: replan(k=compiled), device, repeat=repeat)
+        compiled_diff = (replan(k=compiled).best - fast_plan.best).abs().max().item()
     # Reference: full recompute of context + imagined frames at every step.
     t_ref_iter = timed(lambda: replan(one_iter, reference=True), device, repeat=1)
-    if t_ref_iter * settings.iterations <= args.max_reference_seconds:
+    if t_ref_iter * settings.cem_iterations <= args.max_reference_seconds:
         t_ref, ref_note = timed(lambda: replan(reference=True), device, repeat=1), "measured"
     else:
-        t_ref, ref_note = t_ref_iter * settings.iterations, f"1 iteration measured x {settings.iterations}"
-    ref_flops = count_flops(lambda: replan(one_iter, reference=True)) * settings.iterations
+        t_ref, ref_note = t_ref_iter * settings.cem_iterations, f"1 iteration measured x {settings.cem_iterations}"
+    ref_flops = count_flops(lambda: replan(one_iter, reference=True)) * settings.cem_iterations
     row = {
         "params": params,
         "visual_tokens_per_frame": tokens,
@@ -142,8 +155,8 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
         "meets_333ms": t_fast <= 0.333,
         "candidates_per_chunk": chunk,
     }
-    chunk_note = f"all {settings.samples} candidates at once"
-    if chunk < settings.samples:
+    chunk_note = f"all {settings.cem_samples} candidates at once"
+    if chunk < settings.cem_samples:
         row["unchunked_ms_per_replan"] = t_whole * 1e3
         row["speedup_vs_unchunked"] = t_whole / t_fast
         chunk_note = (
@@ -163,7 +176,7 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
         )
     print(
         f"[{preset}] {params / 1e6:.2f}M params, {tokens}+{N_SENSORS} tokens/frame | "
-        f"N={settings.samples} H={settings.horizon} K={settings.elites} I={settings.iterations}: "
+        f"N={settings.cem_samples} H={settings.cem_horizon} K={settings.cem_elites} I={settings.cem_iterations}: "
         f"{row['ms_per_replan']:.1f} ms/replan ({chunk_note}); plain path {row['plain_ms_per_replan']:.1f} ms "
         f"(x{row['speedup_vs_plain']:.2f}, plans differ by {plan_diff:.1e}); "
         f"reference {row['reference_ms_per_replan']:.1f} ms ({ref_note}), x{row['speedup_vs_reference']:.1f}; "
@@ -174,27 +187,27 @@ def bench_preset(preset: str, settings: PlannerSettings, device, peak: float, ar
     if not args.no_scaling:
         scale = {}
         for n in (50, 100, 200, 400):
-            s = replace(settings, samples=n, iterations=1)
+            s = replace(settings, cem_samples=n, cem_iterations=1)
             replan(s)
-            scale[f"N={n}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
+            scale[f"N={n}"] = timed(lambda s=s: replan(s), device) * settings.cem_iterations * 1e3
         for h in (2, 4, 6, 8):
-            s = replace(settings, horizon=h, iterations=1)
+            s = replace(settings, cem_horizon=h, cem_iterations=1)
             replan(s)
-            scale[f"H={h}"] = timed(lambda s=s: replan(s), device) * settings.iterations * 1e3
+            scale[f"H={h}"] = timed(lambda s=s: replan(s), device) * settings.cem_iterations * 1e3
         row["scaling_ms_per_replan"] = scale
         print(
-            f"[{preset}] ms/replan (1 iteration x {settings.iterations}): "
+            f"[{preset}] ms/replan (1 iteration x {settings.cem_iterations}): "
             + ", ".join(f"{k}: {v:.1f}" for k, v in scale.items())
         )
     if args.sweep_samples:
         sweep = {}
         for n in args.sweep_samples:
-            s = replace(settings, samples=n)
-            replan(replace(s, iterations=1))
+            s = replace(settings, cem_samples=n)
+            replan(replace(s, cem_iterations=1))
             sweep[n] = timed(lambda s=s: replan(s), device) * 1e3
         row["sweep_ms_per_replan"] = sweep
         print(
-            f"[{preset}] ms/replan at I={settings.iterations}: "
+            f"[{preset}] ms/replan at I={settings.cem_iterations}: "
             + ", ".join(f"N={n}: {v:.1f}{' (<= 333)' if v <= 333 else ''}" for n, v in sweep.items())
         )
     sync(device)
@@ -293,30 +306,27 @@ def main() -> None:
         f"device: {describe_device(device)}, planner_precision {precision}, measured matmul peak {peak / 1e9:.1f} GFLOP/s"
     )
     settings = PlannerSettings(
-        samples=args.samples,
-        horizon=args.horizon,
-        elites=args.elites,
-        iterations=args.iterations,
-        init_std=1.0,
-        min_std=0.05,
-        cost="contact_aware",
+        cem_samples=args.samples,
+        cem_horizon=args.horizon,
+        cem_elites=args.elites,
+        cem_iterations=args.iterations,
+        cem_init_std=1.0,
+        cem_min_std=0.05,
+        planner_cost="contact_aware",
         w_tactile=1.0,
         w_slip=1.0,
-        threshold=0.5,
-        fast_paths=True,
-        precision=precision,
-        compile=False,
-        chunk=args.chunk,
+        gate_threshold=0.5,
     )
+    kernels = Kernels(fast_paths=True, precision=precision, compile=False, chunk=args.chunk)
     results = {
         "device": describe_device(device),
         "precision": precision,
         "matmul_peak_flops": peak,
-        "settings": settings.__dict__,
+        "settings": {**settings.__dict__, "kernels": {"precision": precision, "chunk": args.chunk}},
         "presets": {},
     }
     for preset in args.presets:
-        results["presets"][preset] = bench_preset(preset, settings, device, peak, args)
+        results["presets"][preset] = bench_preset(preset, settings, kernels, device, peak, args)
         if args.train:
             results["presets"][preset]["training"] = bench_training(
                 preset, device, precision, args.train_batch_size, steps=3
@@ -330,7 +340,8 @@ def main() -> None:
             row = results["presets"][preset]
 
             def replan(model=model, ctx=ctx, past=past, goal=goal):
-                return plan(model, ctx, past, *goal, settings, generator=torch.Generator().manual_seed(0))
+                w = world(model, kernels)
+                return plan(w, ctx, past, goal, settings, generator=torch.Generator().manual_seed(0))
 
             replan()  # warm-up
             t = timed(replan, device, repeat=3 if row["ms_per_replan"] < 20e3 else 1)

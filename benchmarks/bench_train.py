@@ -45,7 +45,7 @@ def bench_preset(preset: str, args, device) -> dict:
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
     raw = batch_for(cfg, args.batch_size, args.image_size, args.points, device)
     with torch.no_grad():
-        latents = policy.encode_observations(raw)
+        latents = policy.world.encode_latents(raw)
     cached = {k: v for k, v in raw.items() if not (k.startswith(F.IMAGE_PREFIX) or F.is_tactile_key(k))}
     cached.update(latents)
 

@@ -110,7 +110,7 @@ def _encode_episode(src, policy, lo: int, hi: int, in_keys: list[str], batch_siz
             if is_tactile_key(k):
                 batch[k] = as_points(batch[k], tactile_points_of(src.meta.features[k]))
         with torch.no_grad():
-            lat = policy.encode_observations(batch)
+            lat = policy.world.encode_latents(batch)
         items_all += items
         latents_all.append({k: v.float().cpu().numpy() for k, v in lat.items()})
     return items_all, {k: np.concatenate([d[k] for d in latents_all]) for k in latents_all[0]}
@@ -150,7 +150,7 @@ def cache_latents(
     root, out_root = Path(root), Path(out_root)
     out_repo_id = out_repo_id or f"{repo_id}_latents"
     src = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
-    fingerprint = policy.encoder_fingerprint()
+    fingerprint = policy.world.fingerprint()
     in_keys = list(policy.camera_keys) + [k for k in src.meta.features if is_tactile_key(k)]
     copied = [k for k in COPIED_KEYS if k in src.meta.features]
     info = {

@@ -35,3 +35,48 @@ def one_line_errors(prefix: str, *errors: type[BaseException]) -> Iterator[None]
         yield
     except errors as e:
         raise SystemExit(f"{prefix}: {e}") from None
+
+
+POLICY_PREFIX = "--policy."
+
+
+def add_policy_override_help(p: argparse.ArgumentParser) -> None:
+    """Document `--policy.<field>=<value>` (parsed by `policy_overrides`) in `--help`."""
+    p.epilog = (
+        (p.epilog + "\n\n" if p.epilog else "")
+        + "Any field of the policy's config can be overridden with --policy.<field>=<value>, the names "
+        "lerobot-train and lerobot-eval take (e.g. --policy.cem_samples=64 --policy.planner_cost=naive)."
+    )
+
+
+def policy_overrides(extra: list[str], config) -> dict:
+    """`--policy.<field>=<value>` arguments -> {field: value}, each value parsed to the type of
+    the config's current value (JSON for lists; true / false for booleans). An unknown flag or
+    field, or a value of the wrong type, raises ValueError naming it."""
+    import dataclasses
+    import json
+
+    names = {f.name for f in dataclasses.fields(config)}
+    out = {}
+    for arg in extra:
+        if not arg.startswith(POLICY_PREFIX) or "=" not in arg:
+            raise ValueError(f"unrecognised argument {arg!r} (policy settings are --policy.<field>=<value>)")
+        name, _, text = arg[len(POLICY_PREFIX) :].partition("=")
+        if name not in names:
+            raise ValueError(f"--policy.{name}: the policy's config has no field {name!r}")
+        current = getattr(config, name)
+        try:
+            if isinstance(current, bool):
+                if text.lower() not in ("true", "false"):
+                    raise ValueError("expected true or false")
+                value = text.lower() == "true"
+            elif isinstance(current, int | float) and not isinstance(current, bool):
+                value = type(current)(text)
+            elif isinstance(current, str) or (current is None and not text.startswith(("[", "{"))):
+                value = None if text.lower() in ("none", "null") else text
+            else:
+                value = json.loads(text)
+        except ValueError as err:
+            raise ValueError(f"--policy.{name}={text}: {err} (current value {current!r})") from None
+        out[name] = value
+    return out

@@ -8,17 +8,21 @@ config is never rewritten at run time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.planning.costs import COSTS
-from lerobot_feelworld.planning.latent_planner import PRECISIONS, PlannerSettings
+from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
+from lerobot_feelworld.world_model.kernels import PRECISIONS
 
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
+# Settings of one deployment, not of the model: left out of saved checkpoints (`for_checkpoint`).
+DEPLOYMENT_FIELDS = ("plan_trace_path", "planner_fast_paths", "planner_precision", "planner_compile", "planner_chunk")
+GOAL_SOURCE_FIELDS = ("goal_dataset_root", "goal_dataset_repo_id", "goal_episode", "goal_frame")
 IMAGINED_PROPRIO = ("action", "hold")
 CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 
@@ -134,7 +138,8 @@ class FeelWorldConfig(PreTrainedConfig):
     # first plan of each shape compiles: tens of seconds on CPU; off by default).
     # `planner_chunk` candidates are imagined at once per context row (the same plans, tested);
     # 0 = auto: all of them on GPU, on CPU as many as keep one activation within 1 MiB
-    # (`latent_planner.auto_chunk`; 60 for `small`, all 400 for `tiny`).
+    # (`Kernels.chunk_for`; 60 for `small`, all 400 for `tiny`).
+    # These four are deployment settings: not saved with a checkpoint (`for_checkpoint`).
     planner_fast_paths: bool = True
     planner_precision: str = "float32"
     planner_compile: bool = False
@@ -158,7 +163,8 @@ class FeelWorldConfig(PreTrainedConfig):
     goal_frame: int = -1
     # Opt-in per-replan trace (Fig. 6): path of a JSON-lines file to which every replan appends
     # the executed plan's cost, its tactile part and the predicted contact / gate over the
-    # horizon (`lerobot_feelworld.plan_trace`); None = off.
+    # horizon (`lerobot_feelworld.plan_trace`); None = off. A deployment setting, not saved with
+    # a checkpoint; so are the goal dataset fields once the goal latents are in the checkpoint.
     plan_trace_path: str | None = None
 
     # Normalisation: only the state and the action are mean/std normalised (see
@@ -343,22 +349,15 @@ class FeelWorldConfig(PreTrainedConfig):
 
     def planner_settings(self) -> PlannerSettings:
         """The CEM and cost settings of this config (Algorithm 1, Eq. 15)."""
-        return PlannerSettings(
-            samples=self.cem_samples,
-            horizon=self.cem_horizon,
-            elites=self.cem_elites,
-            iterations=self.cem_iterations,
-            init_std=self.cem_init_std,
-            min_std=self.cem_min_std,
-            cost=self.planner_cost,
-            w_tactile=self.w_tactile,
-            w_slip=self.w_slip,
-            threshold=self.gate_threshold,
-            fast_paths=self.planner_fast_paths,
-            precision=self.planner_precision,
-            compile=self.planner_compile,
-            chunk=self.planner_chunk,
-        )
+        return PlannerSettings.from_config(self)
+
+    def for_checkpoint(self, goal_is_set: bool) -> FeelWorldConfig:
+        """This config as a checkpoint saves it: deployment settings (`DEPLOYMENT_FIELDS`: the
+        plan trace and the planning kernels; the goal dataset too where the goal latents are
+        already in the checkpoint) at their defaults, so that they do not travel with the model."""
+        names = DEPLOYMENT_FIELDS + (GOAL_SOURCE_FIELDS if goal_is_set else ())
+        defaults = {f.name: f.default for f in fields(self) if f.name in names}
+        return replace(self, **defaults)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

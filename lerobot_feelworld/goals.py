@@ -17,9 +17,11 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.observation_guard import check_finite
+from lerobot_feelworld.world import Goal
 
 logger = logging.getLogger(__name__)
 
@@ -139,3 +141,49 @@ def goal_from_files(images: dict[str, str | Path], tactile: dict[str, str | Path
             raise ValueError(f"{path}: expected a finite (N, 3) point cloud, found shape {pts.shape}")
         obs[F.tactile_key(sensor)] = torch.from_numpy(pts.astype(np.float32))
     return obs
+
+
+class GoalStore(nn.Module):
+    """The planning goal kept with the checkpoint: goal latents (buffers) and whether one is set.
+
+    `set` stores a `world.Goal`; `get` returns it (refusing when none was set); `observation`
+    picks and shapes the keys a goal needs from one observation, refusing NaN / inf."""
+
+    def __init__(self, visual_shape: tuple[int, int], sensors: list[str], tactile_dim: int):
+        super().__init__()
+        self.sensors = list(sensors)
+        self.register_buffer("visual", torch.zeros(*visual_shape))
+        self.register_buffer("tactile", torch.zeros(len(self.sensors), tactile_dim))
+        self.register_buffer("is_set", torch.zeros((), dtype=torch.bool))
+
+    def set(self, goal: Goal) -> None:
+        self.visual.copy_(goal.visual.reshape(self.visual.shape))
+        if self.sensors:
+            self.tactile.copy_(goal.tactile.reshape(self.tactile.shape))
+        self.is_set.fill_(True)
+
+    def get(self) -> Goal:
+        return Goal(visual=self.visual, tactile=self.tactile if self.sensors else None)
+
+    def observation(self, observation: dict, camera_keys: list[str]) -> dict[str, Tensor]:
+        """The goal's keys of `observation` (images and point clouds or their latents; no batch
+        axis or a batch of one) as a batch of one on this store's device."""
+        # Only the keys a goal needs: LeRobot's pre-processor also returns `action: None`,
+        # `next.*` entries and other observations, which the goal does not use.
+        wanted = [*camera_keys, F.VISUAL_LATENT_KEY]
+        wanted += [k for s in self.sensors for k in (F.tactile_key(s), F.tactile_latent_key(s))]
+        obs = {
+            k: (v if isinstance(v, Tensor) else torch.as_tensor(v)).to(self.visual.device)
+            for k, v in observation.items()
+            if k in wanted and v is not None
+        }
+        for key, value in obs.items():
+            check_finite(key, value)
+        for key in camera_keys:
+            if key in obs and obs[key].ndim == 3:
+                obs[key] = obs[key].unsqueeze(0)
+        for sensor in self.sensors:
+            key = F.tactile_key(sensor)
+            if key in obs and obs[key].ndim == 2 and obs[key].shape[-1] == 3:
+                obs[key] = obs[key].unsqueeze(0)
+        return obs

@@ -1,7 +1,10 @@
-"""FeelWorldPolicy: the FeelWorld world model as a LeRobot policy.
+"""FeelWorldPolicy: the FeelWorld world model as a LeRobot policy (the glue).
 
 `forward` returns the training loss (L_tf + lambda_roll L_rollout) and each of its terms;
 `select_action` plans with contact-aware CEM toward a goal (`set_goal`) in receding horizon.
+The world model's verbs (encode, imagine, cost) are on `policy.world` (`lerobot_feelworld.world`);
+the observation checks, the goal and the history are their own small classes
+(`observation_guard`, `goals.GoalStore`, `history`); checkpoint checks are in `checkpoint`.
 """
 
 from __future__ import annotations
@@ -14,15 +17,16 @@ from typing import Any
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.device_utils import resolve_safetensors_device
-from safetensors import safe_open
-from safetensors.torch import load_model as load_model_as_safetensor
 from safetensors.torch import save_file
 from torch import Tensor
 
+from lerobot_feelworld import checkpoint
 from lerobot_feelworld import features as F
 from lerobot_feelworld import latent_cache
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+from lerobot_feelworld.goals import GoalStore
+from lerobot_feelworld.history import History
+from lerobot_feelworld.observation_guard import ObservationGuard
 from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.planning.cem import CEMResult
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
@@ -30,13 +34,15 @@ from lerobot_feelworld.planning.latent_planner import PlannerSettings
 # Registers the processor steps, so that a saved pipeline loads by registry name.
 from lerobot_feelworld.processor_feelworld import FeelWorldBatchStep  # noqa: F401
 from lerobot_feelworld.video import quiet_torchcodec_fallback
+from lerobot_feelworld.world import WorldModel, label
 from lerobot_feelworld.world_model.encoders import TactileEncoder, VisionEncoder
+from lerobot_feelworld.world_model.kernels import Kernels
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
 
 logger = logging.getLogger(__name__)
 quiet_torchcodec_fallback()
 
-SAFETENSORS_FILE = "model.safetensors"
+SAFETENSORS_FILE = checkpoint.SAFETENSORS_FILE
 
 
 class FeelWorldPolicy(PreTrainedPolicy):
@@ -59,6 +65,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self._build_encoders()
         self._build_model()
         self._register_buffers()
+        self.guard = ObservationGuard(config.input_features, self.camera_keys, self.sensors)
+        action_dim = self.action_mean.shape[0]
+        self.history = History(config.n_context, action_dim, self.state_as_action)
+        self._world: WorldModel | None = None
         if dataset_stats is not None:
             self._set_stats(dataset_stats)
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
@@ -137,16 +147,33 @@ class FeelWorldPolicy(PreTrainedPolicy):
 
         The dataset's action statistics (set from dataset stats, restored from the checkpoint
         otherwise): the planner's default bounds, and the map from `action_low` / `action_high`
-        / `action_max_delta` (dataset units) into normalised units. The planning goal
-        (`set_goal`)."""
+        / `action_max_delta` (dataset units) into normalised units. The planning goal (`goal`)."""
         action_dim = self.config.output_features[F.ACTION_KEY].shape[0]
         self.register_buffer("action_mean", torch.zeros(action_dim))
         self.register_buffer("action_std", torch.ones(action_dim))
         self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
-        self.register_buffer("goal_visual", torch.zeros(self.n_visual_tokens, self.vision_encoder.dim))
-        self.register_buffer("goal_tactile", torch.zeros(len(self.sensors), self.config.sizes.tactile_dim))
-        self.register_buffer("goal_is_set", torch.zeros((), dtype=torch.bool))
+        visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
+        self.goal = GoalStore(visual_shape, self.sensors, self.config.sizes.tactile_dim)
+
+    @property
+    def world(self) -> WorldModel:
+        """The world model's face (`lerobot_feelworld.world`), with the config's kernels: built
+        once, and again only when the config's kernel fields change."""
+        kernels = Kernels.from_config(self.config)
+        if self._world is None or self._world.kernels != kernels:
+            points = {s: n for s in self.sensors if (n := self.guard.points(s)) is not None}
+            self._world = WorldModel(
+                model=self.model,
+                vision_encoder=self.vision_encoder,
+                tactile_encoder=self.tactile_encoder,
+                camera_keys=self.camera_keys,
+                sensors=self.sensors,
+                tactile_points=points,
+                n_context=self.config.n_context,
+                kernels=kernels,
+            )
+        return self._world
 
     # Set-up helpers
     def _set_stats(self, stats: dict[str, dict[str, Tensor]]) -> None:
@@ -196,30 +223,14 @@ class FeelWorldPolicy(PreTrainedPolicy):
             f"tell which cameras it covers: pass --policy.cameras='{recorded}'"
         )
 
-    def n_points(self, sensor: str) -> int:
-        """N, the points per cloud of `sensor` in the training data (either storage form)."""
-        key = F.tactile_key(sensor)
-        if key not in self.config.input_features:
-            raise KeyError(f"this checkpoint has no point-cloud feature '{key}' (only latents)")
-        return F.tactile_points_of({"shape": self.config.input_features[key].shape})
-
     @property
     def goal_keys(self) -> list[str]:
         """Observation keys a goal needs: every camera the model reads and every point cloud."""
         return [*self.camera_keys, *(F.tactile_key(s) for s in self.sensors)]
 
-    def encoder_fingerprint(self) -> dict[str, Any]:
-        """Which encoders (source and weight hash) this policy reads its latents with."""
-        return {
-            "visual": self.vision_encoder.fingerprint(),
-            "tactile": None if self.tactile_encoder is None else self.tactile_encoder.fingerprint(),
-            "cameras": [F.camera_of(k) for k in self.camera_keys],
-            "sensors": list(self.sensors),
-        }
-
     def check_latent_cache(self, root: Path) -> None:
         """Refuse a latent cache that other encoders made (see `latent_cache`)."""
-        latent_cache.check_encoders(root, self.encoder_fingerprint())
+        latent_cache.check_encoders(root, self.world.fingerprint())
 
     def get_optim_params(self) -> list:
         return [p for p in self.model.parameters() if p.requires_grad]
@@ -227,8 +238,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Clear the action queue, the observation history and any warm start."""
         self._action_queue: deque[Tensor] = deque()
-        self._history: deque[Frames] = deque(maxlen=self.config.n_context)
-        self._past_actions: deque[Tensor] = deque(maxlen=max(self.config.n_context - 1, 1))
+        self.history.clear()
         self._warm_mean: Tensor | None = None
         self.last_plan: CEMResult | None = None
         if self.config.plan_trace_path is not None:
@@ -239,7 +249,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
             self._plan_trace.new_episode()
 
     # Save / load: frozen encoders loaded from a Hub id or a file are not copied into the
-    # checkpoint (they load from their source again); random-initialised ones are.
+    # checkpoint (they load from their source again); random-initialised ones are. Deployment
+    # settings are not saved in its config (`FeelWorldConfig.for_checkpoint`).
     def _external_prefixes(self) -> tuple[str, ...]:
         prefixes = []
         if self.vision_encoder.source is not None:
@@ -253,107 +264,26 @@ class FeelWorldPolicy(PreTrainedPolicy):
         return {k: v for k, v in self.state_dict().items() if not k.startswith(skip)}
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        self.config._save_pretrained(save_directory)
+        self.config.for_checkpoint(goal_is_set=bool(self.goal.is_set))._save_pretrained(save_directory)
         skip = self._external_prefixes()
         state = state_dict if state_dict is not None else self.state_dict()
         state = {k: v.detach().contiguous() for k, v in state.items() if not k.startswith(skip)}
         save_file(state, str(Path(save_directory) / SAFETENSORS_FILE))
 
-    @classmethod
-    def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
-        """Load weights, refusing a checkpoint that cannot be read, has missing or unexpected
-        weights, or holds NaN / inf weights."""
-        try:
-            with safe_open(model_file, framework="pt") as f:
-                found = set(f.keys())
-        except Exception as err:  # safetensors raises its own error types, without the file name
-            raise ValueError(
-                f"cannot read checkpoint {model_file}: {err} (a truncated or corrupt safetensors file?)"
-            ) from err
-        expected = set(model.checkpoint_state_dict())
-        missing, unexpected = sorted(expected - found), sorted(found - expected)
-        if missing or unexpected:
-            raise ValueError(
-                f"checkpoint {model_file} does not match the FeelWorld model built from its config: "
-                f"missing weights {missing[:20]}{' ...' if len(missing) > 20 else ''} ({len(missing)}), "
-                f"unexpected weights {unexpected[:20]}{' ...' if len(unexpected) > 20 else ''} ({len(unexpected)})"
-            )
-        try:
-            load_model_as_safetensor(
-                model, model_file, strict=False, device=resolve_safetensors_device(map_location)
-            )
-        except Exception as err:
-            raise ValueError(f"cannot load checkpoint {model_file}: {err}") from err
-        bad = model.non_finite_weights()
-        if bad:
-            raise ValueError(
-                f"checkpoint {model_file} holds NaN or inf in {len(bad)} tensors: {bad[:20]}"
-                f"{' ...' if len(bad) > 20 else ''}; refusing to plan with it"
-            )
-        return model
-
     # The dataset's action range may be unbounded (inf) where no statistics were given.
     _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")
 
+    @classmethod
+    def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
+        """Load weights, refusing a checkpoint that cannot be read, has missing or unexpected
+        weights, or holds NaN / inf weights (`checkpoint.load_checked`)."""
+        expected = set(model.checkpoint_state_dict())
+        checkpoint.load_checked(model, model_file, expected, map_location, cls._MAY_BE_INFINITE)
+        return model
+
     def non_finite_weights(self) -> list[str]:
         """Names of the floating-point weights and buffers holding NaN or inf."""
-        bad = []
-        for name, t in self.state_dict().items():
-            if not t.is_floating_point():
-                continue
-            ok = ~t.isnan().any() if name in self._MAY_BE_INFINITE else torch.isfinite(t).all()
-            if not ok:
-                bad.append(name)
-        return bad
-
-    # Encoding
-    def encode_observations(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Latents of a batch: images (B, [T,] 3, H, W) and point clouds (B, [T,] N, 3) ->
-
-        {"observation.latent.visual": (B, [T,] S, D_v),
-         "observation.latent.tactile.<sensor>": (B, [T,] d_tau)}.
-        Latents already in the batch are passed through.
-        """
-        out: dict[str, Tensor] = {}
-        if F.VISUAL_LATENT_KEY in batch:
-            out[F.VISUAL_LATENT_KEY] = batch[F.VISUAL_LATENT_KEY]
-        else:
-            views = []
-            for key in self.camera_keys:
-                if key not in batch:
-                    raise KeyError(f"observation is missing camera '{key}' (have {sorted(batch)})")
-                img = batch[key]
-                lead = img.shape[:-3]
-                tokens = self.vision_encoder(img.reshape(-1, *img.shape[-3:]))
-                views.append(tokens.view(*lead, *tokens.shape[1:]))
-            out[F.VISUAL_LATENT_KEY] = torch.cat(views, dim=-2)
-        for sensor in self.sensors:
-            lkey, pkey = F.tactile_latent_key(sensor), F.tactile_key(sensor)
-            if lkey in batch:
-                out[lkey] = batch[lkey]
-            elif pkey in batch:
-                pts = batch[pkey]
-                if pts.shape[-1] != 3:  # the flat (3N,) storage -> (N, 3); a latent-trained checkpoint
-                    pts = F.as_points(pts, self.n_points(sensor))  # gets (N, 3) clouds only
-                lead = pts.shape[:-2]
-                out[lkey] = self.tactile_encoder(pts.reshape(-1, *pts.shape[-2:])).view(*lead, -1)
-            else:
-                raise KeyError(f"observation is missing tactile '{pkey}' (or its latent '{lkey}')")
-        return out
-
-    def frames_from_batch(self, batch: dict[str, Tensor]) -> Frames:
-        """A batch with a time axis (B, T, ...) -> Frames."""
-        latents = self.encode_observations(batch)
-        tactile = None
-        if self.sensors:
-            tactile = torch.stack([latents[F.tactile_latent_key(s)] for s in self.sensors], dim=-2)
-        contact = _label(batch, F.CONTACT_KEY)
-        return Frames(
-            visual=latents[F.VISUAL_LATENT_KEY],
-            tactile=tactile,
-            state=batch[F.STATE_KEY],
-            contact=contact,
-        )
+        return checkpoint.non_finite(self, self._MAY_BE_INFINITE)
 
     # Training
     def loss_weights(self) -> dict[str, float]:
@@ -372,7 +302,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 f"FeelWorld computes a batch-mean loss only, got reduction={reduction!r}"
             )
         cfg = self.config
-        frames = self.frames_from_batch(batch)
+        frames = self.world.encode(batch)
         b, w = frames.visual.shape[:2]
         if w != cfg.window:
             raise ValueError(
@@ -383,14 +313,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
         valid = (
             torch.ones(b, w, dtype=torch.bool, device=frames.visual.device) if pad is None else ~pad.bool()
         )
-        slip = _label(batch, F.SLIP_KEY)
         total, terms = self.model.losses(
             frames,
             batch[F.ACTION_KEY],
             valid,
             n_context=cfg.n_context,
             weights=self.loss_weights(),
-            slip=slip,
+            slip=label(batch, F.SLIP_KEY),
             noise_std=cfg.context_noise_std if self.training else 0.0,
             focal_alpha=cfg.focal_alpha,
             focal_gamma=cfg.focal_gamma,
@@ -402,36 +331,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
     def set_goal(self, observation: dict[str, Tensor]) -> None:
         """Goal of planning from one observation (images and point clouds, no batch axis or
         a batch of one). The goal latents are computed once and kept in the checkpoint."""
-        # Only the keys a goal needs: LeRobot's pre-processor also returns `action: None`,
-        # `next.*` entries and other observations, which the goal does not use.
-        wanted = [*self.goal_keys, F.VISUAL_LATENT_KEY, *(F.tactile_latent_key(s) for s in self.sensors)]
-        obs = {
-            k: (v if isinstance(v, Tensor) else torch.as_tensor(v)).to(self.goal_visual.device)
-            for k, v in observation.items()
-            if k in wanted and v is not None
-        }
-        for key, value in obs.items():
-            _check_finite(key, value)
-        for key in self.camera_keys:
-            if key in obs and obs[key].ndim == 3:
-                obs[key] = obs[key].unsqueeze(0)
-        for sensor in self.sensors:
-            key = F.tactile_key(sensor)
-            if key in obs and obs[key].ndim == 2 and obs[key].shape[-1] == 3:
-                obs[key] = obs[key].unsqueeze(0)
-        latents = self.encode_observations(obs)  # reads flat (3N,) clouds as (N, 3) too
-        if latents[F.VISUAL_LATENT_KEY].shape[0] != 1:
-            raise ValueError(
-                f"set_goal takes one observation, got a batch of {latents[F.VISUAL_LATENT_KEY].shape[0]}"
-            )
-        self.goal_visual.copy_(latents[F.VISUAL_LATENT_KEY].reshape(self.goal_visual.shape))
-        if self.sensors:
-            tac = torch.stack([latents[F.tactile_latent_key(s)].reshape(-1) for s in self.sensors])
-            self.goal_tactile.copy_(tac)
-        self.goal_is_set.fill_(True)
+        self.goal.set(self.world.goal(self.goal.observation(observation, self.camera_keys)))
 
     def _ensure_goal(self) -> None:
-        if bool(self.goal_is_set):
+        if bool(self.goal.is_set):
             return
         cfg = self.config
         if cfg.goal_dataset_root is None and cfg.goal_dataset_repo_id is None:
@@ -452,9 +355,18 @@ class FeelWorldPolicy(PreTrainedPolicy):
             )
         )
 
+    def _goal_from_observation(self, batch: dict[str, Tensor]) -> None:
+        """At an episode's start, a goal carried in the observation (`observation.goal_image.<camera>`
+        for every camera and `observation.goal_tactile.<sensor>` for every sensor, e.g. from the
+        twin's `--env.goal_from_expert`) replaces the stored goal for this episode."""
+        wanted = {k: F.GOAL_IMAGE_PREFIX + F.camera_of(k) for k in self.camera_keys}
+        wanted |= {F.tactile_key(s): F.GOAL_TACTILE_PREFIX + s for s in self.sensors}
+        if all(v in batch for v in wanted.values()):
+            self.set_goal({k: batch[v] for k, v in wanted.items()})
+
     # Planning
     def planner_settings(self) -> PlannerSettings:
-        return self.config.planner_settings()
+        return PlannerSettings.from_config(self.config)
 
     def state_as_action(self, state: Tensor) -> Tensor | None:
         """The normalised state (B, state_dim) as the action that holds it (B, A), normalised;
@@ -517,13 +429,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
             )
             max_delta = None
         low, high = self.action_bounds
+        world, goal, settings = self.world, self.goal.get(), self.planner_settings()
         result = latent_planner.plan(
-            self.model,
+            world,
             context,
             past_actions,
-            self.goal_visual,
-            self.goal_tactile if self.sensors else None,
-            self.planner_settings(),
+            goal,
+            settings,
             low=low,
             high=high,
             start=start,
@@ -539,139 +451,34 @@ class FeelWorldPolicy(PreTrainedPolicy):
             self._warm_mean = torch.cat([shifted, tail], dim=1)
         self.last_plan = result
         if cfg.plan_trace_path is not None:
-            goal_tactile = self.goal_tactile if self.sensors else None
-            self._plan_trace.record(
-                self.model,
-                context,
-                past_actions,
-                result,
-                self.goal_visual,
-                goal_tactile,
-                self.planner_settings(),
-            )
+            self._plan_trace.record(world, context, past_actions, result, goal, settings)
         return result
 
-    def _context(self) -> tuple[Frames, Tensor]:
-        """The observed history as (B, C) frames and (B, C-1, A) actions.
-
-        Until C frames have been seen, the first frame is repeated (as LeRobot pads the start
-        of an episode) and missing past actions are the action that holds the first frame's
-        state (zeros, the dataset's mean action, when the layouts differ).
-        """
-        frames = list(self._history)
-        c = self.config.n_context
-        frames = [frames[0]] * (c - len(frames)) + frames
-        context = Frames.cat(frames)
-        b, a = context.visual.shape[0], self.action_mean.shape[0]
-        past = list(self._past_actions)[-(c - 1) :] if c > 1 else []
-        hold = self.state_as_action(frames[0].state[:, -1])
-        fill = (hold if hold is not None else context.visual.new_zeros(b, a)).unsqueeze(1)
-        past = [fill] * (c - 1 - len(past)) + [p.unsqueeze(1) for p in past]
-        past_actions = torch.cat(past, dim=1) if past else context.visual.new_zeros(b, 0, a)
-        return context, past_actions
-
-    def check_observation(self, obs: dict[str, Tensor]) -> None:
-        """Refuse an observation this checkpoint cannot plan on, naming the key: non-finite
-        values, another state size or point count, images outside [0, 1] or of another aspect
-        ratio (other sizes of the same aspect ratio are resized by the encoder, as every
-        training image is), contact / slip other than 0 or 1."""
-        cfg = self.config
-        if F.STATE_KEY not in obs:
-            raise KeyError(f"observation is missing '{F.STATE_KEY}' (have {sorted(obs)})")
-        for key, value in obs.items():
-            _check_finite(key, value)
-        b = obs[F.STATE_KEY].shape[0]
-        expected = {F.STATE_KEY: tuple(cfg.input_features[F.STATE_KEY].shape)}
-        for sensor in self.sensors:
-            key = F.tactile_key(sensor)
-            if key in cfg.input_features:
-                n = self.n_points(sensor)
-                expected[key] = (n, 3)
-                if key in obs and obs[key].ndim == 2 and obs[key].shape[-1] == 3 * n:
-                    obs[key] = F.as_points(obs[key], n)  # the flat (3N,) storage form
-        for key, shape in expected.items():
-            if key in obs and tuple(obs[key].shape[1:]) != shape:
-                raise ValueError(
-                    f"observation '{key}' has shape {tuple(obs[key].shape[1:])} per sample; this checkpoint "
-                    f"was trained on {shape}"
-                )
-        for key in self.camera_keys:
-            if key not in obs:
-                continue
-            img = obs[key]
-            if img.dtype == torch.uint8 or img.ndim != 4 or img.shape[1] != 3:
-                raise ValueError(
-                    f"observation '{key}' must be float (B, 3, H, W) in [0, 1] (LeRobot's convention), "
-                    f"found {img.dtype} {tuple(img.shape)}"
-                )
-            lo, hi = float(img.min()), float(img.max())
-            if lo < -1e-3 or hi > 1.0 + 1e-3:
-                raise ValueError(
-                    f"observation '{key}' must hold values in [0, 1] (LeRobot's convention), found "
-                    f"[{lo:g}, {hi:g}] (0..255 images must be divided by 255)"
-                )
-            if key in cfg.input_features:
-                th, tw = cfg.input_features[key].shape[-2:]
-                h, w = img.shape[-2:]
-                if abs(h * tw - w * th) > 0.01 * th * w:
-                    raise ValueError(
-                        f"observation '{key}' is {h}x{w}; this checkpoint was trained on {th}x{tw} images "
-                        "and resizes only images of the same aspect ratio: send that size "
-                        f"(--env.image_height={th} --env.image_width={tw} for lerobot-eval on the twin, "
-                        f"--robot.image_height={th} --robot.image_width={tw} for the imeta_y1 sim "
-                        "backend, or the cameras' width / height in --robot.cameras)"
-                    )
-        for key in F.LABEL_KEYS:
-            if key in obs:
-                flags = obs[key].reshape(b, -1)
-                if not ((flags == 0) | (flags == 1)).all():
-                    raise ValueError(
-                        f"observation '{key}' must be 0 or 1 (the sensor API's flag), found "
-                        f"{sorted(set(flags.flatten().tolist()))[:8]}"
-                    )
-
+    # Acting
     def observe(self, batch: dict[str, Tensor]) -> None:
-        """Add one observation (B, ...) to the history, after `check_observation`."""
+        """Add one observation (B, ...) to the history, after the guard's checks."""
         obs = {k: v for k, v in batch.items() if k.startswith(F.OBS_PREFIX) and isinstance(v, Tensor)}
-        self.check_observation(obs)
+        self.guard.check(obs)
         b = obs[F.STATE_KEY].shape[0]
         for key in F.LABEL_KEYS:
             if key in obs:
                 obs[key] = obs[key].reshape(b)  # () / (B,) / (B, 1) -> (B,)
-        frame = self.frames_from_batch({k: v.unsqueeze(1) for k, v in obs.items()})
+        frame = self.world.encode({k: v.unsqueeze(1) for k, v in obs.items()})
         if frame.contact is None and self.model.dynamics.mode == "gated":
             raise KeyError(f"observation is missing '{F.CONTACT_KEY}', which gives the gate g_0")
-        if self._history and self._history[-1].visual.shape[0] != b:
-            raise ValueError(
-                f"observation batch {b} differs from the history's {self._history[-1].visual.shape[0]}: "
-                "call reset() between episodes"
-            )
-        self._history.append(frame)
+        self.history.add_frame(frame)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """Add the observation `batch` (B, ...) to the history and plan from it: the first
         n_action_steps actions (B, n_action_steps, A), normalised."""
         self.eval()
-        if not self._history:
+        if not len(self.history):
             self._goal_from_observation(batch)
         self._ensure_goal()
         self.observe(batch)
-        return self._plan_chunk()
-
-    def _goal_from_observation(self, batch: dict[str, Tensor]) -> None:
-        """At an episode's start, a goal carried in the observation (`observation.goal_image.<camera>`
-        for every camera and `observation.goal_tactile.<sensor>` for every sensor, e.g. from the
-        twin's `--env.goal_from_expert`) replaces the stored goal for this episode."""
-        wanted = {k: F.GOAL_IMAGE_PREFIX + F.camera_of(k) for k in self.camera_keys}
-        wanted |= {F.tactile_key(s): F.GOAL_TACTILE_PREFIX + s for s in self.sensors}
-        if all(v in batch for v in wanted.values()):
-            self.set_goal({k: batch[v] for k, v in wanted.items()})
-
-    def _plan_chunk(self) -> Tensor:
-        context, past_actions = self._context()
-        last = self._past_actions[-1] if self._past_actions else None
-        result = self.plan(context, past_actions, last_action=last)
+        context, past_actions = self.history.context()
+        result = self.plan(context, past_actions, last_action=self.history.last_action)
         return result.best[:, : self.config.n_action_steps]
 
     @torch.no_grad()
@@ -685,23 +492,5 @@ class FeelWorldPolicy(PreTrainedPolicy):
         else:
             self.observe(batch)
         action = self._action_queue.popleft()
-        self._past_actions.append(action)
+        self.history.add_action(action)
         return action
-
-
-def _check_finite(key: str, value: Tensor) -> None:
-    """Refuse NaN / inf in an observation, naming the key and the first bad index."""
-    if value.is_floating_point() and not torch.isfinite(value).all():
-        idx = tuple((~torch.isfinite(value)).nonzero()[0].tolist())
-        raise ValueError(
-            f"observation '{key}' holds {value[idx].item()} at index {idx}: FeelWorld plans only on "
-            "finite inputs (no action is returned; the arm must hold)"
-        )
-
-
-def _label(batch: dict[str, Tensor], key: str) -> Tensor | None:
-    """A (1,)-shaped label as (B, T) or (B,): LeRobot may or may not keep the trailing 1."""
-    if key not in batch:
-        return None
-    x = batch[key]
-    return x[..., 0] if x.ndim == batch[F.STATE_KEY].ndim else x

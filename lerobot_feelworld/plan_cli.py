@@ -17,8 +17,14 @@ from typing import Any
 import torch
 
 from lerobot_feelworld import features as F
-from lerobot_feelworld.cli_common import add_dataset_args, check_dataset_args, log_to_console, one_line_errors
-from lerobot_feelworld.planning.costs import COSTS
+from lerobot_feelworld.cli_common import (
+    add_dataset_args,
+    add_policy_override_help,
+    check_dataset_args,
+    log_to_console,
+    one_line_errors,
+    policy_overrides,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -32,14 +38,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--goal-frame", type=int, default=-1, help="goal frame of the same episode (default: last)"
     )
-    p.add_argument("--samples", type=int, help="override cem_samples")
-    p.add_argument("--iterations", type=int, help="override cem_iterations")
-    p.add_argument("--planner-cost", choices=COSTS, help="override planner_cost")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="output folder for plan.json and plan.png")
-    args = p.parse_args(argv)
+    add_policy_override_help(p)
+    args, args.policy_args = p.parse_known_args(argv)
     check_dataset_args(p, args)
+    bad = [a for a in args.policy_args if not a.startswith("--policy.")]
+    if bad:
+        p.error(f"unrecognized arguments: {' '.join(bad)}")
     return args
 
 
@@ -53,15 +60,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     from lerobot_feelworld.video import video_backend
 
     policy = FeelWorldPolicy.from_pretrained(args.policy_path)
-    overrides = {
-        k: v
-        for k, v in {
-            "cem_samples": args.samples,
-            "cem_iterations": args.iterations,
-            "planner_cost": args.planner_cost,
-        }.items()
-        if v is not None
-    }
+    overrides = policy_overrides(args.policy_args, policy.config)
     if overrides:
         policy.config = replace(policy.config, **overrides)
     policy.to(args.device).eval()
@@ -108,15 +107,15 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     goal_item = meta_ds[goal]
     policy.set_goal({k: goal_item[k] for k in policy.goal_keys})
     with torch.no_grad():
-        frames = policy.frames_from_batch(batch)
+        world = policy.world
+        frames = world.encode(batch)
         actions = batch[F.ACTION_KEY]
         past, demo = actions[:, : c - 1], actions[:, c - 1 : c - 1 + h]
         demo_pad = batch.get(F.ACTION_KEY + F.PAD_SUFFIX)
         gen = torch.Generator(device=args.device).manual_seed(args.seed)
         last = past[:, -1] if past.shape[1] else None  # the demonstrated action before the frame
         result = policy.plan(frames, past, generator=gen, last_action=last)
-        state = policy.model.prepare_context(frames, past)
-        pred = policy.model.imagine(state, result.best)
+        pred = world.imagine(world.prepare_context(frames, past), result.best)
     contact = torch.sigmoid(pred.contact_logit)[0].tolist() if pred.contact_logit is not None else None
     gate = [float(p >= cfg.gate_threshold) for p in contact] if contact is not None else None
     valid = (

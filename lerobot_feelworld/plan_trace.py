@@ -26,8 +26,9 @@ import torch
 from torch import Tensor
 
 from lerobot_feelworld.planning.cem import CEMResult
-from lerobot_feelworld.planning.latent_planner import PlannerSettings, candidate_cost, kernels
-from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
+from lerobot_feelworld.planning.latent_planner import PlannerSettings
+from lerobot_feelworld.world import Goal, WorldModel
+from lerobot_feelworld.world_model.model import Frames
 
 
 class PlanTrace:
@@ -47,22 +48,20 @@ class PlanTrace:
     @torch.inference_mode()
     def record(
         self,
-        model: FeelWorldModel,
+        world: WorldModel,
         context: Frames,
         past_actions: Tensor,
         result: CEMResult,
-        goal_visual: Tensor,
-        goal_tactile: Tensor | None,
+        goal: Goal,
         settings: PlannerSettings,
     ) -> list[dict]:
         if self.replan == 0:
             self.episode += 1
         best = result.best  # (B, H, A)
         b = best.shape[0]
-        # The same kernels and precision as the planner, so that the cost is the one it saw.
-        with kernels(model, settings, context.visual.device.type):
-            pred = model.imagine(model.prepare_context(context, past_actions), best.to(context.visual.dtype))
-        total, parts = candidate_cost(pred, b, goal_visual, goal_tactile, settings)  # (B, 1)
+        # The world model's own kernels and precision, so that the cost is the one the planner saw.
+        pred = world.imagine(world.prepare_context(context, past_actions), best.to(context.visual.dtype))
+        total, parts = world.cost(pred, b, goal, settings)  # (B, 1)
         contact = None if pred.contact_logit is None else torch.sigmoid(pred.contact_logit)  # (B, H)
         lines = []
         for row in range(b):
@@ -79,7 +78,7 @@ class PlanTrace:
                     "slip_cost": float(parts["slip"][row, 0]),
                     "gated_steps": int(parts["gate"][row, 0]),
                     "contact_prob": c,
-                    "gate": [int(x >= settings.threshold) for x in c],
+                    "gate": [int(x >= settings.gate_threshold) for x in c],
                     "observed_contact": None if context.contact is None else float(context.contact[row, -1]),
                 }
             )

@@ -73,22 +73,33 @@ def training_batch(cfg: FeelWorldConfig, batch: int = 2, seed: int = 0, contact:
 
 def plan_latents(pol: FeelWorldPolicy, seed: int = 0, batch: int = 2, plan_seed: int = 1, **changes):
     """CEM from a training batch's context toward its last frame, through
-    `latent_planner.plan` with the policy's settings and `changes` (e.g. fast_paths=False)."""
-    from dataclasses import replace
+    `latent_planner.plan` with the policy's settings and `changes`: planner settings (e.g.
+    cem_samples=8) or kernel choices (e.g. fast_paths=False), the latter on a copy of the
+    policy's world model."""
+    import copy
+    from dataclasses import fields, replace
 
     from lerobot_feelworld.planning import latent_planner
+    from lerobot_feelworld.world import Goal
+    from lerobot_feelworld.world_model.kernels import Kernels
 
+    kernel_names = {f.name for f in fields(Kernels) if f.init}
+    kernel_changes = {k: v for k, v in changes.items() if k in kernel_names}
     data = training_batch(pol.config, batch=batch, seed=seed)
     with torch.no_grad():
-        frames = pol.frames_from_batch(data)
+        frames = pol.world.encode(data)
     c = pol.config.n_context
-    goal = frames.visual[0, -1], None if frames.tactile is None else frames.tactile[0, -1]
-    settings = replace(pol.planner_settings(), **changes)
+    goal = Goal(frames.visual[0, -1], None if frames.tactile is None else frames.tactile[0, -1])
+    settings = replace(pol.planner_settings(), **{k: v for k, v in changes.items() if k not in kernel_names})
+    world = pol.world
+    if kernel_changes:
+        world = copy.copy(world)
+        world.kernels = replace(world.kernels, **kernel_changes)
     return latent_planner.plan(
-        pol.model,
+        world,
         frames.slice(slice(0, c)),
         data[F.ACTION_KEY][:, : c - 1],
-        *goal,
+        goal,
         settings,
         generator=torch.Generator().manual_seed(plan_seed),
     )

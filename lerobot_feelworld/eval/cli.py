@@ -113,7 +113,7 @@ def check_decoders(policies, args) -> tuple[Any, dict[str, tuple]]:
         vdec, vcfg, venc = load_visual_decoder(args.decoder)
         vdec.to(args.device)
         for name, policy, _, path in policies:
-            ours = policy.vision_encoder.fingerprint()
+            ours = policy.world.vision_encoder.fingerprint()
             cams = [F.camera_of(k) for k in policy.camera_keys]
             if not same_encoder(venc, ours) or vcfg["cameras"] != cams:
                 raise E.EvalInputError(
@@ -126,9 +126,9 @@ def check_decoders(policies, args) -> tuple[Any, dict[str, tuple]]:
         tdec, tenc = load_tactile_decoder(args.tactile_decoder)
         tdec.to(args.device)
         for name, policy, _, _ in policies:
-            if policy.tactile_encoder is None:
+            if policy.world.tactile_encoder is None:
                 continue
-            ours = policy.tactile_encoder.fingerprint()
+            ours = policy.world.tactile_encoder.fingerprint()
             if not same_encoder(tenc, ours):
                 tdecs[name] = (
                     None,
@@ -202,12 +202,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "ablation": policy.config.ablation,
             "n_context": policy.config.n_context,
             "tactile_encoder": policy.config.tactile_encoder,
-            "encoders": policy.encoder_fingerprint(),
+            "encoders": policy.world.fingerprint(),
         }
         report["checkpoints"][name] = entry
         E.check_compatible(policy, feats, name, dataset)
         E.check_horizons(settings, policy.config.n_context, lengths, name)
-        if policy.model.dynamics.mode == "gated" and policy.config.ablation != "no_gate" and not has_labels:
+        if policy.world.model.dynamics.mode == "gated" and policy.config.ablation != "no_gate" and not has_labels:
             entry["error"] = (
                 "this contact-gated model gates its observed frames with contact labels, which the dataset lacks"
             )

@@ -129,22 +129,21 @@ def check_horizons(settings: Settings, n_context: int, lengths: dict[int, int], 
 def probe_rollout(policy, horizon: int) -> None:
     """Run one random rollout of `horizon` steps, so a model that cannot roll out that far
     fails before the run, not midway through it."""
-    model = policy.model
-    c = policy.config.n_context
-    p = next(model.parameters())
-    n_tok = model.dynamics.visual_pos.shape[2]
-    d_v = model.visual_head.out_features
-    m = len(policy.sensors)
+    world = policy.world
+    c = world.n_context
+    p = next(world.model.parameters())
+    n_tok, d_v = world.visual_shape
+    m = len(world.sensors)
     frames = Frames(
         visual=p.new_zeros(1, c, n_tok, d_v),
-        tactile=p.new_zeros(1, c, m, policy.config.sizes.tactile_dim) if m else None,
-        state=p.new_zeros(1, c, model.action_to_state_scale.shape[0]),
+        tactile=p.new_zeros(1, c, m, world.tactile_dim) if m else None,
+        state=p.new_zeros(1, c, world.state_dim),
         contact=p.new_zeros(1, c),
     )
-    a = policy.action_mean.shape[0]
+    a = world.action_dim
     try:
         with torch.no_grad():
-            model.rollout(frames, p.new_zeros(1, c - 1, a), p.new_zeros(1, horizon, a))
+            world.rollout(frames, p.new_zeros(1, c - 1, a), p.new_zeros(1, horizon, a))
     except ValueError as e:
         raise EvalInputError(f"the model cannot roll out {horizon} steps: {e}") from None
 
@@ -152,9 +151,10 @@ def probe_rollout(policy, horizon: int) -> None:
 # Preparing one episode for one checkpoint
 def episode_frames(policy, pre, ep: Episode, device: str, chunk: int = 32) -> tuple[Frames, Tensor]:
     """Normalised, encoded frames (1, T) and normalised actions (1, T, A)."""
-    keys = [*policy.camera_keys, F.STATE_KEY, F.ACTION_KEY, *(F.tactile_key(s) for s in policy.sensors)]
+    world = policy.world
+    keys = [*world.camera_keys, F.STATE_KEY, F.ACTION_KEY, *(F.tactile_key(s) for s in world.sensors)]
     keys += [k for k in (F.CONTACT_KEY, F.SLIP_KEY, F.VISUAL_LATENT_KEY) if k in ep.raw]
-    keys += [F.tactile_latent_key(s) for s in policy.sensors if F.tactile_latent_key(s) in ep.raw]
+    keys += [F.tactile_latent_key(s) for s in world.sensors if F.tactile_latent_key(s) in ep.raw]
     parts, actions = [], []
     t = ep.length
     for s in range(0, t, chunk):
@@ -165,7 +165,7 @@ def episode_frames(policy, pre, ep: Episode, device: str, chunk: int = 32) -> tu
         batch = pre(batch)  # the pre-processor moves to the device the checkpoint was trained on
         batch = {k: v.to(device).unsqueeze(0) if isinstance(v, Tensor) else v for k, v in batch.items()}
         actions.append(batch[F.ACTION_KEY][0])
-        parts.append(policy.frames_from_batch(batch))
+        parts.append(world.encode(batch))
     frames = Frames.cat(parts)
     frames = Frames(
         visual=frames.visual.to(device).float(),
@@ -241,7 +241,8 @@ def evaluate_checkpoint(
     from tqdm import tqdm
 
     cfg = policy.config
-    model = policy.model
+    world = policy.world
+    model = world.model
     c = cfg.n_context
     dev = settings.device
     n_views = len(policy.camera_keys)
@@ -306,7 +307,7 @@ def evaluate_checkpoint(
             for i in range(0, len(starts), settings.batch_size):
                 st = starts[i : i + settings.batch_size]
                 ctx, past, plan = windows(frames, actions, st, c, 1)
-                pred = model.rollout(ctx, past, plan)
+                pred = world.rollout(ctx, past, plan)
                 if pred.contact_logit is not None:
                     out["contact"].append(torch.sigmoid(pred.contact_logit[:, 0]).cpu())
                 if pred.slip_logit is not None:
@@ -331,7 +332,7 @@ def evaluate_checkpoint(
                 for i in range(0, len(st_all), settings.batch_size):
                     st = st_all[i : i + settings.batch_size]
                     ctx, past, plan = windows(frames, actions, st, c, length)
-                    pred = model.rollout(ctx, past, plan)
+                    pred = world.rollout(ctx, past, plan)
                     _rollout_metrics(
                         col,
                         pred,

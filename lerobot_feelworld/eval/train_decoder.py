@@ -76,7 +76,7 @@ def encode_dataset(policy, ds, episodes: list[int], hw, device: str, root, repo_
             lat = [
                 torch.cat(
                     [
-                        policy.vision_encoder(raw[k][i : i + 32].to(device)).cpu()
+                        policy.world.vision_encoder(raw[k][i : i + 32].to(device)).cpu()
                         for i in range(0, len(raw[k]), 32)
                     ]
                 )
@@ -153,7 +153,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             "mae": float(M.mae(out, real).mean()),
         }
 
-    encoder = policy.vision_encoder.fingerprint()
+    encoder = policy.world.vision_encoder.fingerprint()
     cameras = [F.camera_of(k) for k in policy.camera_keys]
     save_module(dec, args.out, "feelworld_visual_decoder", {**config, "cameras": cameras}, encoder)
     report = {

@@ -43,29 +43,20 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from lerobot_feelworld.world_model import fast_paths
+from lerobot_feelworld.world_model.fast_paths import SMALL_SOFTMAX, softmax_last  # noqa: F401 (re-exported)
+from lerobot_feelworld.world_model.kernels import DEFAULT_KERNELS, Kernels
+from lerobot_feelworld.world_model.rope import rope_matrix, rotate  # noqa: F401 (re-exported)
+
 MODES = ("gated", "joint", "visual")
-
-
-# Below this many keys, PyTorch's CPU softmax over the last dimension takes a slow
-# non-vectorised path (about x10 at 8 keys on the benchmark machine, `benchmarks/bench_plan.py`'s
-# notes); `softmax_last` then computes it from exp and sum instead.
-SMALL_SOFTMAX = 16
-
-
-def softmax_last(x: Tensor) -> Tensor:
-    """Softmax over the last dimension; the same values as `x.softmax(-1)`, fast for few keys."""
-    if x.shape[-1] >= SMALL_SOFTMAX or x.is_cuda:
-        return x.softmax(dim=-1)
-    e = (x - x.amax(dim=-1, keepdim=True)).exp()
-    return e / e.sum(dim=-1, keepdim=True)
 
 
 class Attention(nn.Module):
     """Multi-head attention of `xq` (B, Lq, D) over `xkv` (B, Lk, D).
 
-    `scaled_dot_product_attention`, except with `fast` (default), gradients off and fewer than
-    `SMALL_SOFTMAX` keys on CPU, where explicit matmuls and `softmax_last` are faster (the
-    tiny presets' 8-token frames)."""
+    `scaled_dot_product_attention`, except with `fast` (the default), gradients off and fewer
+    than `SMALL_SOFTMAX` keys on CPU, where `fast_paths.small_attention` is faster (the tiny
+    presets' 8-token frames)."""
 
     def __init__(self, dim: int, heads: int, dropout: float = 0.0):
         super().__init__()
@@ -74,16 +65,15 @@ class Attention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
         self.dropout = dropout
-        self.fast = True
 
-    def forward(self, xq: Tensor, xkv: Tensor) -> Tensor:
+    def forward(self, xq: Tensor, xkv: Tensor, fast: bool = True) -> Tensor:
         b, lq, d = xq.shape
         hd = d // self.heads
         q = self.q(xq).view(b, lq, self.heads, hd).transpose(1, 2)
         k, v = self.kv(xkv).view(b, -1, 2, self.heads, hd).permute(2, 0, 3, 1, 4)
-        small = self.fast and k.shape[2] < SMALL_SOFTMAX and not xq.is_cuda and not torch.is_grad_enabled()
+        small = fast and k.shape[2] < SMALL_SOFTMAX and not xq.is_cuda and not torch.is_grad_enabled()
         if small:
-            y = softmax_last((q * (1.0 / math.sqrt(hd))) @ k.transpose(-1, -2)) @ v
+            y = fast_paths.small_attention(q, k, v)
         else:
             y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
         return self.out(y.transpose(1, 2).reshape(b, lq, d))
@@ -134,6 +124,13 @@ class LayerCache:
         self.own_v = v if self.own_v is None else torch.cat([self.own_v, v], dim=3)
         self.ring_k = self.ring_v = None
         self.ring_n = self.ring_next = 0
+
+    def trim_shared(self, keep: int) -> None:
+        """Keep only the last `keep` shared frames."""
+        n_shared = self.held()[0]
+        if keep < n_shared:
+            self.shared_k = self.shared_k[:, :, :, n_shared - keep :] if keep else None
+            self.shared_v = self.shared_v[:, :, :, n_shared - keep :] if keep else None
 
 
 @dataclass
@@ -194,42 +191,6 @@ def _unfold(x: Tensor, b: int) -> Tensor:
     return x.view(bs, p, h, r, rtq // r, d).permute(0, 3, 1, 2, 4, 5).reshape(b, p, h, rtq // r, d)
 
 
-ROPE_BASE = 10000.0
-
-
-def _rope_angles(positions: Tensor, hd: int) -> Tensor:
-    """(T, hd/2) angles positions * theta_i, theta_i = ROPE_BASE^(-2i/hd), in float64 (exact
-    for long rollouts)."""
-    half = hd // 2
-    inv_freq = ROPE_BASE ** (-torch.arange(half, dtype=torch.float64, device=positions.device) / half)
-    return positions.to(torch.float64)[:, None] * inv_freq[None]
-
-
-def rotate(x: Tensor, positions: Tensor) -> Tensor:
-    """RoPE: x (..., T, hd) with feature pairs (i, i + hd/2) rotated by positions (T,) * theta_i.
-    The dot product of a rotated query and key then depends on their positions only through
-    the difference."""
-    hd = x.shape[-1]
-    half = hd // 2
-    angles = _rope_angles(positions, hd)
-    cos, sin = angles.cos().to(x.dtype), angles.sin().to(x.dtype)
-    x1, x2 = x[..., :half], x[..., half : 2 * half]
-    rotated = torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
-    return rotated if 2 * half == hd else torch.cat([rotated, x[..., 2 * half :]], dim=-1)
-
-
-def rope_matrix(position: int, hd: int, *, device=None, dtype=torch.float32) -> Tensor:
-    """(hd, hd) M with rotate(x, [position]) == x @ M for row vectors x (..., hd)."""
-    half = hd // 2
-    angles = _rope_angles(torch.tensor([position], device=device), hd)[0]
-    cos, sin = angles.cos(), angles.sin()
-    m = torch.eye(hd, dtype=torch.float64, device=device)
-    i = torch.arange(half, device=device)
-    m[i, i], m[i + half, i + half] = cos, cos
-    m[i + half, i], m[i, i + half] = -sin, sin
-    return m.to(dtype)
-
-
 def _window_mask(q_pos: Tensor, k_pos: Tensor, window: int) -> Tensor:
     """(Tq, Tk) True where the query frame may attend the key frame: causal, offset < window."""
     offset = q_pos[:, None] - k_pos[None, :]
@@ -255,18 +216,20 @@ class TemporalAttention(nn.Module):
         self.heads = heads
         self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
-        self.fast = True
+        # `fast_paths.rotated_qkv`'s memo of rotated weights per frame index (weights-keyed).
         self._rotated: dict[int, tuple[Tensor, Tensor]] = {}
         self._rotated_for: tuple | None = None
 
-    def forward(self, x: Tensor, cache: LayerCache | None, start: int, window: int) -> Tensor:
+    def forward(
+        self, x: Tensor, cache: LayerCache | None, start: int, window: int, fast: bool = True
+    ) -> Tensor:
         """x (B, T, P, D), frames start .. start+T-1 -> (B, T, P, D).
 
         With a cache, the frames it holds are the ones just before `start`; this call's keys and
         values are appended and frames that no later query can reach (offset >= window) dropped.
         """
-        if self.fast and cache is not None and x.shape[1] == 1 and not torch.is_grad_enabled():
-            return self._single_frame(x, cache, start, window)
+        if fast and cache is not None and x.shape[1] == 1 and not torch.is_grad_enabled():
+            return fast_paths.single_frame(self, x, cache, start, window)
         if cache is not None:
             cache.unring()
         b, t, p, d = x.shape
@@ -281,7 +244,7 @@ class TemporalAttention(nn.Module):
             k_own, v_own = k, v
         own_pos = torch.arange(start - n_own, start + t, device=x.device)
         own_mask = _window_mask(pos, own_pos, window)
-        if self.fast and not n_shared:
+        if fast and not n_shared:
             y = F.scaled_dot_product_attention(rotate(q, pos), k_own, v_own, attn_mask=own_mask)
         else:
             q = rotate(q, pos) * (1.0 / math.sqrt(hd))
@@ -309,103 +272,9 @@ class TemporalAttention(nn.Module):
             own_keep = min(keep, k_own.shape[3])
             cache.own_k = k_own[:, :, :, k_own.shape[3] - own_keep :] if own_keep else None
             cache.own_v = v_own[:, :, :, v_own.shape[3] - own_keep :] if own_keep else None
-            self._trim_shared(cache, keep - own_keep)
+            cache.trim_shared(keep - own_keep)
         y = y.permute(0, 3, 1, 2, 4).reshape(b, t, p, d)
         return self.out(y)
-
-    @staticmethod
-    def _trim_shared(cache: LayerCache, keep: int) -> None:
-        n_shared = cache.held()[0]
-        if keep < n_shared:
-            cache.shared_k = cache.shared_k[:, :, :, n_shared - keep :] if keep else None
-            cache.shared_v = cache.shared_v[:, :, :, n_shared - keep :] if keep else None
-
-    def _rotated_qkv(self, position: int, hd: int) -> tuple[Tensor, Tensor]:
-        """qkv weight and bias with the RoPE rotation of `position` (and the 1/sqrt(hd) score
-        scale) folded into their query and key rows; memoised per position until the weights
-        change (gradients are off on this path)."""
-        w, bias = self.qkv.weight, self.qkv.bias
-        weights = (w.data_ptr(), w._version, bias._version, w.dtype, w.device)
-        if self._rotated_for != weights or len(self._rotated) > 512:
-            self._rotated.clear()  # new or changed weights
-            self._rotated_for = weights
-        hit = self._rotated.get(position)
-        if hit is not None:
-            return hit
-        with torch.autocast(w.device.type, enabled=False):  # memoised in the weights' dtype
-            self._rotated[position] = self._rotate_qkv_weights(position, hd)
-        return self._rotated[position]
-
-    def _rotate_qkv_weights(self, position: int, hd: int) -> tuple[Tensor, Tensor]:
-        w, bias = self.qkv.weight, self.qkv.bias
-        m = rope_matrix(position, hd, device=w.device, dtype=w.dtype)
-        d = w.shape[1]
-        wq, wk, wv = w.view(3, self.heads, hd, d).unbind(0)
-        bq, bk, bv = bias.view(3, self.heads, hd).unbind(0)
-        scale = 1.0 / math.sqrt(hd)
-        # (3, D_in, D_out) and (3, 1, D_out): one batched matmul gives q, k, v each contiguous.
-        w_rot = torch.stack(
-            [torch.einsum("ji,hjd->hid", m, wq) * scale, torch.einsum("ji,hjd->hid", m, wk), wv]
-        )
-        w_rot = w_rot.reshape(3, d, d).transpose(1, 2).contiguous()
-        b_rot = torch.stack([(bq @ m) * scale, bk @ m, bv]).reshape(3, 1, d)
-        return w_rot, b_rot
-
-    def _single_frame(self, x: Tensor, cache: LayerCache, start: int, window: int) -> Tensor:
-        b, _, p, d = x.shape
-        h = self.heads
-        hd = d // h
-        w_rot, b_rot = self._rotated_qkv(start, hd)
-        x = x.reshape(1, b * p, d).expand(3, b * p, d)
-        q, k, v = torch.baddbmm(b_rot, x, w_rot).view(3, b, p, h, hd).unbind(0)  # (B, P, h, hd)
-        slots = window - 1
-        if cache.own_k is not None:  # frames of an earlier multi-frame step: into the ring
-            own_k, own_v = cache.own_k[:, :, :, -slots:] if slots else None, cache.own_v[:, :, :, -slots:]
-            cache.own_k = cache.own_v = None
-            if slots:
-                n = own_k.shape[3]
-                cache.ring_k = own_k.new_empty(slots, *own_k.shape[:3], hd)
-                cache.ring_v = own_v.new_empty(slots, *own_v.shape[:3], hd)
-                cache.ring_k[:n] = own_k.permute(3, 0, 1, 2, 4)
-                cache.ring_v[:n] = own_v.permute(3, 0, 1, 2, 4)
-                cache.ring_n, cache.ring_next = n, 0
-        n_shared, n_ring = cache.shared_k.shape[3] if cache.shared_k is not None else 0, cache.ring_n
-        parts = []
-        if n_shared:
-            bs = cache.shared_k.shape[0]
-            r = b // bs
-            qf = q.view(bs, r, p, h, hd).permute(0, 2, 3, 1, 4)  # (Bs, P, h, r, hd)
-            s_shared = (qf @ cache.shared_k.transpose(-1, -2)).permute(0, 3, 1, 2, 4)  # (Bs, r, P, h, ns)
-            parts.append(s_shared.reshape(b, p, h, n_shared))
-        if n_ring:  # one dot product per (row, position, head) and slot
-            parts.append(torch.einsum("bphd,sbphd->bphs", q, cache.ring_k[:n_ring]))
-        parts.append((q * k).sum(-1, keepdim=True))  # the frame itself
-        attn = softmax_last(torch.cat(parts, dim=-1)) if len(parts) > 1 else torch.ones_like(parts[0])
-        y = attn[..., -1:] * v
-        if n_shared:
-            a = (
-                attn[..., :n_shared].reshape(bs, r, p, h, n_shared).permute(0, 2, 3, 1, 4)
-            )  # (Bs, P, h, r, ns)
-            y = y + (a @ cache.shared_v).permute(0, 3, 1, 2, 4).reshape(b, p, h, hd)
-        for i in range(n_ring):  # slot by slot: contiguous reads, in place
-            y.addcmul_(attn[..., n_shared + i : n_shared + i + 1], cache.ring_v[i])
-        # Append this frame; drop the oldest held frame once window - 1 are held.
-        if slots:
-            if cache.ring_k is None:
-                cache.ring_k = k.new_empty(slots, b, p, h, hd)
-                cache.ring_v = v.new_empty(slots, b, p, h, hd)
-            full = n_shared + n_ring == slots
-            if full and n_shared:
-                self._trim_shared(cache, n_shared - 1)
-            slot = cache.ring_next if n_ring == slots else n_ring
-            cache.ring_k[slot] = k
-            cache.ring_v[slot] = v
-            if n_ring == slots:
-                cache.ring_next = (slot + 1) % slots
-            else:
-                cache.ring_n += 1
-        return self.out(y.reshape(b, 1, p, d))
-
 
 class Block(nn.Module):
     def __init__(self, dim: int, heads: int, mlp_ratio: float, mode: str, dropout: float = 0.0):
@@ -423,7 +292,6 @@ class Block(nn.Module):
         self.norm_time = nn.LayerNorm(dim)
         self.temporal = TemporalAttention(dim, heads)
         self.norm_mlp = nn.LayerNorm(dim)
-        self.compiled = False  # `Dynamics.set_compiled`
         hidden = int(dim * mlp_ratio)
         self.mlp = nn.Sequential(
             nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout), nn.Linear(hidden, dim)
@@ -437,51 +305,43 @@ class Block(nn.Module):
         cache: LayerCache | None,
         start: int,
         window: int,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> tuple[Tensor, Tensor | None]:
         """zo (B, T, S, D), zt (B, T, M, D) or None, gate (B, T) or None; frames start ..."""
         s, m = zo.shape[2], 0 if zt is None else zt.shape[2]
         # Steps 1-3 and 5 are per frame and of fixed shape over a plan's imagined steps: with
-        # `compiled` they run through torch.compile there (step 4 keeps its cache in Python).
-        compiled = self.compiled and zo.shape[1] == 1 and cache is not None and not torch.is_grad_enabled()
-        x = (_compiled("mix") if compiled else Block.mix)(self, zo, zt, gate)
-        x = x + self.temporal(self.norm_time(x), cache, start, window)
-        x = (_compiled("feed") if compiled else Block.feed)(self, x)
+        # `kernels.compile` they run through torch.compile there (step 4 keeps its cache in Python).
+        imagined = zo.shape[1] == 1 and cache is not None and not torch.is_grad_enabled()
+        mix, feed = (kernels.step(Block.mix), kernels.step(Block.feed)) if imagined else (Block.mix, Block.feed)
+        fast = kernels.fast_paths
+        x = mix(self, zo, zt, gate, fast)
+        x = x + self.temporal(self.norm_time(x), cache, start, window, fast)
+        x = feed(self, x)
         return x[:, :, :s], (x[:, :, s:] if m else None)
 
-    def mix(self, zo: Tensor, zt: Tensor | None, gate: Tensor | None) -> Tensor:
+    def mix(self, zo: Tensor, zt: Tensor | None, gate: Tensor | None, fast: bool = True) -> Tensor:
         """Steps 1-3 (or the joint self-attention): the tokens of each frame -> (B, T, S+M, D)."""
         b, t, s, d = zo.shape
         m = 0 if zt is None else zt.shape[2]
         if self.mode == "joint":
             x = torch.cat([zo, zt], dim=2).flatten(0, 1)  # (B*T, S+M, D)
             h = self.norm_spatial(x)
-            x = x + self.spatial(h, h)
+            x = x + self.spatial(h, h, fast)
             return x.view(b, t, s + m, d)
         o = zo.flatten(0, 1)  # (B*T, S, D)
         h = self.norm_spatial(o)
-        o = o + self.spatial(h, h)
+        o = o + self.spatial(h, h, fast)
         if self.mode != "gated":
             return o.view(b, t, s, d)
         tac = zt.flatten(0, 1)  # (B*T, M, D)
-        tac = tac + self.tactile_from_visual(self.norm_tq(tac), self.norm_tkv(o))
+        tac = tac + self.tactile_from_visual(self.norm_tq(tac), self.norm_tkv(o), fast)
         g = gate.reshape(b * t, 1, 1).to(o.dtype)
-        o = o + g * self.visual_from_tactile(self.norm_vq(o), self.norm_vkv(tac))
+        o = o + g * self.visual_from_tactile(self.norm_vq(o), self.norm_vkv(tac), fast)
         return torch.cat([o.view(b, t, s, d), tac.view(b, t, m, d)], dim=2)
 
     def feed(self, x: Tensor) -> Tensor:
         """Step 5: the MLP per token."""
         return x + self.mlp(self.norm_mlp(x))
-
-
-_COMPILED: dict[str, object] = {}
-
-
-def _compiled(name: str):
-    """torch.compile of a `Block` step, built once per process (blocks of the same structure
-    share the compiled graphs; new shapes compile again)."""
-    if name not in _COMPILED:
-        _COMPILED[name] = torch.compile(getattr(Block, name), dynamic=False)
-    return _COMPILED[name]
 
 
 class Dynamics(nn.Module):
@@ -525,27 +385,6 @@ class Dynamics(nn.Module):
         self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, mode, dropout) for _ in range(depth))
         self.norm_out = nn.LayerNorm(dim)
 
-    @property
-    def fast(self) -> bool:
-        """Whether the attention fast paths are on (`set_fast`)."""
-        return all(m.fast for m in self.modules() if isinstance(m, Attention | TemporalAttention))
-
-    def set_compiled(self, enabled: bool) -> None:
-        """Run the per-frame steps of imagined frames through torch.compile (`Block.forward`)."""
-        for block in self.blocks:
-            block.compiled = enabled
-
-    @property
-    def compiled(self) -> bool:
-        return all(block.compiled for block in self.blocks)
-
-    def set_fast(self, enabled: bool) -> None:
-        """Switch the attention fast paths (`Attention`, `TemporalAttention`) on or off; off is
-        the plain reference path. Both compute the same function."""
-        for module in self.modules():
-            if isinstance(module, Attention | TemporalAttention):
-                module.fast = enabled
-
     def forward(
         self,
         visual: Tensor,
@@ -554,6 +393,7 @@ class Dynamics(nn.Module):
         action: Tensor,
         gate: Tensor | None,
         cache: KVCache | None = None,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> tuple[Tensor, Tensor | None]:
         """visual (B, T, S, Dv), tactile (B, T, M, d_tau), state / action (B, T, 7), gate (B, T).
 
@@ -570,7 +410,7 @@ class Dynamics(nn.Module):
             zt = self.tactile_in(tactile) + self.tactile_pos + cond
         for i, block in enumerate(self.blocks):
             layer = cache.layers[i] if cache is not None else None
-            zo, zt = block(zo, zt, gate, layer, t0, self.window)
+            zo, zt = block(zo, zt, gate, layer, t0, self.window, kernels)
         if cache is not None:
             cache.length = t0 + t
         zo = self.norm_out(zo)

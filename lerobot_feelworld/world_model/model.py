@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from lerobot_feelworld.world_model import losses as L
 from lerobot_feelworld.world_model.dynamics import MODES, Dynamics, KVCache
 from lerobot_feelworld.world_model.heads import ContactHead, SlipHead
+from lerobot_feelworld.world_model.kernels import DEFAULT_KERNELS, Kernels
 
 
 @dataclass
@@ -192,6 +193,7 @@ class FeelWorldModel(nn.Module):
         actions: Tensor,
         cache: KVCache | None = None,
         slip_past: Tensor | None = None,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> Prediction:
         """frames (B, T), actions (B, T, A) -> predictions of frames 1..T (B, T).
 
@@ -200,7 +202,7 @@ class FeelWorldModel(nn.Module):
         """
         gate = self._gate(frames.contact, frames.visual)
         tactile = frames.tactile if self.use_tactile else None
-        zo, zt = self.dynamics(frames.visual, tactile, frames.state, actions, gate, cache)
+        zo, zt = self.dynamics(frames.visual, tactile, frames.state, actions, gate, cache, kernels)
         pred = Prediction(visual=self.visual_head(zo))
         if zt is not None:
             pred.tactile = self.tactile_head(zt)
@@ -213,9 +215,9 @@ class FeelWorldModel(nn.Module):
             pred.contact_logit = self.contact_head(zo.mean(dim=2).detach())  # (B, T)
         return pred
 
-    def teacher_forcing(self, frames: Frames, actions: Tensor) -> Prediction:
+    def teacher_forcing(self, frames: Frames, actions: Tensor, kernels: Kernels = DEFAULT_KERNELS) -> Prediction:
         """Ground-truth inputs 0..T-2 with g_t = c_t -> predictions of frames 1..T-1."""
-        return self.step(frames.slice(slice(0, -1)), actions[:, : frames.visual.shape[1] - 1])
+        return self.step(frames.slice(slice(0, -1)), actions[:, : frames.visual.shape[1] - 1], kernels=kernels)
 
     # Rollouts
     def _imagined_state(self, state: Tensor, action: Tensor) -> Tensor:
@@ -237,7 +239,9 @@ class FeelWorldModel(nn.Module):
             contact=contact,
         )
 
-    def prepare_context(self, context: Frames, past_actions: Tensor) -> ContextState:
+    def prepare_context(
+        self, context: Frames, past_actions: Tensor, kernels: Kernels = DEFAULT_KERNELS
+    ) -> ContextState:
         """Process the C-1 first context frames once; every candidate then shares the result.
 
         context (B, C) observed frames; past_actions (B, >=C-1, A) the actions between them.
@@ -246,7 +250,7 @@ class FeelWorldModel(nn.Module):
         cache = KVCache.empty(self.depth)
         slip_past = None
         if c > 1:
-            prefix = self.step(context.slice(slice(0, c - 1)), past_actions[:, : c - 1], cache)
+            prefix = self.step(context.slice(slice(0, c - 1)), past_actions[:, : c - 1], cache, kernels=kernels)
             if prefix.z_tactile is not None and self.slip_kernel > 1:
                 slip_past = prefix.z_tactile[:, -(self.slip_kernel - 1) :]
         return ContextState(cache=cache.share(), slip_past=slip_past, last=context.slice(slice(c - 1, c)))
@@ -257,6 +261,7 @@ class FeelWorldModel(nn.Module):
         plan: Tensor,
         *,
         noise: _Noise | None = None,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> Prediction:
         """plan (B*r, H, A): r candidates per context row (rows grouped) -> predictions (B*r, H).
 
@@ -273,7 +278,7 @@ class FeelWorldModel(nn.Module):
         frame = state.last.repeat(r)
         preds = []
         for k in range(plan.shape[1]):
-            pred = self.step(frame, plan[:, k : k + 1], cache, slip_past)
+            pred = self.step(frame, plan[:, k : k + 1], cache, slip_past, kernels=kernels)
             preds.append(pred)
             if pred.z_tactile is not None and self.slip_kernel > 1:
                 window = pred.z_tactile if slip_past is None else torch.cat([slip_past, pred.z_tactile], 1)
@@ -290,6 +295,7 @@ class FeelWorldModel(nn.Module):
         *,
         noise_std: float = 0.0,
         generator: torch.Generator | None = None,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> Prediction:
         """Imagine H = plan.shape[1] steps from C observed frames (Sec. III-D), open loop.
 
@@ -303,9 +309,11 @@ class FeelWorldModel(nn.Module):
         """
         noise = _Noise(noise_std, generator)
         context = replace(context, visual=noise(context.visual), tactile=noise(context.tactile))
-        return self.imagine(self.prepare_context(context, past_actions), plan, noise=noise)
+        return self.imagine(self.prepare_context(context, past_actions, kernels), plan, noise=noise, kernels=kernels)
 
-    def rollout_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> Prediction:
+    def rollout_reference(
+        self, context: Frames, past_actions: Tensor, plan: Tensor, kernels: Kernels = DEFAULT_KERNELS
+    ) -> Prediction:
         """`rollout` without any cache: the whole sequence is recomputed at every step."""
         b, c = context.visual.shape[:2]
         r = plan.shape[0] // b
@@ -314,7 +322,7 @@ class FeelWorldModel(nn.Module):
         preds = []
         for k in range(plan.shape[1]):
             actions = torch.cat([actions, plan[:, k : k + 1]], dim=1)
-            full = self.step(frames, actions)
+            full = self.step(frames, actions, kernels=kernels)
             last = Prediction(
                 *(
                     None if t is None else t[:, -1:]
@@ -341,6 +349,7 @@ class FeelWorldModel(nn.Module):
         focal_alpha: float,
         focal_gamma: float,
         generator: torch.Generator | None = None,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """L_total = L_tf + lambda_roll * L_rollout (Eq. 10, 14).
 
@@ -348,7 +357,7 @@ class FeelWorldModel(nn.Module):
         are real (not padding); slip (B, W) labels. Returns the total and every term.
         """
         w = frames.visual.shape[1]
-        tf = self.teacher_forcing(frames, actions)
+        tf = self.teacher_forcing(frames, actions, kernels)
         tf_valid = valid[:, 1:] & valid[:, :-1]
         tf_slip = slip[:, 1:] if slip is not None else None
         # The slip head's window at teacher-forcing output t covers outputs t-K+1 .. t: the first
@@ -369,6 +378,7 @@ class FeelWorldModel(nn.Module):
                 actions[:, n_context - 1 :],
                 noise_std=noise_std,
                 generator=generator,
+                kernels=kernels,
             )
             roll_valid = valid[:, n_context:] & valid[:, n_context - 1 : n_context]
             roll_slip = slip[:, n_context:] if slip is not None else None

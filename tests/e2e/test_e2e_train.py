@@ -129,10 +129,8 @@ def test_feelworld_plan_reports_curves_gate_and_action_distance(checkpoint, data
             "1",
             "--frame",
             "4",
-            "--samples",
-            "32",
-            "--iterations",
-            "3",
+            "--policy.cem_samples=32",
+            "--policy.cem_iterations=3",
             "--out",
             str(tmp_path),
         ]
@@ -158,7 +156,7 @@ def test_goal_from_the_dataset_through_config(checkpoint, dataset):
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
     policy = FeelWorldPolicy.from_pretrained(checkpoint)
-    assert not bool(policy.goal_is_set)
+    assert not bool(policy.goal.is_set)
     policy.config = replace(policy.config, goal_dataset_root=str(dataset), goal_episode=1, goal_frame=-1)
     ds = LeRobotDataset("local/tiny_feelworld", root=dataset, video_backend="pyav")
     obs = {
@@ -168,10 +166,10 @@ def test_goal_from_the_dataset_through_config(checkpoint, dataset):
     }
     policy.select_action(obs)
     last = ds[27]  # episode 1 holds frames 14..27
-    want = policy.encode_observations({k: last[k].unsqueeze(0) for k in policy.goal_keys})[
+    want = policy.world.encode_latents({k: last[k].unsqueeze(0) for k in policy.goal_keys})[
         F.VISUAL_LATENT_KEY
     ][0]
-    assert torch.allclose(policy.goal_visual, want, atol=1e-6)
+    assert torch.allclose(policy.goal.visual, want, atol=1e-6)
 
 
 def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):

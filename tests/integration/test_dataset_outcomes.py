@@ -250,7 +250,7 @@ def _goal_visual(root: Path, goal_episode: int | None) -> tuple[torch.Tensor, Fe
     torch.manual_seed(0)
     policy = FeelWorldPolicy(tiny_config(goal_dataset_root=str(root), goal_episode=goal_episode)).eval()
     policy._ensure_goal()  # what select_action does first, when no goal was set
-    return policy.goal_visual.clone(), policy
+    return policy.goal.visual.clone(), policy
 
 
 def _visual_of_last_frame(policy: FeelWorldPolicy, root: Path, episode: int) -> torch.Tensor:
@@ -259,7 +259,7 @@ def _visual_of_last_frame(policy: FeelWorldPolicy, root: Path, episode: int) -> 
     ds = LeRobotDataset("local/tiny_feelworld", root=root, episodes=[episode])
     last = ds[ds.num_frames - 1]
     with torch.no_grad():
-        return policy.encode_observations({k: last[k].unsqueeze(0) for k in policy.goal_keys})[
+        return policy.world.encode_latents({k: last[k].unsqueeze(0) for k in policy.goal_keys})[
             F.VISUAL_LATENT_KEY
         ][0]
 

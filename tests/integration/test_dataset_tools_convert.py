@@ -437,7 +437,7 @@ def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp
     for i in (0, 17, 35):  # the cached latent is what the encoders give for that frame
         item = src[i]
         with torch.no_grad():
-            want = policy.encode_observations(
+            want = policy.world.encode_latents(
                 {
                     k: item[k][None]
                     for k in policy.camera_keys + [tactile_key("left_finger"), tactile_key("right_finger")]
@@ -452,7 +452,7 @@ def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp
             atol=1e-5,
         )
     made = __import__("json").loads((out / "meta" / LATENT_CACHE_INFO).read_text())
-    assert made["encoders"] == policy.encoder_fingerprint()
+    assert made["encoders"] == policy.world.fingerprint()
 
     # A policy trained on the cache: the same encoders are accepted, other ones refused.
     cache_meta = LeRobotDatasetMetadata("test/feelworld_latents", root=out)

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.world_model.kernels import Kernels
 from lerobot_feelworld.world_model.model import Frames
 
 from helpers import tiny_config, tiny_policy, training_batch
@@ -26,8 +27,8 @@ def _spy_steps(model):
     calls: list[tuple[Frames, object]] = []
     inner = model.step
 
-    def spy(frames, actions, cache=None, slip_past=None):
-        out = inner(frames, actions, cache, slip_past)
+    def spy(frames, actions, cache=None, slip_past=None, **kw):
+        out = inner(frames, actions, cache, slip_past, **kw)
         calls.append((frames, out))
         return out
 
@@ -63,7 +64,7 @@ def test_touch_reads_vision_through_eq11():
     pol = _policy()
     batch = training_batch(pol.config, contact=0.0)
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch).slice(slice(0, 1))
+        frames = pol.world.encode(batch).slice(slice(0, 1))
         other = Frames(frames.visual + 1.0, frames.tactile, frames.state, frames.contact)
         a = pol.model.step(frames, batch[F.ACTION_KEY][:, :1])
         b = pol.model.step(other, batch[F.ACTION_KEY][:, :1])
@@ -82,7 +83,7 @@ def test_eq12_reads_the_touch_tokens_after_eq11():
     try:
         batch = training_batch(pol.config, contact=1.0)
         with torch.no_grad():
-            pol.model.teacher_forcing(pol.frames_from_batch(batch), batch[F.ACTION_KEY])
+            pol.model.teacher_forcing(pol.world.encode(batch), batch[F.ACTION_KEY])
             expected = block.norm_vkv(seen["tac_raw"] + seen["tac_update"])
     finally:
         for h in (h1, h2, h3):
@@ -115,7 +116,7 @@ def test_loss_terms_and_weights_from_the_config_by_hand():
     finally:
         del pol.model.step
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
     tf = calls[0][1]
     roll = [out for _, out in calls[2:]]
     assert len(roll) == cfg.rollout_steps
@@ -191,7 +192,7 @@ def test_context_noise_has_the_configured_sigma_on_observed_and_imagined_frames(
     try:
         with torch.no_grad():
             pol.forward(batch)
-            clean = pol.frames_from_batch(batch)
+            clean = pol.world.encode(batch)
     finally:
         del pol.model.step
         pol.eval()
@@ -243,7 +244,7 @@ def test_every_weight_a_plan_or_long_rollout_reads_is_trained(horizon):
     trained = _grad_mask(params, torch.autograd.grad(total, [p for _, p in params], allow_unused=True))
     pol.eval()
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
     c = pol.config.n_context
     plan = torch.randn(4, horizon, 7, generator=torch.Generator().manual_seed(2))
     pred = pol.model.rollout(frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1], plan)
@@ -257,18 +258,19 @@ def test_every_weight_a_plan_or_long_rollout_reads_is_trained(horizon):
 @pytest.mark.parametrize("fast", [True, False], ids=["fast_paths", "plain_path"])
 def test_long_rollout_keeps_a_bounded_cache_and_equals_full_recompute(fast):
     pol = _policy()
-    pol.model.dynamics.set_fast(fast)
+    kernels = Kernels(fast_paths=fast)
     window = pol.model.dynamics.window
     batch = training_batch(pol.config)
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
     c = pol.config.n_context
     ctx, past = frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
     held = []
     inner = pol.model.step
 
-    def spy(fr, actions, cache=None, slip_past=None):
-        out = inner(fr, actions, cache, slip_past)
+    def spy(fr, actions, cache=None, slip_past=None, kernels=None):
+        assert kernels is not None and kernels.fast_paths is fast  # the caller's kernels reach every step
+        out = inner(fr, actions, cache, slip_past, kernels=kernels)
         if cache is not None:
             held.append(cache.held())
         return out
@@ -277,14 +279,14 @@ def test_long_rollout_keeps_a_bounded_cache_and_equals_full_recompute(fast):
     try:
         plan = torch.randn(2, 80, 7, generator=torch.Generator().manual_seed(3))
         with torch.no_grad():
-            long = pol.model.rollout(ctx, past, plan)
+            long = pol.model.rollout(ctx, past, plan, kernels=kernels)
     finally:
         del pol.model.step
     assert long.visual.shape[1] == 80 and torch.isfinite(long.visual).all()
     assert max(held) == window - 1 and len(held) == 81  # prefix + 80 steps
     with torch.no_grad():
-        short = pol.model.rollout(ctx, past, plan[:, : 3 * window])
-        reference = pol.model.rollout_reference(ctx, past, plan[:, : 3 * window])
+        short = pol.model.rollout(ctx, past, plan[:, : 3 * window], kernels=kernels)
+        reference = pol.model.rollout_reference(ctx, past, plan[:, : 3 * window], kernels)
     for name in ("visual", "tactile", "contact_logit", "slip_logit"):
         assert torch.allclose(getattr(short, name), getattr(reference, name), atol=1e-4), name
         assert torch.allclose(getattr(short, name), getattr(long, name)[:, : 3 * window], atol=1e-5), name

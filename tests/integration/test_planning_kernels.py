@@ -1,6 +1,6 @@
 """The planning fast paths compute what the plain path computes, and the config reaches them.
 
-Fast paths (`Dynamics.set_fast`, `planner_fast_paths`): RoPE folded into the projection weights
+Fast paths (`Kernels.fast_paths`, from `planner_fast_paths`; `world_model/fast_paths.py`): RoPE folded into the projection weights
 and a ring cache for single-frame steps, small-key attention and softmax from exp/sum, SDPA for
 masked multi-frame temporal attention; `planner_precision="bfloat16"`: the imagined rollouts
 under bf16 autocast. Tiny random-initialised models: these check the arithmetic, not features.
@@ -17,9 +17,10 @@ import pytest
 import torch
 
 from lerobot_feelworld import features as F
-from lerobot_feelworld.planning import latent_planner
-from lerobot_feelworld.world_model import dynamics
+from lerobot_feelworld.world import label
+from lerobot_feelworld.world_model import dynamics, fast_paths
 from lerobot_feelworld.world_model.dynamics import TemporalAttention, rope_matrix, rotate, softmax_last
+from lerobot_feelworld.world_model.kernels import CPU_CHUNK_ELEMENTS, REFERENCE_KERNELS, Kernels
 from lerobot_feelworld.world_model.model import Frames
 
 from helpers import plan_latents, tiny_policy, training_batch
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def _context(pol, seed=0):
     batch = training_batch(pol.config, batch=2, seed=seed)
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
     c = pol.config.n_context
     return frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1], frames, batch
 
@@ -67,11 +68,11 @@ def test_softmax_last_equals_softmax(n):
 )
 def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost):
     pol = tiny_policy(ablation=ablation, planner_cost=cost, cem_samples=32, cem_iterations=3, cem_horizon=4)
-    assert pol.planner_settings().fast_paths is True  # the default
+    assert pol.world.kernels.fast_paths is True  # the default
     fast, plain = plan_latents(pol), plan_latents(pol, fast_paths=False)
     assert torch.allclose(fast.best, plain.best, atol=1e-5)
     assert torch.allclose(fast.best_cost, plain.best_cost, rtol=1e-5)
-    assert pol.model.dynamics.fast  # restored after the plain plan
+    assert pol.world.kernels.fast_paths  # the plain plan ran on a copy: nothing was switched
 
 
 @pytest.mark.parametrize("chunk", [1, 5, 13])
@@ -90,7 +91,7 @@ def test_chunked_candidates_plan_what_all_at_once_plans(chunk):
 
 
 def test_planner_chunk_reaches_the_imagined_rollouts(monkeypatch):
-    """The config's chunk sets the batch of each `imagine` call; 0 = `auto_chunk`."""
+    """The config's chunk sets the batch of each `imagine` call; 0 = `Kernels.chunk_for`'s choice."""
     from lerobot_feelworld.world_model.model import FeelWorldModel
 
     batches = []
@@ -105,7 +106,7 @@ def test_planner_chunk_reaches_the_imagined_rollouts(monkeypatch):
     assert batches == [2 * 5, 2 * 5, 2 * 2] * 2  # two context rows, 12 candidates, 2 iterations
     batches.clear()
     pol = _policy_plan(planner_chunk=0, cem_samples=12, cem_iterations=2)
-    auto = latent_planner.auto_chunk(pol.model, 12, "cpu")
+    auto = pol.world.chunk(12, "cpu")
     assert auto >= 12 and batches == [2 * 12] * 2  # tiny: all at once
 
 
@@ -113,11 +114,12 @@ def test_auto_chunk_bounds_one_activation_on_cpu_only():
     pol = tiny_policy()
     dyn = pol.model.dynamics
     per_candidate = (dyn.visual_pos.shape[2] + dyn.n_sensors) * dyn.visual_pos.shape[3]
-    n = latent_planner.auto_chunk(pol.model, 10**6, "cpu")
-    assert n == latent_planner.CPU_CHUNK_ELEMENTS // per_candidate
-    assert n * per_candidate <= latent_planner.CPU_CHUNK_ELEMENTS < (n + 1) * per_candidate
-    assert latent_planner.auto_chunk(pol.model, 7, "cpu") == 7
-    assert latent_planner.auto_chunk(pol.model, 10**6, "cuda") == 10**6
+    n = pol.world.chunk(10**6, "cpu")
+    assert n == CPU_CHUNK_ELEMENTS // per_candidate
+    assert n * per_candidate <= CPU_CHUNK_ELEMENTS < (n + 1) * per_candidate
+    assert pol.world.chunk(7, "cpu") == 7
+    assert pol.world.chunk(10**6, "cuda") == 10**6
+    assert Kernels(chunk=5).chunk_for(10**6, per_candidate, "cpu") == 5  # a set chunk wins
 
 
 def test_planner_chunk_is_validated():
@@ -133,10 +135,8 @@ def test_fast_rollout_equals_plain_over_three_windows():
     plan = torch.randn(2 * 5, steps, 7, generator=torch.Generator().manual_seed(3))
     out = {}
     for fast in (True, False):
-        pol.model.dynamics.set_fast(fast)
         with torch.no_grad():
-            out[fast] = pol.model.rollout(ctx, past, plan)
-    pol.model.dynamics.set_fast(True)
+            out[fast] = pol.model.rollout(ctx, past, plan, kernels=Kernels(fast_paths=fast))
     for name in ("visual", "tactile", "contact_logit", "slip_logit"):
         assert torch.allclose(getattr(out[True], name), getattr(out[False], name), atol=1e-5), name
 
@@ -148,14 +148,17 @@ def test_training_loss_and_gradients_are_the_same_on_both_paths():
     batch = training_batch(pol.config, batch=2, seed=4)
     pol.train()
     grads = {}
+    frames = pol.world.encode(batch)
+    valid = torch.ones(frames.visual.shape[:2], dtype=torch.bool)
     for fast in (True, False):
-        pol.model.dynamics.set_fast(fast)
         pol.zero_grad()
-        torch.manual_seed(0)  # the same context noise (Eq. 13) on both paths
-        total, _ = pol.forward(batch)
+        total, _ = pol.model.losses(
+            frames, batch[F.ACTION_KEY], valid, n_context=pol.config.n_context, weights=pol.loss_weights(),
+            slip=label(batch, F.SLIP_KEY), noise_std=0.01, focal_alpha=0.95, focal_gamma=2.0,
+            generator=torch.Generator().manual_seed(0), kernels=Kernels(fast_paths=fast),
+        )  # fmt: skip
         total.backward()
         grads[fast] = (total.detach(), [p.grad.clone() for p in pol.model.parameters() if p.grad is not None])
-    pol.model.dynamics.set_fast(True)
     assert torch.allclose(grads[True][0], grads[False][0], rtol=1e-5)
     assert len(grads[True][1]) == len(grads[False][1]) > 0
     for a, b in zip(grads[True][1], grads[False][1], strict=True):
@@ -173,8 +176,7 @@ def test_rotated_weights_follow_the_weights():
             if isinstance(m, TemporalAttention):
                 m.qkv.weight.mul_(1.5)
         after = pol.model.rollout(ctx, past, plan).visual
-        pol.model.dynamics.set_fast(False)
-        plain = pol.model.rollout(ctx, past, plan).visual
+        plain = pol.model.rollout(ctx, past, plan, kernels=REFERENCE_KERNELS).visual
     assert not torch.allclose(before, after, atol=1e-3)
     assert torch.allclose(after, plain, atol=1e-5)
 
@@ -184,20 +186,21 @@ def _policy_plan(**overrides):
     """A tiny policy with `overrides`, after one `FeelWorldPolicy.plan` toward a batch frame."""
     pol = tiny_policy(**overrides)
     ctx, past, frames, _ = _context(pol)
-    pol.goal_visual, pol.goal_tactile = _goal(frames)
+    pol.goal.visual.copy_(_goal(frames)[0])
+    pol.goal.tactile.copy_(_goal(frames)[1])
     pol.plan(ctx, past)
     return pol
 
 
 def test_planner_fast_paths_reaches_the_single_frame_path(monkeypatch):
     calls = []
-    inner = TemporalAttention._single_frame
+    inner = fast_paths.single_frame
 
-    def spy(self, *a, **kw):
+    def spy(*a, **kw):
         calls.append(1)
-        return inner(self, *a, **kw)
+        return inner(*a, **kw)
 
-    monkeypatch.setattr(TemporalAttention, "_single_frame", spy)
+    monkeypatch.setattr(fast_paths, "single_frame", spy)
     ran = {}
     for fast in (True, False):
         calls.clear()
@@ -207,19 +210,22 @@ def test_planner_fast_paths_reaches_the_single_frame_path(monkeypatch):
 
 
 def test_planner_precision_bfloat16_runs_the_rollouts_under_autocast(monkeypatch):
+    from lerobot_feelworld.world import WorldModel
+
     seen = []
-    inner = latent_planner.candidate_cost
+    inner = WorldModel.cost
 
-    def spy(pred, *a, **kw):
+    def spy(self, pred, *a, **kw):
         seen.append(pred.visual.dtype)
-        return inner(pred, *a, **kw)
+        return inner(self, pred, *a, **kw)
 
-    monkeypatch.setattr(latent_planner, "candidate_cost", spy)
+    monkeypatch.setattr(WorldModel, "cost", spy)
     results = {}
     for precision in ("float32", "bfloat16"):
         pol = tiny_policy(planner_precision=precision, cem_iterations=1, cem_samples=64)
         ctx, past, frames, _ = _context(pol)
-        pol.goal_visual, pol.goal_tactile = _goal(frames)
+        pol.goal.visual.copy_(_goal(frames)[0])
+        pol.goal.tactile.copy_(_goal(frames)[1])
         seen.clear()
         results[precision] = pol.plan(ctx, past)
         assert set(seen) == {torch.float32 if precision == "float32" else torch.bfloat16}
@@ -278,22 +284,25 @@ def test_bench_plan_runs_without_lerobot(tmp_path):
 
 
 def test_planner_compile_reaches_the_blocks_of_imagined_frames(monkeypatch):
-    """`planner_compile` routes the per-frame steps of imagined frames through `_compiled`
-    (here a recording stand-in for torch.compile; the real compile is the e2e test's)."""
+    """`planner_compile` routes the per-frame steps of imagined frames through the world
+    model's own `Kernels.step` compile (here a recording stand-in for torch.compile; the real
+    compile is the e2e test's), built once per `Kernels` value, nothing process-wide."""
     names = []
 
-    def fake(name):
-        names.append(name)
-        return getattr(dynamics.Block, name)
+    def fake(fn, dynamic=False):
+        names.append(fn.__name__)
+        return fn
 
-    monkeypatch.setattr(dynamics, "_compiled", fake)
+    monkeypatch.setattr(torch, "compile", fake)
     seen = {}
     for on in (True, False):
         names.clear()
         pol = _policy_plan(planner_compile=on)
-        seen[on] = set(names)
-        assert not pol.model.dynamics.compiled  # restored after the plan
-    assert seen[True] == {"mix", "feed"} and seen[False] == set()
+        seen[on] = list(names)
+        assert pol.world.kernels.compile is on
+        pol.plan(*_context(pol)[:2])  # a second plan compiles nothing again
+        assert list(names) == seen[on]
+    assert sorted(seen[True]) == ["feed", "mix"] and seen[False] == []
 
 
 def test_mixed_multi_and_single_frame_steps_equal_the_plain_path():
@@ -309,15 +318,14 @@ def test_mixed_multi_and_single_frame_steps_equal_the_plain_path():
     assert sum(chunks) > window and sum(chunks) <= frames.visual.shape[1]
     out = {}
     for fast in (True, False):
-        pol.model.dynamics.set_fast(fast)
         cache, t, preds = dynamics.KVCache.empty(pol.model.depth), 0, []
         with torch.no_grad():
             for n in chunks:
-                preds.append(
-                    pol.model.step(frames.slice(slice(t, t + n)), actions[:, t : t + n], cache).visual
+                step = pol.model.step(
+                    frames.slice(slice(t, t + n)), actions[:, t : t + n], cache, kernels=Kernels(fast_paths=fast)
                 )
+                preds.append(step.visual)
                 t += n
                 assert cache.held() <= window - 1
         out[fast] = torch.cat(preds, dim=1)
-    pol.model.dynamics.set_fast(True)
     assert torch.allclose(out[True], out[False], atol=1e-5)

@@ -174,7 +174,7 @@ def test_save_load_bit_identical(tmp_path):
     assert torch.equal(a[0], b[0]) and a[1] == b[1]
     for name, t in pol.state_dict().items():
         assert torch.equal(t, loaded.state_dict()[name]), name
-    assert bool(loaded.goal_is_set) and torch.equal(loaded.goal_visual, pol.goal_visual)
+    assert bool(loaded.goal.is_set) and torch.equal(loaded.goal.visual, pol.goal.visual)
     # The planner gives the same action too.
     pol.reset()
     loaded.reset()
@@ -227,7 +227,7 @@ def test_precomputed_latents_give_the_same_loss():
     pol = _policy()
     batch = training_batch(pol.config)
     with torch.no_grad():
-        latents = pol.encode_observations(batch)
+        latents = pol.world.encode_latents(batch)
     from_latents = {
         k: v for k, v in batch.items() if not (k.startswith(F.IMAGE_PREFIX) or F.is_tactile_key(k))
     }
@@ -242,7 +242,7 @@ def test_latent_cache_from_another_encoder_is_refused(tmp_path):
     pol = _policy()
     meta = tmp_path / "meta"
     meta.mkdir()
-    fp = pol.encoder_fingerprint()
+    fp = pol.world.fingerprint()
     (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
     pol.check_latent_cache(tmp_path)  # same encoders: accepted
     fp["visual"] = {**fp["visual"], "weights_sha256_16": "0" * 16}
@@ -257,7 +257,7 @@ def test_latent_cache_made_from_a_moved_encoder_file_is_accepted(tmp_path):
     pol = _policy()
     meta = tmp_path / "meta"
     meta.mkdir()
-    fp = pol.encoder_fingerprint()
+    fp = pol.world.fingerprint()
     fp["tactile"] = {**fp["tactile"], "source": "/elsewhere/tactile_encoder.safetensors"}
     fp["visual"] = {**fp["visual"], "source": "/elsewhere/vjepa2"}
     (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
@@ -272,16 +272,16 @@ def test_latent_cache_tactile_parts_do_not_concern_a_vision_only_policy(tmp_path
     full = _policy()
     meta = tmp_path / "meta"
     meta.mkdir()
-    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": full.encoder_fingerprint()}))
+    (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": full.world.fingerprint()}))
     vis = _policy(ablation="visual_only", planner_cost="visual_only")
-    assert vis.encoder_fingerprint()["tactile"] is None
+    assert vis.world.fingerprint()["tactile"] is None
     vis.check_latent_cache(tmp_path)  # same visual encoder and cameras: accepted
-    fp = full.encoder_fingerprint()
+    fp = full.world.fingerprint()
     fp["cameras"] = fp["cameras"][::-1]
     (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
     with pytest.raises(ValueError, match="cameras"):
         vis.check_latent_cache(tmp_path)
-    fp = full.encoder_fingerprint()
+    fp = full.world.fingerprint()
     fp["tactile"] = {**fp["tactile"], "weights_sha256_16": "0" * 16}
     (meta / "feelworld_latents.json").write_text(json.dumps({"encoders": fp}))
     with pytest.raises(ValueError, match="tactile"):
@@ -307,7 +307,7 @@ def test_select_action_replans_every_n_action_steps():
         low, high = pol.action_bounds
         assert (a >= low - 1e-6).all() and (a <= high + 1e-6).all()
     pol.reset()
-    assert len(pol._action_queue) == 0 and len(pol._history) == 0
+    assert len(pol._action_queue) == 0 and len(pol.history) == 0
 
 
 def test_select_action_needs_a_goal():

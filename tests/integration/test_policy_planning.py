@@ -148,7 +148,7 @@ def test_best_cost_equals_a_hand_computed_eq15_on_the_full_recompute(mode):
     pol, batch = make(planner_cost=mode, w_tactile=0.7, w_slip=2.5, cem_samples=24, cem_iterations=2)
     # Centre the contact head so that the gate is open on some steps and shut on others.
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
         c = pol.config.n_context
         ctx, past = frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
         probe = pol.model.rollout(
@@ -156,18 +156,16 @@ def test_best_cost_equals_a_hand_computed_eq15_on_the_full_recompute(mode):
         )
         pol.model.contact_head.net[-1].bias -= probe.contact_logit.median()
         result = pol.plan(ctx, past, generator=torch.Generator().manual_seed(0))
-        args = (pol.model, ctx, past, pol.goal_visual, pol.goal_tactile, pol.planner_settings())
+        args = (pol.world, ctx, past, pol.goal.get(), pol.planner_settings())
         fast = latent_planner.plan(*args, generator=torch.Generator().manual_seed(5))
         slow = latent_planner.plan(*args, generator=torch.Generator().manual_seed(5), reference=True)
         ref = pol.model.rollout_reference(ctx, past, result.best)
-        cost, _ = _hand_cost(pol, ref, pol.goal_visual, pol.goal_tactile, 0.7, 2.5, 0.5, mode)
+        cost, _ = _hand_cost(pol, ref, pol.goal.visual, pol.goal.tactile, 0.7, 2.5, 0.5, mode)
         probe = pol.model.rollout(
             ctx, past, torch.randn(16, 3, 7, generator=torch.Generator().manual_seed(0))
         )
-        probe_cost, gate = _hand_cost(pol, probe, pol.goal_visual, pol.goal_tactile, 0.7, 2.5, 0.5, mode)
-        planner_cost, _ = latent_planner.candidate_cost(
-            probe, 1, pol.goal_visual, pol.goal_tactile, pol.planner_settings()
-        )
+        probe_cost, gate = _hand_cost(pol, probe, pol.goal.visual, pol.goal.tactile, 0.7, 2.5, 0.5, mode)
+        planner_cost, _ = pol.world.cost(probe, 1, pol.goal.get(), pol.planner_settings())
     assert result.best_cost.item() == pytest.approx(cost.item(), rel=1e-4)
     assert torch.allclose(planner_cost[0], probe_cost, rtol=1e-4)
     if mode == "contact_aware":
@@ -198,8 +196,8 @@ def test_set_goal_takes_what_the_preprocessor_returns():
     pol.set_goal(processed)
     direct, _ = make(goal=False)
     direct.set_goal({k: v for k, v in observation(batch, 4).items()})
-    assert torch.allclose(pol.goal_visual, direct.goal_visual, atol=1e-6)
-    assert bool(pol.goal_is_set)
+    assert torch.allclose(pol.goal.visual, direct.goal.visual, atol=1e-6)
+    assert bool(pol.goal.is_set)
 
 
 # What it refuses
@@ -223,7 +221,7 @@ def test_non_finite_observation_is_refused_naming_key_and_index(key, index, valu
 
 def test_all_non_finite_costs_are_refused():
     pol, batch = make()
-    pol.goal_visual.fill_(float("nan"))
+    pol.goal.visual.fill_(float("nan"))
     with pytest.raises(ValueError, match="non-finite cost"):
         pol.select_action(observation(batch, 0))
 
@@ -314,5 +312,5 @@ def test_flat_tactile_storage_plans_and_sets_goals_like_points():
     flat_obs = {k: (v.flatten(1) if F.is_tactile_key(k) else v) for k, v in obs.items()}
     points.set_goal(goal)
     flat.set_goal(flat_goal)
-    assert torch.equal(points.goal_tactile, flat.goal_tactile)
+    assert torch.equal(points.goal.tactile, flat.goal.tactile)
     assert torch.equal(points.select_action(obs), flat.select_action(flat_obs))

@@ -32,9 +32,9 @@ def _spy_step_inputs(model) -> list[Frames]:
     seen: list[Frames] = []
     inner = model.step
 
-    def spy(frames, actions, cache=None, slip_past=None):
+    def spy(frames, actions, cache=None, slip_past=None, **kw):
         seen.append(frames)
-        return inner(frames, actions, cache, slip_past)
+        return inner(frames, actions, cache, slip_past, **kw)
 
     model.step = spy
     return seen
@@ -44,7 +44,7 @@ def _context(pol, batch):
     """The first n_context frames of a training batch and the actions between them."""
     c = pol.config.n_context
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
     return frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
 
 
@@ -55,7 +55,7 @@ def test_contact_loss_gradient_reaches_the_dynamics(term):
     cfg = pol.config
     batch = training_batch(cfg, batch=2, seed=3)
     with torch.no_grad():
-        frames = pol.frames_from_batch(batch)
+        frames = pol.world.encode(batch)
     _, terms = pol.model.losses(
         frames,
         batch[F.ACTION_KEY],
@@ -227,7 +227,7 @@ def _assert_goal_rows(pol, clouds: dict[str, torch.Tensor]):
         want = {s: pol.tactile_encoder(clouds[s].unsqueeze(0))[0] for s in SENSORS}
     assert not torch.allclose(want["left_finger"], want["right_finger"], atol=1e-3)
     for i, s in enumerate(pol.sensors):
-        assert torch.allclose(pol.goal_tactile[i], want[s], atol=1e-5), (
+        assert torch.allclose(pol.goal.tactile[i], want[s], atol=1e-5), (
             f"goal row {i} (the predictions' {s} row) is not the encoding of the {s} goal cloud"
         )
 
@@ -241,8 +241,8 @@ def test_set_goal_keeps_left_and_right_clouds_apart():
     pol.set_goal(goal)
     _assert_goal_rows(pol, clouds)
     # The row order is the one the model's tactile predictions (and so Eq. 15) use.
-    frames = pol.frames_from_batch({k: v.unsqueeze(1) for k, v in goal.items()})
-    assert torch.allclose(pol.goal_tactile, frames.tactile[0, 0], atol=1e-5)
+    frames = pol.world.encode({k: v.unsqueeze(1) for k, v in goal.items()})
+    assert torch.allclose(pol.goal.tactile, frames.tactile[0, 0], atol=1e-5)
 
 
 def test_goal_from_files_and_from_the_observation_keep_left_and_right_apart(tmp_path):

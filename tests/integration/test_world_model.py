@@ -22,7 +22,7 @@ def policy():
 
 def _frames(policy, batch):
     with torch.no_grad():
-        return policy.frames_from_batch(batch)
+        return policy.world.encode(batch)
 
 
 def _with_tactile(frames: Frames, tactile: torch.Tensor) -> Frames:
@@ -152,9 +152,9 @@ def test_rollout_feeds_own_predictions(policy):
     def record(tag):
         inner = policy.model.step
 
-        def wrapper(frames, actions, cache=None, slip_past=None):
+        def wrapper(frames, actions, cache=None, slip_past=None, **kw):
             calls.setdefault(tag, []).append(frames)
-            out = inner(frames, actions, cache, slip_past)
+            out = inner(frames, actions, cache, slip_past, **kw)
             calls.setdefault(tag + "_out", []).append(out)
             return out
 

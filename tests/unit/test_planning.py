@@ -110,9 +110,9 @@ def test_policy_candidates_are_one_batched_call():
     calls = []
     inner = pol.model.step
 
-    def spy(frames, actions, cache=None, slip_past=None):
+    def spy(frames, actions, cache=None, slip_past=None, **kw):
         calls.append(frames.visual.shape[0])
-        return inner(frames, actions, cache, slip_past)
+        return inner(frames, actions, cache, slip_past, **kw)
 
     pol.model.step = spy
     pol.select_action(observation(batch, 0))

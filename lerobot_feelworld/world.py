@@ -1,0 +1,221 @@
+"""`WorldModel`: the FeelWorld world model behind one face, for every caller.
+
+The policy, `feelworld-plan`, the plan trace, `feelworld-eval` and the planners use these verbs
+and nothing inside the policy:
+
+- `encode(batch)`: observations (images, point clouds or their cached latents, state, contact)
+  with a time axis -> `Frames` of latents;
+- `prepare_context(context, past_actions)`: the observed frames processed once per replan;
+- `imagine(prepared, plan)`: candidate action sequences -> predicted frames;
+- `cost(prediction, goal, settings)`: Eq. 15 (or a baseline cost) of each candidate.
+
+The kernel choices (`Kernels`) are fixed when the world model is built and passed down to every
+call; the modules (the frozen encoders and the dynamics network) stay owned by the policy, which
+saves and loads them.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.planning.costs import planning_cost
+from lerobot_feelworld.world_model.kernels import Kernels
+from lerobot_feelworld.world_model.model import ContextState, FeelWorldModel, Frames, Prediction
+
+
+@dataclass
+class Goal:
+    """Goal latents: visual (S, D_v) and tactile (M, d_tau) or None."""
+
+    visual: Tensor
+    tactile: Tensor | None = None
+
+
+class WorldModel:
+    """Encoders, dynamics and cost of one FeelWorld checkpoint (see the module notes)."""
+
+    def __init__(
+        self,
+        *,
+        model: FeelWorldModel,
+        vision_encoder: nn.Module,
+        tactile_encoder: nn.Module | None,
+        camera_keys: list[str],
+        sensors: list[str],
+        tactile_points: dict[str, int],
+        n_context: int,
+        kernels: Kernels,
+    ):
+        self.model = model
+        self.vision_encoder = vision_encoder
+        self.tactile_encoder = tactile_encoder
+        self.camera_keys = list(camera_keys)
+        self.sensors = list(sensors)
+        self.tactile_points = dict(tactile_points)  # N per sensor, where clouds were trained on
+        self.n_context = n_context
+        self.kernels = kernels
+
+    # Sizes
+    @property
+    def tactile_dim(self) -> int:
+        return self.model.dynamics.tactile_in.in_features if self.model.use_tactile else 0
+
+    @property
+    def visual_shape(self) -> tuple[int, int]:
+        """(S, D_v): visual tokens per frame (all views) and their width."""
+        return self.model.dynamics.visual_pos.shape[2], self.model.visual_head.out_features
+
+    @property
+    def state_dim(self) -> int:
+        return self.model.action_to_state_scale.shape[0]
+
+    @property
+    def action_dim(self) -> int:
+        return self.model.dynamics.condition[0].in_features - self.state_dim
+
+    def fingerprint(self) -> dict:
+        """Which encoders (source and weight hash) this world model reads its latents with."""
+        return {
+            "visual": self.vision_encoder.fingerprint(),
+            "tactile": None if self.tactile_encoder is None else self.tactile_encoder.fingerprint(),
+            "cameras": [F.camera_of(k) for k in self.camera_keys],
+            "sensors": list(self.sensors),
+        }
+
+    # Encoding
+    def encode_latents(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Latents of a batch: images (B, [T,] 3, H, W) and point clouds (B, [T,] N, 3) or flat
+        (B, [T,] 3N) ->
+
+        {"observation.latent.visual": (B, [T,] S, D_v),
+         "observation.latent.tactile.<sensor>": (B, [T,] d_tau)}.
+        Latents already in the batch are passed through.
+        """
+        out: dict[str, Tensor] = {}
+        if F.VISUAL_LATENT_KEY in batch:
+            out[F.VISUAL_LATENT_KEY] = batch[F.VISUAL_LATENT_KEY]
+        else:
+            views = []
+            for key in self.camera_keys:
+                if key not in batch:
+                    raise KeyError(f"observation is missing camera '{key}' (have {sorted(batch)})")
+                img = batch[key]
+                lead = img.shape[:-3]
+                tokens = self.vision_encoder(img.reshape(-1, *img.shape[-3:]))
+                views.append(tokens.view(*lead, *tokens.shape[1:]))
+            out[F.VISUAL_LATENT_KEY] = torch.cat(views, dim=-2)
+        for sensor in self.sensors:
+            lkey, pkey = F.tactile_latent_key(sensor), F.tactile_key(sensor)
+            if lkey in batch:
+                out[lkey] = batch[lkey]
+            elif pkey in batch:
+                pts = batch[pkey]
+                if pts.shape[-1] != 3:  # the flat (3N,) storage -> (N, 3)
+                    if sensor not in self.tactile_points:
+                        raise KeyError(f"this checkpoint has no point-cloud feature '{pkey}' (only latents)")
+                    pts = F.as_points(pts, self.tactile_points[sensor])
+                lead = pts.shape[:-2]
+                out[lkey] = self.tactile_encoder(pts.reshape(-1, *pts.shape[-2:])).view(*lead, -1)
+            else:
+                raise KeyError(f"observation is missing tactile '{pkey}' (or its latent '{lkey}')")
+        return out
+
+    def encode(self, batch: dict[str, Tensor]) -> Frames:
+        """A batch with a time axis (B, T, ...) -> Frames of latents, state and contact."""
+        latents = self.encode_latents(batch)
+        tactile = None
+        if self.sensors:
+            tactile = torch.stack([latents[F.tactile_latent_key(s)] for s in self.sensors], dim=-2)
+        return Frames(
+            visual=latents[F.VISUAL_LATENT_KEY],
+            tactile=tactile,
+            state=batch[F.STATE_KEY],
+            contact=label(batch, F.CONTACT_KEY),
+        )
+
+    def goal(self, observation: dict[str, Tensor]) -> Goal:
+        """Goal latents of one observation (a batch of one, no time axis)."""
+        latents = self.encode_latents(observation)
+        visual = latents[F.VISUAL_LATENT_KEY]
+        if visual.shape[0] != 1:
+            raise ValueError(f"set_goal takes one observation, got a batch of {visual.shape[0]}")
+        tactile = None
+        if self.sensors:
+            tactile = torch.stack([latents[F.tactile_latent_key(s)].reshape(-1) for s in self.sensors])
+        return Goal(visual=visual[0], tactile=tactile)
+
+    # Imagination (the kernels of this world model, under its precision)
+    def _autocast(self, like: Tensor):
+        return self.kernels.autocast(like.device.type) if self.kernels.precision != "float32" else nullcontext()
+
+    def prepare_context(self, context: Frames, past_actions: Tensor) -> ContextState:
+        """Process the context once per replan; every candidate then shares it."""
+        with self._autocast(context.visual):
+            return self.model.prepare_context(context, past_actions, self.kernels)
+
+    def imagine(self, prepared: ContextState, plan: Tensor) -> Prediction:
+        """plan (B*r, H, A), r candidates per context row (rows grouped) -> predictions (B*r, H)."""
+        with self._autocast(plan):
+            return self.model.imagine(prepared, plan, kernels=self.kernels)
+
+    def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> Prediction:
+        """`imagine` without any cache (the whole sequence recomputed at every step)."""
+        with self._autocast(plan):
+            return self.model.rollout_reference(context, past_actions, plan, self.kernels)
+
+    def rollout(
+        self,
+        context: Frames,
+        past_actions: Tensor,
+        plan: Tensor,
+        *,
+        noise_std: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> Prediction:
+        """Open-loop rollout of `plan` (B*r, H, A) from the observed context (B, C)."""
+        with self._autocast(plan):
+            return self.model.rollout(
+                context, past_actions, plan, noise_std=noise_std, generator=generator, kernels=self.kernels
+            )
+
+    def chunk(self, samples: int, device_type: str) -> int:
+        """Candidates imagined at once per context row (`Kernels.chunk_for`)."""
+        dyn = self.model.dynamics
+        per_candidate = (dyn.visual_pos.shape[2] + dyn.n_sensors) * dyn.visual_pos.shape[3]
+        return self.kernels.chunk_for(samples, per_candidate, device_type)
+
+    # Cost
+    def cost(self, pred: Prediction, rows: int, goal: Goal, settings) -> tuple[Tensor, dict[str, Tensor]]:
+        """Predictions of (rows * N, H) candidates -> cost (rows, N) and its parts (Eq. 15 for
+        `settings.planner_cost='contact_aware'`), summed in float32."""
+
+        def shaped(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t.float().view(rows, -1, *t.shape[1:])
+
+        contact = None if pred.contact_logit is None else torch.sigmoid(pred.contact_logit.float())
+        slip = None if pred.slip_logit is None else torch.sigmoid(pred.slip_logit.float())
+        return planning_cost(
+            shaped(pred.visual),
+            goal.visual,
+            mode=settings.planner_cost,
+            tactile=shaped(pred.tactile),
+            goal_tactile=goal.tactile if self.sensors else None,
+            contact_prob=shaped(contact),
+            slip_prob=shaped(slip),
+            w_tactile=settings.w_tactile,
+            w_slip=settings.w_slip,
+            threshold=settings.gate_threshold,
+        )
+
+
+def label(batch: dict[str, Tensor], key: str) -> Tensor | None:
+    """A (1,)-shaped label as (B, T) or (B,): LeRobot may or may not keep the trailing 1."""
+    if key not in batch:
+        return None
+    x = batch[key]
+    return x[..., 0] if x.ndim == batch[F.STATE_KEY].ndim else x
