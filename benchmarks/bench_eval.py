@@ -46,7 +46,7 @@ def main() -> None:
         preset=args.preset, device=args.device, input_features=inputs, output_features=outputs
     )
     policy = FeelWorldPolicy(cfg).to(dev).eval()
-    model = policy.model
+    model = policy.world.model
     c = cfg.n_context
     s_tok = model.dynamics.visual_pos.shape[2]
     d_v = model.visual_head.out_features
