@@ -34,6 +34,7 @@ import numpy as np
 
 from lerobot_feelworld.features import (
     CONTACT_KEY,
+    DEFAULT_TACTILE_STORAGE,
     SLIP_KEY,
     TACTILE_STORAGES,
     build_features,
@@ -106,7 +107,8 @@ class ConvertConfig:
     raw_fps: float = 30.0  # rate of recordings that do not state theirs (the official recorder's)
     colour_order: str = "recorder"  # see imeta_hdf5.COLOUR_ORDERS
     refuse_frame_skipping: bool = False  # refuse files that look recorded with skip_static_data
-    tactile_storage: str = "points"  # "flat" (3N,) for lerobot-edit-dataset; see features.TACTILE_STORAGES
+    # "flat" (3N,), which lerobot-edit-dataset can edit, or "points" (N, 3); see features.TACTILE_STORAGES
+    tactile_storage: str = DEFAULT_TACTILE_STORAGE
     format: str = "v3.0"
     push_to_hub: bool = False
     private: bool = False
@@ -650,9 +652,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument(
         "--tactile-storage",
         choices=TACTILE_STORAGES,
-        default="points",
-        help="points: (N, 3) per sensor; flat: (3N,), which LeRobot's lerobot-edit-dataset can "
-        "delete, split and merge (reshape with lerobot_feelworld.features.as_points)",
+        default=DEFAULT_TACTILE_STORAGE,
+        help="flat (default): (3N,) per sensor, x0, y0, z0, x1, ..., which LeRobot's lerobot-edit-dataset "
+        "can delete, split and merge (reshape with lerobot_feelworld.features.as_points); points: (N, 3), "
+        "which lerobot-edit-dataset's delete_episodes / split / merge cannot handle",
     )
     ap.add_argument(
         "--refuse-frame-skipping",

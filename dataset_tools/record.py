@@ -11,7 +11,7 @@ Same flags as the stock commands (`--robot.*`, `--teleop.*`, `--policy.path`, `-
 
 What stock `lerobot-record` / `lerobot-rollout` cannot store, and this writes:
 
-- `observation.tactile.<sensor>` (N, 3) (or flat (3N,), `--tactile_storage=flat`), bit for bit;
+- `observation.tactile.<sensor>` flat (3N,) (or (N, 3) with `--tactile_storage=points`), bit for bit;
 - `observation.contact`, `observation.slip`, `observation.state` (7,), `action` (7,);
 - `next.success` bool (1,): the twin's outcome at that frame is success (False on the sdk backend,
   which does not know it); `robot.held` float32 (1,): 1.0 where the robot held instead of acting
@@ -330,7 +330,7 @@ def push_recorded(root: Path, repo_id: str, *, private: bool = False, tags: list
         allow_patterns=UPLOAD_PATTERNS,
         dataset_description=(
             f"Episodes recorded on {where} with DM tactile sensors by `feelworld-record` (lerobot-feelworld) "
-            f"at {dataset.fps} fps, in the FeelWorld data contract (tactile point clouds (N, 3) in mm), "
+            f"at {dataset.fps} fps, in the FeelWorld data contract (tactile point clouds of N points in mm), "
             "with per-frame `next.success` and, for policy rollouts, the planner's cost, tactile cost and "
             "gate. Per-episode records (seed, outcome, deadline misses): `meta/feelworld_episodes.jsonl`."
         ),
@@ -343,8 +343,9 @@ class FeelWorldRecordConfig:
     dataset: DatasetRecordConfig = field(default_factory=DatasetRecordConfig)
     teleop: TeleoperatorConfig | None = None
     policy: PreTrainedConfig | None = None
-    # Tactile storage: "points" (N, 3) or "flat" (3N,), see features.TACTILE_STORAGES.
-    tactile_storage: str = "points"
+    # Tactile storage: "flat" (3N,), which lerobot-edit-dataset can edit, or "points" (N, 3); see
+    # features.TACTILE_STORAGES.
+    tactile_storage: str = F.DEFAULT_TACTILE_STORAGE
     commit_every: int = 1  # episodes per crash-safe commit of the writer session
     overwrite: bool = False
     progress: bool = True

@@ -146,6 +146,9 @@ def is_normalised_key(key: str) -> bool:
 # works on the flat form. Readers turn either back into (..., N, 3) with `as_points`:
 #     points = features.as_points(item["observation.tactile.left_finger"], n_points)
 TACTILE_STORAGES: tuple[str, ...] = ("points", "flat")
+# What the writers (`feelworld-convert`, `feelworld-record`) store unless told otherwise: the flat
+# form, so that every stock dataset tool works on their output. `build_features` keeps "points".
+DEFAULT_TACTILE_STORAGE = "flat"
 TACTILE_POINTS_NAME = "points_xyz_mm"  # names key holding [N, 3] in the flat form
 
 

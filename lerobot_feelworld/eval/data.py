@@ -37,7 +37,8 @@ def split_episodes(all_episodes: list[int], val_fraction: float) -> tuple[list[i
 
 
 def columns(ds, keys: list[str]) -> dict[str, dict[int, Tensor]]:
-    """Non-video columns of the loaded episodes, per key and episode: (T, ...) tensors.
+    """Non-video columns of the loaded episodes, per key and episode: (T, ...) tensors; point
+    clouds as (T, N, 3) in either storage form (`points_view`).
 
     Reads the parquet data only (no video decoding)."""
     hf = ds.hf_dataset.with_format("torch")
@@ -46,8 +47,17 @@ def columns(ds, keys: list[str]) -> dict[str, dict[int, Tensor]]:
     for key in keys:
         col = hf[key][:]
         col = torch.stack(list(col)) if isinstance(col, list) else torch.as_tensor(col)
+        col = points_view(ds, key, col)
         out[key] = {int(e): col[ep == e] for e in torch.unique(ep).tolist()}
     return out
+
+
+def points_view(ds, key: str, col: Tensor) -> Tensor:
+    """A tactile column (T, 3N) of the flat storage (the converter's default) as (T, N, 3); other
+    columns, and clouds already (T, N, 3), unchanged."""
+    if not F.is_tactile_key(key):
+        return col
+    return F.as_points(col, F.tactile_points_of(ds.meta.features[key]))
 
 
 def episode_tensors(ds, keys: list[str], progress: bool = False) -> dict[str, Tensor]:
@@ -61,7 +71,7 @@ def episode_tensors(ds, keys: list[str], progress: bool = False) -> dict[str, Te
     for key in keys:
         if key not in items[0]:
             continue
-        out[key] = torch.stack([torch.as_tensor(it[key]) for it in items])
+        out[key] = points_view(ds, key, torch.stack([torch.as_tensor(it[key]) for it in items]))
         if key in F.LABEL_KEYS:
             out[key] = out[key].reshape(len(items))
     return out

@@ -75,7 +75,9 @@ def test_cli_converts_at_6fps_with_label_stats(raw_dir, converted):
     assert "before (raw)" in out and "after" in out and "slip share" in out
     ds = lerobot(root)
     assert ds.fps == 6 and ds.num_episodes == 3 and ds.num_frames == 36
-    assert ds.meta.features[tactile_key("left_finger")]["shape"] == (64, 3)
+    # The default tactile storage is flat, (3N,) = x0, y0, z0, x1, ..., its names holding [N, 3].
+    assert ds.meta.features[tactile_key("left_finger")]["shape"] == (192,)
+    assert ds.meta.features[tactile_key("left_finger")]["names"] == {"points_xyz_mm": [64, 3]}
     assert ds.meta.features[image_key("cam_high")]["shape"] == (48, 64, 3)
 
     reader = ImetaHdf5Reader()
@@ -86,7 +88,7 @@ def test_cli_converts_at_6fps_with_label_stats(raw_dir, converted):
         sl = slice(offset, offset + 12)
         # state and tactile at the kept frames, bit for bit (tactile is stored losslessly)
         np.testing.assert_array_equal(state[sl], raw.state[::5])
-        np.testing.assert_array_equal(tac[sl], raw.tactile["right_finger"].points[::5])
+        np.testing.assert_array_equal(tac[sl].reshape(-1, 64, 3), raw.tactile["right_finger"].points[::5])
         np.testing.assert_array_equal(column(ds, ACTION_KEY)[sl], raw.action[4::5])
         t = raw.tactile
         want_contact = (t["left_finger"].contact | t["right_finger"].contact)[::5]

@@ -1,8 +1,10 @@
 """LeRobot's own `lerobot-edit-dataset` (delete_episodes, split, merge) on a tactile dataset
-converted with `--tactile-storage flat`, and the reshape rule that reads it back as (N, 3)."""
+converted with the default settings (`--tactile-storage flat`), and the reshape rule that reads
+it back as (N, 3)."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -42,6 +44,20 @@ def test_flat_feature_keeps_the_point_shape_and_reshapes_back():
         F.as_points(np.zeros(47), 16)
     with pytest.raises(ValueError, match="tactile storage must be one of"):
         F.tactile_feature(16, "packed")
+
+
+def test_writers_store_flat_by_default():
+    from dataset_tools.convert import parse_args
+    from dataset_tools.record import FeelWorldRecordConfig
+
+    assert F.DEFAULT_TACTILE_STORAGE == "flat"
+    assert ConvertConfig(raw_dir="r", repo_id="t/x", root="d").tactile_storage == "flat"
+    assert parse_args(["--raw-dir", "r", "--repo-id", "t/x", "--root", "d"]).tactile_storage == "flat"
+    assert FeelWorldRecordConfig.__dataclass_fields__["tactile_storage"].default == "flat"
+    assert (
+        ConvertConfig(raw_dir="r", repo_id="t/x", root="d", tactile_storage="points").tactile_storage
+        == "points"
+    )
 
 
 def test_pre_processor_step_reshapes_flat_inputs_only():
@@ -87,7 +103,7 @@ def _clouds(root: Path, repo_id: str) -> list[np.ndarray]:
 
 
 @pytest.mark.e2e
-def test_lerobot_edit_dataset_deletes_splits_and_merges_a_flat_tactile_dataset(tmp_path):
+def test_lerobot_edit_dataset_deletes_splits_and_merges_a_default_conversion(tmp_path):
     generate(tmp_path / "raw", 3, SYNTH)
     root = tmp_path / "ds"
     convert(
@@ -97,9 +113,10 @@ def test_lerobot_edit_dataset_deletes_splits_and_merges_a_flat_tactile_dataset(t
             root=root,
             vcodec="h264",
             progress=False,
-            tactile_storage="flat",
         )
     )
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["features"][LEFT]["shape"] == [48]  # the default storage is flat
     src = _clouds(root, "t/e")
     assert src[0].shape == (6, 16, 3)
 

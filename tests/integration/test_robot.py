@@ -354,3 +354,35 @@ def test_scripted_teleop_needs_a_sim_robot():
     t = ImetaY1Scripted(ImetaY1ScriptedConfig(robot_id="nobody"))
     with pytest.raises(RuntimeError, match="no connected imeta_y1 sim robot"):
         t.get_action()
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [None, "0.1", "abc", True, [0.1], np.array([0.1, 0.2]), object()],
+    ids=["None", "numeric-string", "string", "bool", "list", "two-values", "object"],
+)
+def test_non_numeric_action_refused_and_counted(bad):
+    """Not a number -> UnsafeActionError naming the key (not a ValueError / TypeError), the arm
+    holds, the refusal is counted; NumPy / torch scalars still pass."""
+    import torch
+
+    r = make()
+    r.connect()
+    try:
+        held = r.backend.sim.command.copy()
+        a = joints(held)
+        a["joint_3.pos"] = bad
+        r.get_observation()
+        with pytest.raises(UnsafeActionError, match="joint_3.pos is not a number"):
+            r.send_action(a)
+        np.testing.assert_array_equal(r.backend.sim.command, held)
+        assert r.n_refused == 1 and r.n_actions == 0
+        ok = joints(held)
+        ok["joint_1.pos"] = np.float32(held[0])
+        ok["joint_2.pos"] = torch.tensor(float(held[1]))
+        ok["joint_3.pos"] = np.array([held[2]])
+        r.get_observation()
+        np.testing.assert_allclose(list(r.send_action(ok).values()), held, atol=1e-6)
+        assert r.n_refused == 1 and r.n_actions == 1
+    finally:
+        r.disconnect()

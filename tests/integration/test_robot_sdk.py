@@ -1,10 +1,11 @@
 """The `sdk` backend without hardware: the error when the vendor packages are missing, and the
-call mapping on fake `y1_sdk` / `dmrobotics` modules that record every call (the SDK's names
-are DESIGN.md's; the `dmrobotics` names are this project's assumption, see sdk_backend.py)."""
+call mapping on fake `y1_sdk` / `dmrobotics` modules that record every call (the names are
+DESIGN.md's, from the public SDKs and their integrations; `dmrobotics` is `fake_dmrobotics.py`)."""
 
 import sys
 import types
 
+import fake_dmrobotics
 import numpy as np
 import pytest
 
@@ -46,25 +47,6 @@ class FakeArm:
         self.log.append(("SetEnableArm", on))
 
 
-class FakeSensor:
-    def __init__(self, device):
-        self.device = device
-
-    def getDepth(self):
-        d = np.zeros((240, 320))
-        d[100:140, 140:180] = 0.5
-        return d
-
-    def getDeformation2D(self):
-        return np.zeros((240, 320, 2))
-
-    def getContactArea(self):
-        return 12.0
-
-    def getSlip(self):
-        return False
-
-
 @pytest.fixture
 def vendor(monkeypatch):
     log: list = []
@@ -74,8 +56,7 @@ def vendor(monkeypatch):
         GRAVITY_COMPENSATION="GRAVITY_COMPENSATION", NRT_JOINT_POSITION="NRT_JOINT_POSITION"
     )
     y1.Y1SDKInterface = lambda **kw: FakeArm(log, codes, **kw)
-    dm = types.ModuleType("dmrobotics")
-    dm.Sensor = FakeSensor
+    dm = fake_dmrobotics.module()
     monkeypatch.setitem(sys.modules, "y1_sdk", y1)
     monkeypatch.setitem(sys.modules, "dmrobotics", dm)
     monkeypatch.setattr(sdk_backend.time, "sleep", lambda s: log.append(("sleep", s)))
@@ -158,3 +139,167 @@ def test_leader_arm_in_gravity_compensation(vendor):
     t.connect()
     assert ("SetArmControlMode", "GRAVITY_COMPENSATION") in log
     assert list(t.get_action().values()) == pytest.approx(START)
+
+
+# ---------------------------------------------------------------- DM sensors (dmrobotics)
+def sensors():
+    """The fake DM sensors the last connect built, by dev_id."""
+    return {s.options.dev_id: s for s in fake_dmrobotics.Sensor.instances}
+
+
+def test_sensor_options_from_the_config(vendor):
+    r = sdk_robot(
+        dm_backend="Flux",
+        dm_mode="high",
+        dm_max_fps=60,
+        dm_enable_shear=True,
+        dm_enable_force=True,
+        dm_remote_addr={"left_finger": "192.168.127.10:50051"},
+        dm_pc_host="192.168.127.100",
+        dm_pc_port={"left_finger": 60000},
+    )
+    r.connect()
+    left, right = sensors()["DM-1"], sensors()["DM-2"]
+    assert left.calls[0] == (
+        "Sensor",
+        {
+            "dev_id": "DM-1",
+            "backend": "Flux",
+            "mode": fake_dmrobotics.Mode.HIGH,
+            "show_fps": False,
+            "max_fps": 60,
+            "enable_raw": False,
+            "enable_depth": True,
+            "enable_deformation": True,
+            "enable_shear": True,
+            "enable_force": True,
+            "remote_addr": "192.168.127.10:50051",
+            "pc_host": "192.168.127.100",
+            "pc_port": 60000,
+        },
+    )
+    assert "remote_addr" not in right.calls[0][1]  # a sensor without remote_addr gets none
+    r.get_observation()
+    # The Flux backend streams over the network: getEvents each cycle, before the status.
+    names = [c[0] for c in left.calls]
+    assert names[1:4] == ["getEvents", "getDevStatus", "wait_for_new"]
+    assert {"getShear", "getForce"} <= set(names)
+    np.testing.assert_array_equal(r.backend.dm["left_finger"].wrench, np.arange(6.0))
+    r.disconnect()
+    assert left.calls[-1] == ("disconnect",) and right.calls[-1] == ("disconnect",)
+
+
+def test_local_sensor_defaults(vendor):
+    r = ImetaY1(ImetaY1Config(backend="sdk", dm_devices={"left_finger": "0", "right_finger": "S2508080077"}))
+    r.connect()
+    opts = sensors()[0].calls[0][1]  # an index becomes an int dev_id, a serial stays a string
+    assert "S2508080077" in sensors()
+    assert (
+        opts["backend"] == "cpu" and opts["mode"] is fake_dmrobotics.Mode.STANDARD and opts["max_fps"] == 30
+    )
+    assert not opts["enable_shear"] and not opts["enable_force"] and "pc_host" not in opts
+    r.get_observation()
+    calls = [c[0] for c in sensors()[0].calls]
+    assert "getEvents" not in calls and "getShear" not in calls and "getForce" not in calls
+    assert ("wait_for_new", -1, 200) in sensors()[0].calls
+
+
+def test_networked_sensor_needs_the_pc_side():
+    with pytest.raises(ValueError, match="dm_pc_port.*left_finger"):
+        ImetaY1Config(backend="sdk", dm_remote_addr={"left_finger": "h:1"}, dm_pc_host="pc")
+
+
+@pytest.mark.parametrize("tuples", [True, False], ids=["frame_id_and_value", "value_alone"])
+def test_both_return_conventions_give_the_same_observation(vendor, tuples):
+    r = sdk_robot()
+    r.connect()
+    for s in sensors().values():
+        s.tuples = tuples
+        s.depth = np.zeros((240, 320))
+        s.depth[100:140, 0:40] = 0.7  # image columns 0-40 of 320: the pad's x edge, -8 .. -6 mm
+    obs = r.get_observation()
+    pts = np.array([obs[k] for k in obs if k.startswith("tactile.left_finger.")]).reshape(-1, 3)
+    deepest = pts[np.argmin(pts[:, 2])]
+    assert deepest[2] == pytest.approx(-0.7)
+    # The map's long side (W = 320 px) is the pad's x (16 mm), its rows the pad's y (12 mm).
+    assert -8.0 < deepest[0] < -6.0 and abs(deepest[1]) < 1.0
+    assert obs["contact.pos"] == 1.0
+    if tuples:
+        assert r.backend.dm["left_finger"].last_frame_id == 0
+
+
+@pytest.mark.parametrize("tuples", [True, False], ids=["frame_id_and_value", "value_alone"])
+def test_a_stale_frame_is_refused_and_the_arm_holds(vendor, tuples):
+    log, _ = vendor
+    r = sdk_robot()
+    r.connect()
+    left = sensors()["DM-1"]
+    left.tuples = tuples
+    r.get_observation()
+    left.stalled = True  # the sensor stops: the frame in its buffer was read already
+    del log[:]
+    with pytest.raises(
+        sdk_backend.TactileSensorError, match="'left_finger' \\(device DM-1\\).*never recorded twice"
+    ):
+        r.get_observation()
+    waits = [c for c in left.calls if c[0] == "wait_for_new"]
+    assert len(waits) == 3 and waits[-1] == waits[-2]  # one wait on connect's read, two on the stale one
+    assert [c[1] for c in log if c[0] == "SetArmJointPosition"] == [START]  # the held command, nothing new
+    left.stalled = False
+    r.get_observation()  # a new frame is read again
+
+
+def test_frame_ids_that_change_mid_read_are_refused(vendor):
+    r = sdk_robot()
+    r.connect()
+    sensors()["DM-2"].advance_mid_read = True
+    with pytest.raises(sdk_backend.TactileSensorError, match="'right_finger'.*different frame ids"):
+        r.get_observation()
+
+
+def test_device_fault_names_the_sensor(vendor):
+    log, _ = vendor
+    r = sdk_robot()
+    r.connect()
+    sensors()["DM-2"].status = 3
+    del log[:]
+    with pytest.raises(
+        sdk_backend.TactileSensorError, match="'right_finger' \\(device DM-2\\): getDevStatus\\(\\) is 3"
+    ):
+        r.get_observation()
+    assert [c[1] for c in log if c[0] == "SetArmJointPosition"] == [START]
+    assert not any(c[0] == "wait_for_new" for c in sensors()["DM-2"].calls)
+
+
+def test_short_wrench_is_refused(vendor):
+    r = sdk_robot(dm_enable_force=True)
+    r.connect()
+    sensors()["DM-1"].force = np.zeros(3)
+    with pytest.raises(sdk_backend.TactileSensorError, match="getForce\\(\\) gave 3 values"):
+        r.get_observation()
+
+
+def test_deformation_in_pixels_and_slip(vendor, monkeypatch):
+    t = [0.0]
+    r = sdk_robot(dm_map_units="px")
+    r.connect()
+    for d in r.backend.dm.values():
+        d.clock = lambda: t[0]
+    left = sensors()["DM-1"]
+    left.deformation[..., 0] = 20.0  # 20 px along the image's x = 1 mm along the pad's x
+    left.contact_area = 4000.0  # pixels: 10 mm^2 at 20 px per mm, in contact
+    obs = r.get_observation()
+    still = r.get_observation()
+    assert obs["slip.pos"] == 0.0 and still["slip.pos"] == 0.0  # in contact, not moving
+    pts = np.array([obs[k] for k in obs if k.startswith("tactile.left_finger.")]).reshape(16, 16, 3)
+    xs = (np.floor((np.arange(16) + 0.5) * 20) + 0.5) / 320 * 16 - 8  # the sampled pixels' centres
+    np.testing.assert_allclose(pts[:, 0, 0], xs + 1.0, atol=1e-5)
+    # The gel's surface moves under the contact: 2.4 px = 0.12 mm along y in 1/30 s, 3.6 mm/s > 3 mm/s.
+    t[0] += 1 / 30
+    left.deformation[..., 1] += 2.4
+    assert r.get_observation()["slip.pos"] == 1.0
+    t[0] += 1 / 30
+    left.deformation[..., 1] += 1.2  # 0.06 mm in 1/30 s = 1.8 mm/s: held, not slipping
+    assert r.get_observation()["slip.pos"] == 0.0
+    left.contact_area = 12.0  # 0.03 mm^2: a pixel count under the 1 mm^2 contact threshold
+    assert r.get_observation()["contact.pos"] == 0.0

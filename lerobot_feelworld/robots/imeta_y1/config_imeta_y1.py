@@ -17,7 +17,10 @@ from lerobot.robots import RobotConfig
 from lerobot_feelworld import features as F
 from lerobot_feelworld.sim.model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH
 
+from .dm_maps import MAP_UNITS
+
 BACKENDS = ("sim", "sdk")
+DM_MODES = ("standard", "high")
 TASKS = ("chip", "fruit", "usb")
 
 
@@ -63,8 +66,32 @@ class ImetaY1Config(RobotConfig):
     arm_end_type: int = 1  # y1_sdk end type (gripper)
     gripper_velocity_ratio: int = 5  # SetGripperStroke's velocity_ratio
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
-    # DM sensor serial / device id per tactile sensor name (sdk only).
+    # DM sensors through `dmrobotics` (sdk only): each becomes
+    # `Sensor(SensorOptions(dev_id, backend, mode, show_fps, max_fps, enable_raw=False,
+    # enable_depth=True, enable_deformation, enable_shear, enable_force[, remote_addr, pc_host,
+    # pc_port]))`, see sdk_backend.py. Depth is always on: the cloud is made from it.
+    # Device id per tactile sensor name: a serial ("S2508080077") or an index ("0", passed as int).
     dm_devices: dict[str, str] = field(default_factory=dict)
+    dm_backend: str = "cpu"  # SensorOptions.backend: "cpu", "cuda", "Flux" (networked), ...
+    dm_mode: str = "standard"  # SensorOptions.mode: "standard" (Mode.STANDARD) or "high" (Mode.HIGH)
+    dm_max_fps: int = 30  # SensorOptions.max_fps (the device gives up to 120 Hz)
+    dm_show_fps: bool = False
+    dm_enable_deformation: bool = True  # in-plane displacement: moves the cloud's x, y; slip
+    dm_enable_shear: bool = False  # read and shape-checked only (not in the data contract)
+    dm_enable_force: bool = False  # the wrench (>= 6 values), kept as `DMSensor.wrench` only
+    # Networked sensors: sensor name -> "host:port" of the sensor's server, and the PC's address
+    # the frames stream back to (one pc_port per sensor). Empty: a local (USB) sensor.
+    dm_remote_addr: dict[str, str] = field(default_factory=dict)
+    dm_pc_host: str | None = None
+    dm_pc_port: dict[str, int] = field(default_factory=dict)
+    # How long one `wait_for_new` waits for a frame newer than the last one read (ms). A frame
+    # whose id was already read is never returned twice: the backend waits once more, then
+    # refuses the observation (`TactileSensorError`; no action follows, the arm holds).
+    dm_wait_timeout_ms: int = 200
+    # Units of the SDK's deformation / shear maps and contact area, see `dm_maps.MAP_UNITS`.
+    dm_map_units: str = "mm"
+    # Tare each sensor (`reset()`) on connect; only with nothing touching the pads.
+    dm_reset_on_connect: bool = False
     pad_size_mm: list[float] = field(default_factory=lambda: [16.0, 12.0])
 
     def __post_init__(self):
@@ -85,6 +112,21 @@ class ImetaY1Config(RobotConfig):
         bad = [c for c in self.sim_cameras if c not in F.IMETA_CAMERAS]
         if bad:
             raise ValueError(f"robot.sim_cameras must be among {list(F.IMETA_CAMERAS)}, got {bad}")
+        if self.dm_mode not in DM_MODES:
+            raise ValueError(f"robot.dm_mode must be one of {DM_MODES}, got {self.dm_mode!r}")
+        if self.dm_map_units not in MAP_UNITS:
+            raise ValueError(f"robot.dm_map_units must be one of {MAP_UNITS}, got {self.dm_map_units!r}")
+        if self.dm_max_fps < 1 or self.dm_wait_timeout_ms < 1:
+            raise ValueError(
+                f"robot.dm_max_fps and robot.dm_wait_timeout_ms must be >= 1, got {self.dm_max_fps}, "
+                f"{self.dm_wait_timeout_ms}"
+            )
+        no_port = [s for s in self.dm_remote_addr if s not in self.dm_pc_port]
+        if no_port or (self.dm_remote_addr and not self.dm_pc_host):
+            raise ValueError(
+                "robot.dm_remote_addr (networked DM sensors) needs robot.dm_pc_host and a robot.dm_pc_port "
+                f"per sensor; missing: {no_port or 'dm_pc_host'}"
+            )
         if self.backend == "sim" and list(self.tactile_sensors) != list(F.DEFAULT_TACTILE_SENSORS):
             raise ValueError(
                 f"the sim backend has the pads {list(F.DEFAULT_TACTILE_SENSORS)}, got {self.tactile_sensors}"

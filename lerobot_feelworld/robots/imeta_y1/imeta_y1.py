@@ -15,7 +15,8 @@ Safety (`send_action`, both backends), through the twin's one safety module (`si
 
 1. only the seven joint / gripper keys are read; other keys (LeRobot's return-to-initial-position
    sends every `.pos` observation key, tactile ones included) are ignored, a missing key refuses;
-2. a NaN / inf value refuses the action (`UnsafeActionError`): the arm holds;
+2. a NaN / inf value, or one that is not a number (None, a string, a bool, several values),
+   refuses the action (`UnsafeActionError`, counted in `n_refused`): the arm holds;
 3. an action arriving more than `planner_deadline_s` after the observation it answers is dropped
    (never executed later) and the arm holds; each miss is logged and counted (`n_missed`);
 4. the command is clipped to the joint limits and the 0-80 mm stroke and moves toward the target
@@ -28,6 +29,7 @@ Safety (`send_action`, both backends), through the twin's one safety module (`si
 from __future__ import annotations
 
 import logging
+import numbers
 import time
 from collections.abc import Callable
 from functools import cached_property
@@ -75,6 +77,21 @@ def deadline_hint(late_s: float, deadline_s: float) -> str:
     )
 
 
+def action_value(key: str, value) -> float:
+    """One action value as a float, or `UnsafeActionError` (the arm holds) for anything that is
+    not a real number: None, a string (even "1.0"), a bool, a sequence or a tensor of several
+    values. A Python / NumPy number or a one-value array / tensor is accepted."""
+    v = value
+    if isinstance(v, (np.ndarray, np.generic)) or hasattr(v, "numel"):  # NumPy or torch
+        n = int(v.numel()) if hasattr(v, "numel") else int(v.size)
+        v = v.item() if n == 1 else v
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        raise UnsafeActionError(
+            f"action {key} is not a number (got {type(value).__name__} {value!r:.60}); holding"
+        )
+    return float(v)
+
+
 class ImetaY1(Robot):
     config_class = ImetaY1Config
     name = "imeta_y1"
@@ -98,7 +115,7 @@ class ImetaY1(Robot):
         self._ignored_logged: set[str] = set()
         self.n_missed = 0  # actions dropped for missing the deadline
         self._slow_planner_logged = False  # the hint of the first timed miss, said once
-        self.n_refused = 0  # actions refused (NaN / inf / missing key)
+        self.n_refused = 0  # actions refused (NaN / inf / not a number / missing key)
         self.n_actions = 0  # actions executed
         self.episode = 0
         self._reset_pending = False
@@ -209,7 +226,7 @@ class ImetaY1(Robot):
         if new:
             self._ignored_logged.update(new)
             logger.info("send_action ignores %d non-joint key(s), e.g. %s", len(new), new[:3])
-        return self.safety.check([float(action[k]) for k in F.JOINT_NAMES])
+        return self.safety.check([action_value(k, action[k]) for k in F.JOINT_NAMES])
 
     def _as_dict(self, vec: np.ndarray) -> dict:
         return {k: float(v) for k, v in zip(F.JOINT_NAMES, vec, strict=True)}
@@ -223,7 +240,7 @@ class ImetaY1(Robot):
     def send_action(self, action: dict) -> dict:
         """Check, bound and execute one control step toward `action`; returns the command reached.
 
-        Refusals (NaN / inf, missing key) hold the arm and raise `UnsafeActionError`; a missed
+        Refusals (NaN / inf, not a number, missing key) hold the arm and raise `UnsafeActionError`; a missed
         deadline holds the arm and returns the held command.
         """
         self._require()
