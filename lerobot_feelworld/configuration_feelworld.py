@@ -14,6 +14,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.goals import parse_schedule
 from lerobot_feelworld.planning.costs import COSTS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
@@ -25,6 +26,8 @@ DEPLOYMENT_FIELDS = ("plan_trace_path", "planner_fast_paths", "planner_precision
 GOAL_SOURCE_FIELDS = ("goal_dataset_root", "goal_dataset_repo_id", "goal_episode", "goal_frame")
 IMAGINED_PROPRIO = ("action", "hold")
 CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
+CEM_RETURNS = ("best", "mean")
+CEM_STD_UNITS = ("normalised", "step")
 
 
 @PreTrainedConfig.register_subclass("feelworld")
@@ -114,7 +117,14 @@ class FeelWorldConfig(PreTrainedConfig):
     cem_elites: int = 8  # K
     cem_iterations: int = 8  # I
     n_action_steps: int = 2  # actions executed before replanning
-    cem_init_std: float = 1.0  # sigma_0, in normalised action units
+    cem_init_std: float = 1.0  # sigma_0, in `cem_init_std_unit`s
+    # "normalised": sigma_0 in normalised action units (the paper's Algorithm 1); "step": in units
+    # of the per-step change bound `action_max_delta` of each dimension (what one control step
+    # can do), so that sigma_0 = 1 spreads the candidates over one step's reach.
+    cem_init_std_unit: str = "normalised"
+    # The executed sequence: "best", the lowest-cost candidate seen (Algorithm 1), or "mean", the
+    # final Gaussian's mean (the elites' average: smoother, what TD-MPC and DINO-WM execute).
+    cem_return: str = "best"
     # mu_0 of Algorithm 1, the same at every step of the horizon (the Imeta-Y1 action is an
     # absolute joint / gripper target, so "stay where you are" is the neutral plan):
     # "auto" = "state" when the state and the action have the same layout, else "last_action";
@@ -161,6 +171,16 @@ class FeelWorldConfig(PreTrainedConfig):
     goal_dataset_repo_id: str | None = None
     goal_episode: int | None = None
     goal_frame: int = -1
+    # Goal schedule taken from the goal episode (`goals.schedule_frames`): "final" (its frame
+    # `goal_frame` only, the paper's single task subgoal), "every:K" (frames K, 2K, ... and the
+    # last) or "phases" (pre-grasp, first contact, grasp closed, last, from its contact and
+    # gripper streams). The planner plans toward the current entry and moves to the next after
+    # `goal_budget` control steps, or sooner when the observed visual latent is within
+    # `goal_reach` (mean absolute distance; 0 = budget only) of it; the last entry holds.
+    goal_schedule: str = "final"
+    goal_budget: int = 4
+    goal_reach: float = 0.0
+    goal_capacity: int = 32  # entries a checkpoint can hold (the size of its goal buffers)
     # Opt-in per-replan trace (Fig. 6): path of a JSON-lines file to which every replan appends
     # the executed plan's cost, its tactile part and the predicted contact / gate over the
     # horizon (`lerobot_feelworld.plan_trace`); None = off. A deployment setting, not saved with
@@ -223,6 +243,15 @@ class FeelWorldConfig(PreTrainedConfig):
                 f"temporal_window must be in [1, n_context + rollout_steps - 1 = {trained}] (the frame "
                 f"offsets teacher forcing trains), got {self.temporal_window}"
             )
+        parse_schedule(self.goal_schedule)  # names the field on a bad value
+        if self.goal_budget < 1 or self.goal_capacity < 1:
+            raise ValueError(f"goal_budget and goal_capacity must be >= 1, got {self.goal_budget}, {self.goal_capacity}")
+        if self.cem_return not in CEM_RETURNS:
+            raise ValueError(f"cem_return must be one of {CEM_RETURNS}, got {self.cem_return!r}")
+        if self.cem_init_std_unit not in CEM_STD_UNITS:
+            raise ValueError(f"cem_init_std_unit must be one of {CEM_STD_UNITS}, got {self.cem_init_std_unit!r}")
+        if self.cem_init_std_unit == "step" and self.action_max_delta is None:
+            raise ValueError("cem_init_std_unit='step' needs action_max_delta (the per-step bound it is a unit of)")
         if self.cem_init_mean not in CEM_INIT_MEANS:
             raise ValueError(f"cem_init_mean must be one of {CEM_INIT_MEANS}, got {self.cem_init_mean!r}")
         if self.action_max_delta is not None and any(not d > 0 for d in self.action_max_delta):

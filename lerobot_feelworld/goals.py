@@ -143,27 +143,144 @@ def goal_from_files(images: dict[str, str | Path], tactile: dict[str, str | Path
     return obs
 
 
+# Goal schedules: which frames of a demonstration become the planner's successive goals.
+SCHEDULES = ("final", "phases", "every:K")
+PRE_CONTACT_FRAMES = 2  # the "pre-grasp" phase goal: this many frames before the first contact
+GRIPPER_INDEX = 6  # the (first) arm's gripper opening in the state (features.py's layout)
+
+
+def parse_schedule(spec: str) -> tuple[str, int]:
+    """"final" -> ("final", 0); "phases" -> ("phases", 0); "every:K" -> ("every", K >= 1)."""
+    if spec in ("final", "phases"):
+        return spec, 0
+    kind, _, k = spec.partition(":")
+    if kind == "every" and k.isdigit() and int(k) >= 1:
+        return "every", int(k)
+    raise ValueError(f"goal_schedule must be one of {SCHEDULES} (K >= 1 frames), got {spec!r}")
+
+
+def schedule_frames(spec: str, n_frames: int, contact=None, gripper=None) -> list[int]:
+    """The frames of an episode of `n_frames` that a schedule takes as goals, in order (pure).
+
+    `final`: the last frame. `every:K`: frames K, 2K, ... and the last. `phases`: the frames
+    where the episode's phases change, as its contact flags (n_frames,) and gripper opening
+    (n_frames,) mark them: pre-grasp (`PRE_CONTACT_FRAMES` before the first contact), the first
+    contact, the grasp closed (the first frame from contact on where the gripper stops closing)
+    and the last frame (lifted); without contact flags, or no contact, just the last frame."""
+    kind, k = parse_schedule(spec)
+    last = n_frames - 1
+    if n_frames < 1:
+        raise ValueError("a goal schedule needs an episode with at least one frame")
+    if kind == "final":
+        return [last]
+    if kind == "every":
+        return sorted({*range(k, last, k), last})
+    if contact is None or not np.asarray(contact).any():
+        return [last]
+    contact = np.asarray(contact).reshape(-1) > 0.5
+    first = int(np.argmax(contact))
+    frames = [max(first - PRE_CONTACT_FRAMES, 0), first]
+    if gripper is not None:
+        g = np.asarray(gripper, dtype=float).reshape(-1)
+        closing = np.diff(g) < -1e-6  # frame t -> t+1 closes
+        closed = next((t for t in range(first, last) if not closing[t]), last)
+        frames.append(closed)
+    frames.append(last)
+    return sorted(set(frames))
+
+
+def goal_schedule_from_dataset(
+    *, repo_id: str | None, root: str | Path | None, episode: int | None, schedule: str, keys: list[str]
+) -> list[dict[str, Tensor]]:
+    """The observations `keys` of the frames `schedule_frames` picks from an episode of a LeRobot
+    dataset (`episode=None`: chosen as `goal_from_dataset` does)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    name = repo_id or Path(root).name
+    if episode is None:
+        meta = LeRobotDatasetMetadata(name, root=root)
+        choice = choose_goal_episode(episode_records(meta.root), meta.total_episodes)
+        episode, why = choice.episode, choice.reason
+        if choice.warn:
+            logger.warning("Planning goals from episode %d of %s: %s", episode, root or repo_id, why)
+    else:
+        why = "given by goal_episode"
+    ds = LeRobotDataset(name, root=root, episodes=[episode])
+    table = ds.hf_dataset.with_format("numpy")
+    contact = table[F.CONTACT_KEY] if F.CONTACT_KEY in ds.meta.features else None
+    gripper = np.asarray(table[F.STATE_KEY])[:, GRIPPER_INDEX] if F.STATE_KEY in ds.meta.features else None
+    frames = schedule_frames(schedule, ds.num_frames, contact, gripper)
+    out = []
+    for frame in frames:
+        item = ds[frame]
+        missing = [k for k in keys if k not in item]
+        if missing:
+            raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
+        out.append({k: item[k] for k in keys})
+    logger.info(
+        "Planning goals (%s): frames %s of episode %d of %s (%s)", schedule, frames, episode, root or repo_id, why
+    )
+    return out
+
+
 class GoalStore(nn.Module):
-    """The planning goal kept with the checkpoint: goal latents (buffers) and whether one is set.
+    """The planning goals kept with the checkpoint: a schedule of up to `capacity` goal latents
+    (buffers) and how many are set, and the progress along it in the current episode.
 
-    `set` stores a `world.Goal`; `get` returns it (refusing when none was set); `observation`
-    picks and shapes the keys a goal needs from one observation, refusing NaN / inf."""
+    The planner plans toward the current entry; `advance` moves to the next one when the
+    observed visual latent is within `reach` (mean absolute distance) of the entry or the entry's
+    `budget` of control steps is spent, whichever comes first; the last entry holds. A single
+    goal (`set`) is a schedule of one."""
 
-    def __init__(self, visual_shape: tuple[int, int], sensors: list[str], tactile_dim: int):
+    def __init__(self, visual_shape: tuple[int, int], sensors: list[str], tactile_dim: int, capacity: int = 1):
         super().__init__()
         self.sensors = list(sensors)
-        self.register_buffer("visual", torch.zeros(*visual_shape))
-        self.register_buffer("tactile", torch.zeros(len(self.sensors), tactile_dim))
-        self.register_buffer("is_set", torch.zeros((), dtype=torch.bool))
+        self.register_buffer("visual", torch.zeros(capacity, *visual_shape))
+        self.register_buffer("tactile", torch.zeros(capacity, len(self.sensors), tactile_dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self.restart()
+
+    @property
+    def is_set(self) -> bool:
+        return int(self.count) > 0
+
+    def __len__(self) -> int:
+        return int(self.count)
 
     def set(self, goal: Goal) -> None:
-        self.visual.copy_(goal.visual.reshape(self.visual.shape))
-        if self.sensors:
-            self.tactile.copy_(goal.tactile.reshape(self.tactile.shape))
-        self.is_set.fill_(True)
+        """One goal (the `final` schedule)."""
+        self.set_schedule([goal])
 
-    def get(self) -> Goal:
-        return Goal(visual=self.visual, tactile=self.tactile if self.sensors else None)
+    def set_schedule(self, goals: list[Goal]) -> None:
+        if not 1 <= len(goals) <= self.visual.shape[0]:
+            raise ValueError(
+                f"a goal schedule holds 1 to {self.visual.shape[0]} entries (goal_capacity), got {len(goals)}"
+            )
+        for i, goal in enumerate(goals):
+            self.visual[i].copy_(goal.visual.reshape(self.visual.shape[1:]))
+            if self.sensors:
+                self.tactile[i].copy_(goal.tactile.reshape(self.tactile.shape[1:]))
+        self.count.fill_(len(goals))
+        self.restart()
+
+    def restart(self) -> None:
+        """Back to the first entry (a new episode)."""
+        self.index, self.steps = 0, 0
+
+    def get(self, index: int | None = None) -> Goal:
+        i = self.index if index is None else index
+        return Goal(visual=self.visual[i], tactile=self.tactile[i] if self.sensors else None)
+
+    def advance(self, observed_visual: Tensor, steps: int, budget: int, reach: float) -> int:
+        """After `steps` more control steps toward the current entry, and with the observed
+        visual latent (B, S, D), move on if the budget is spent or the entry is reached.
+        Returns the entry to plan toward."""
+        self.steps += steps
+        if self.index + 1 < len(self):
+            distance = float((observed_visual - self.visual[self.index]).abs().mean())
+            if self.steps >= budget or distance < reach:
+                self.index, self.steps = self.index + 1, 0
+        return self.index
 
     def observation(self, observation: dict, camera_keys: list[str]) -> dict[str, Tensor]:
         """The goal's keys of `observation` (images and point clouds or their latents; no batch
@@ -184,6 +301,6 @@ class GoalStore(nn.Module):
                 obs[key] = obs[key].unsqueeze(0)
         for sensor in self.sensors:
             key = F.tactile_key(sensor)
-            if key in obs and obs[key].ndim == 2 and obs[key].shape[-1] == 3:
-                obs[key] = obs[key].unsqueeze(0)
+            if key in obs and (obs[key].ndim == 1 or (obs[key].ndim == 2 and obs[key].shape[-1] == 3)):
+                obs[key] = obs[key].unsqueeze(0)  # one cloud, (N, 3) or flat (3N,)
         return obs

@@ -154,7 +154,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
         visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
-        self.goal = GoalStore(visual_shape, self.sensors, self.config.sizes.tactile_dim)
+        self.goal = GoalStore(visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity)
 
     @property
     def world(self) -> WorldModel:
@@ -241,6 +241,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.history.clear()
         self._warm_mean: Tensor | None = None
         self.last_plan: CEMResult | None = None
+        self.goal.restart()
+        self._observed = self._observed_at_plan = 0  # observations this episode, and at the last replan
         if self.config.plan_trace_path is not None:
             if getattr(self, "_plan_trace", None) is None:
                 from lerobot_feelworld.plan_trace import PlanTrace
@@ -264,7 +266,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         return {k: v for k, v in self.state_dict().items() if not k.startswith(skip)}
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        self.config.for_checkpoint(goal_is_set=bool(self.goal.is_set))._save_pretrained(save_directory)
+        self.config.for_checkpoint(goal_is_set=self.goal.is_set)._save_pretrained(save_directory)
         skip = self._external_prefixes()
         state = state_dict if state_dict is not None else self.state_dict()
         state = {k: v.detach().contiguous() for k, v in state.items() if not k.startswith(skip)}
@@ -333,8 +335,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
         a batch of one). The goal latents are computed once and kept in the checkpoint."""
         self.goal.set(self.world.goal(self.goal.observation(observation, self.camera_keys)))
 
+    @torch.no_grad()
+    def set_goal_schedule(self, observations: list[dict[str, Tensor]]) -> None:
+        """Goals of planning in order (`goal_schedule`), each from one observation as `set_goal`."""
+        self.goal.set_schedule([self.world.goal(self.goal.observation(o, self.camera_keys)) for o in observations])
+
     def _ensure_goal(self) -> None:
-        if bool(self.goal.is_set):
+        if self.goal.is_set:
             return
         cfg = self.config
         if cfg.goal_dataset_root is None and cfg.goal_dataset_repo_id is None:
@@ -343,8 +350,19 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 "--policy.goal_dataset_root / --policy.goal_dataset_repo_id (with goal_episode, goal_frame; "
                 "without goal_episode the first successful episode, or episode 0, is chosen)"
             )
-        from lerobot_feelworld.goals import goal_from_dataset
+        from lerobot_feelworld.goals import goal_from_dataset, goal_schedule_from_dataset
 
+        if cfg.goal_schedule != "final":
+            self.set_goal_schedule(
+                goal_schedule_from_dataset(
+                    repo_id=cfg.goal_dataset_repo_id,
+                    root=cfg.goal_dataset_root,
+                    episode=cfg.goal_episode,
+                    schedule=cfg.goal_schedule,
+                    keys=self.goal_keys,
+                )
+            )
+            return
         self.set_goal(
             goal_from_dataset(
                 repo_id=cfg.goal_dataset_repo_id,
@@ -430,6 +448,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
             max_delta = None
         low, high = self.action_bounds
         world, goal, settings = self.world, self.goal.get(), self.planner_settings()
+        init_std = None
+        if cfg.cem_init_std_unit == "step":  # sigma_0 in units of what one step can do
+            init_std = cfg.cem_init_std * self.max_delta
         result = latent_planner.plan(
             world,
             context,
@@ -442,6 +463,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             max_delta=max_delta,
             generator=generator,
             init_mean=init_mean,
+            init_std=init_std,
         )
         if cfg.cem_warm_start:
             # Departure from Algorithm 1 (option): next replan starts from this mean shifted by
@@ -451,7 +473,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             self._warm_mean = torch.cat([shifted, tail], dim=1)
         self.last_plan = result
         if cfg.plan_trace_path is not None:
-            self._plan_trace.record(world, context, past_actions, result, goal, settings)
+            self._plan_trace.record(world, context, past_actions, result, goal, settings, goal_index=self.goal.index)
         return result
 
     # Acting
@@ -467,6 +489,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if frame.contact is None and self.model.dynamics.mode == "gated":
             raise KeyError(f"observation is missing '{F.CONTACT_KEY}', which gives the gate g_0")
         self.history.add_frame(frame)
+        self._observed += 1
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
@@ -476,10 +499,17 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if not len(self.history):
             self._goal_from_observation(batch)
         self._ensure_goal()
+        first = not len(self.history)
         self.observe(batch)
+        cfg = self.config
+        if not first:  # the control steps spent toward the current goal entry since the last replan
+            steps = self._observed - self._observed_at_plan
+            self.goal.advance(self.history.frames[-1].visual[:, -1], steps, cfg.goal_budget, cfg.goal_reach)
+        self._observed_at_plan = self._observed
         context, past_actions = self.history.context()
         result = self.plan(context, past_actions, last_action=self.history.last_action)
-        return result.best[:, : self.config.n_action_steps]
+        executed = result.best if cfg.cem_return == "best" else result.mean
+        return executed[:, : cfg.n_action_steps]
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:

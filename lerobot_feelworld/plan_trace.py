@@ -5,6 +5,7 @@ one JSON line per batch row to that file:
 
     episode          count of plans that started an episode (replan 0) in this process, from 0
     replan, step     replanning cycle of the episode and the control step it starts at
+    goal_index       the goal schedule's entry this replan planned toward (`goal_schedule`; 0 for `final`)
     row              batch row (env index under `lerobot-eval --eval.batch_size`)
     cost             total Eq. 15 cost of the executed (best) plan, and its parts:
     visual_cost, tactile_cost, slip_cost   (gated and summed over the horizon, as the planner counts them)
@@ -54,6 +55,7 @@ class PlanTrace:
         result: CEMResult,
         goal: Goal,
         settings: PlannerSettings,
+        goal_index: int = 0,
     ) -> list[dict]:
         if self.replan == 0:
             self.episode += 1
@@ -70,6 +72,7 @@ class PlanTrace:
                 {
                     "episode": self.episode,
                     "replan": self.replan,
+                    "goal_index": goal_index,
                     "step": self.replan * self.n_action_steps,
                     "row": row,
                     "cost": float(total[row, 0]),

@@ -55,12 +55,13 @@ def plan(
     init_mean: Tensor | None = None,
     start: Tensor | None = None,
     max_delta: Tensor | None = None,
+    init_std: Tensor | None = None,
     reference: bool = False,
 ) -> CEMResult:
     """Plan H actions for each of the B context rows (B, C) toward `goal` (a `world.Goal`).
 
-    low / high (A,), start (B, A), max_delta (A,) and init_mean (B, H, A) are in normalised
-    action units (see `cem.cem`)."""
+    low / high (A,), start (B, A), max_delta (A,), init_mean (B, H, A) and init_std ((A,), which
+    replaces `settings.cem_init_std`) are in normalised action units (see `cem.cem`)."""
     b = context.visual.shape[0]
     action_dim = past_actions.shape[-1]
     if reference:
@@ -90,7 +91,7 @@ def plan(
         samples=settings.cem_samples,
         elites=settings.cem_elites,
         iterations=settings.cem_iterations,
-        init_std=settings.cem_init_std,
+        init_std=settings.cem_init_std if init_std is None else init_std,
         min_std=settings.cem_min_std,
         init_mean=init_mean,
         low=low,

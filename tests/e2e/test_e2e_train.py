@@ -169,7 +169,7 @@ def test_goal_from_the_dataset_through_config(checkpoint, dataset):
     want = policy.world.encode_latents({k: last[k].unsqueeze(0) for k in policy.goal_keys})[
         F.VISUAL_LATENT_KEY
     ][0]
-    assert torch.allclose(policy.goal.visual, want, atol=1e-6)
+    assert torch.allclose(policy.goal.get().visual, want, atol=1e-6)
 
 
 def test_lerobot_train_on_a_latent_cache(dataset, tmp_path):

@@ -249,14 +249,14 @@ def test_policy_takes_the_goal_carried_in_the_first_observation_of_each_episode(
         return out
 
     pol.select_action(carrying(observation(batch, 1), goal_a))
-    torch.testing.assert_close(pol.goal.visual, direct.goal.visual)
-    torch.testing.assert_close(pol.goal.tactile, direct.goal.tactile)
+    torch.testing.assert_close(pol.goal.get().visual, direct.goal.get().visual)
+    torch.testing.assert_close(pol.goal.get().tactile, direct.goal.get().tactile)
     # Mid-episode goals are ignored; the next episode's first observation sets a new one.
     pol.select_action(carrying(observation(batch, 2), goal_b))
     pol.select_action(carrying(observation(batch, 3), goal_b))  # a replan (n_action_steps = 2)
     assert len(pol.history) == 3  # not an episode start
-    torch.testing.assert_close(pol.goal.visual, direct.goal.visual)
+    torch.testing.assert_close(pol.goal.get().visual, direct.goal.get().visual)
     pol.reset()
     pol.select_action(carrying(observation(batch, 1), goal_b))
     direct.set_goal(goal_b)
-    torch.testing.assert_close(pol.goal.visual, direct.goal.visual)
+    torch.testing.assert_close(pol.goal.get().visual, direct.goal.get().visual)

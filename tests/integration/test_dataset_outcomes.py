@@ -250,7 +250,7 @@ def _goal_visual(root: Path, goal_episode: int | None) -> tuple[torch.Tensor, Fe
     torch.manual_seed(0)
     policy = FeelWorldPolicy(tiny_config(goal_dataset_root=str(root), goal_episode=goal_episode)).eval()
     policy._ensure_goal()  # what select_action does first, when no goal was set
-    return policy.goal.visual.clone(), policy
+    return policy.goal.get().visual.clone(), policy
 
 
 def _visual_of_last_frame(policy: FeelWorldPolicy, root: Path, episode: int) -> torch.Tensor:

@@ -186,8 +186,8 @@ def _policy_plan(**overrides):
     """A tiny policy with `overrides`, after one `FeelWorldPolicy.plan` toward a batch frame."""
     pol = tiny_policy(**overrides)
     ctx, past, frames, _ = _context(pol)
-    pol.goal.visual.copy_(_goal(frames)[0])
-    pol.goal.tactile.copy_(_goal(frames)[1])
+    pol.goal.get().visual.copy_(_goal(frames)[0])
+    pol.goal.get().tactile.copy_(_goal(frames)[1])
     pol.plan(ctx, past)
     return pol
 
@@ -224,8 +224,8 @@ def test_planner_precision_bfloat16_runs_the_rollouts_under_autocast(monkeypatch
     for precision in ("float32", "bfloat16"):
         pol = tiny_policy(planner_precision=precision, cem_iterations=1, cem_samples=64)
         ctx, past, frames, _ = _context(pol)
-        pol.goal.visual.copy_(_goal(frames)[0])
-        pol.goal.tactile.copy_(_goal(frames)[1])
+        pol.goal.get().visual.copy_(_goal(frames)[0])
+        pol.goal.get().tactile.copy_(_goal(frames)[1])
         seen.clear()
         results[precision] = pol.plan(ctx, past)
         assert set(seen) == {torch.float32 if precision == "float32" else torch.bfloat16}

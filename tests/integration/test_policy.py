@@ -174,7 +174,7 @@ def test_save_load_bit_identical(tmp_path):
     assert torch.equal(a[0], b[0]) and a[1] == b[1]
     for name, t in pol.state_dict().items():
         assert torch.equal(t, loaded.state_dict()[name]), name
-    assert bool(loaded.goal.is_set) and torch.equal(loaded.goal.visual, pol.goal.visual)
+    assert bool(loaded.goal.is_set) and torch.equal(loaded.goal.get().visual, pol.goal.get().visual)
     # The planner gives the same action too.
     pol.reset()
     loaded.reset()

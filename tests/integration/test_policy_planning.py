@@ -160,11 +160,11 @@ def test_best_cost_equals_a_hand_computed_eq15_on_the_full_recompute(mode):
         fast = latent_planner.plan(*args, generator=torch.Generator().manual_seed(5))
         slow = latent_planner.plan(*args, generator=torch.Generator().manual_seed(5), reference=True)
         ref = pol.model.rollout_reference(ctx, past, result.best)
-        cost, _ = _hand_cost(pol, ref, pol.goal.visual, pol.goal.tactile, 0.7, 2.5, 0.5, mode)
+        cost, _ = _hand_cost(pol, ref, pol.goal.get().visual, pol.goal.get().tactile, 0.7, 2.5, 0.5, mode)
         probe = pol.model.rollout(
             ctx, past, torch.randn(16, 3, 7, generator=torch.Generator().manual_seed(0))
         )
-        probe_cost, gate = _hand_cost(pol, probe, pol.goal.visual, pol.goal.tactile, 0.7, 2.5, 0.5, mode)
+        probe_cost, gate = _hand_cost(pol, probe, pol.goal.get().visual, pol.goal.get().tactile, 0.7, 2.5, 0.5, mode)
         planner_cost, _ = pol.world.cost(probe, 1, pol.goal.get(), pol.planner_settings())
     assert result.best_cost.item() == pytest.approx(cost.item(), rel=1e-4)
     assert torch.allclose(planner_cost[0], probe_cost, rtol=1e-4)
@@ -196,7 +196,7 @@ def test_set_goal_takes_what_the_preprocessor_returns():
     pol.set_goal(processed)
     direct, _ = make(goal=False)
     direct.set_goal({k: v for k, v in observation(batch, 4).items()})
-    assert torch.allclose(pol.goal.visual, direct.goal.visual, atol=1e-6)
+    assert torch.allclose(pol.goal.get().visual, direct.goal.get().visual, atol=1e-6)
     assert bool(pol.goal.is_set)
 
 
@@ -221,7 +221,7 @@ def test_non_finite_observation_is_refused_naming_key_and_index(key, index, valu
 
 def test_all_non_finite_costs_are_refused():
     pol, batch = make()
-    pol.goal.visual.fill_(float("nan"))
+    pol.goal.get().visual.fill_(float("nan"))
     with pytest.raises(ValueError, match="non-finite cost"):
         pol.select_action(observation(batch, 0))
 
@@ -312,5 +312,5 @@ def test_flat_tactile_storage_plans_and_sets_goals_like_points():
     flat_obs = {k: (v.flatten(1) if F.is_tactile_key(k) else v) for k, v in obs.items()}
     points.set_goal(goal)
     flat.set_goal(flat_goal)
-    assert torch.equal(points.goal.tactile, flat.goal.tactile)
+    assert torch.equal(points.goal.get().tactile, flat.goal.get().tactile)
     assert torch.equal(points.select_action(obs), flat.select_action(flat_obs))

@@ -144,7 +144,7 @@ def test_deployment_settings_are_not_saved_with_the_checkpoint(tmp_path):
         assert saved[name] == getattr(defaults, name), name
     loaded = FeelWorldPolicy.from_pretrained(tmp_path / "goal")
     assert loaded.config.plan_trace_path is None and loaded.world.kernels == Kernels()
-    assert torch.equal(loaded.goal.visual, pol.goal.visual)
+    assert torch.equal(loaded.goal.get().visual, pol.goal.get().visual)
     assert pol.config.plan_trace_path == deploy["plan_trace_path"]  # the running policy is untouched
 
 

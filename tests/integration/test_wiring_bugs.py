@@ -227,7 +227,7 @@ def _assert_goal_rows(pol, clouds: dict[str, torch.Tensor]):
         want = {s: pol.tactile_encoder(clouds[s].unsqueeze(0))[0] for s in SENSORS}
     assert not torch.allclose(want["left_finger"], want["right_finger"], atol=1e-3)
     for i, s in enumerate(pol.sensors):
-        assert torch.allclose(pol.goal.tactile[i], want[s], atol=1e-5), (
+        assert torch.allclose(pol.goal.get().tactile[i], want[s], atol=1e-5), (
             f"goal row {i} (the predictions' {s} row) is not the encoding of the {s} goal cloud"
         )
 
@@ -242,7 +242,7 @@ def test_set_goal_keeps_left_and_right_clouds_apart():
     _assert_goal_rows(pol, clouds)
     # The row order is the one the model's tactile predictions (and so Eq. 15) use.
     frames = pol.world.encode({k: v.unsqueeze(1) for k, v in goal.items()})
-    assert torch.allclose(pol.goal.tactile, frames.tactile[0, 0], atol=1e-5)
+    assert torch.allclose(pol.goal.get().tactile, frames.tactile[0, 0], atol=1e-5)
 
 
 def test_goal_from_files_and_from_the_observation_keep_left_and_right_apart(tmp_path):

@@ -36,9 +36,9 @@ def test_goal_from_files_equals_the_same_observation(tmp_path):
     torch.manual_seed(0)
     pol = FeelWorldPolicy(tiny_config())
     pol.set_goal(loaded)
-    goal_visual = pol.goal.visual.clone()
+    goal_visual = pol.goal.get().visual.clone()
     pol.set_goal(obs)
-    assert torch.allclose(goal_visual, pol.goal.visual, atol=1e-6)
+    assert torch.allclose(goal_visual, pol.goal.get().visual, atol=1e-6)
     assert bool(pol.goal.is_set)
 
 
