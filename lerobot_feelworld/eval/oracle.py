@@ -1,0 +1,297 @@
+"""`feelworld-oracle`: the twin itself as the world model, to measure the planning protocol.
+
+A perfect model of the twin is the twin: `TwinOracle` has the verbs of `world.WorldModel`
+(`prepare_context`, `imagine`, `cost`, `chunk`), so the project's own planner
+(`planning.latent_planner.plan`: the same `cem`, bounds, per-step limit, sampling and return
+choices) plans through it unchanged. `prepare_context` snapshots the full physics state;
+`imagine` restores it for every candidate and steps the twin through the candidate's actions,
+recording the privileged state the cost reads; the real episode is untouched.
+
+The cost is the `state` cost: the privileged state s = (tool point, gripper opening, object
+position), each in cm, compared with the goal entry's by the planner's own visual-only Eq. 15
+(mean absolute distance, summed over the horizon). The goal schedule is the scripted expert's
+states on the episode's own seed, through the policy's own `GoalStore` (every K-th control
+step, a budget per entry, the last entry holds).
+
+    python -m lerobot_feelworld.eval.oracle --task chip --seeds 500000:500010 \
+        --policy.goal_schedule=every:3 --policy.goal_budget=4 --policy.cem_init_std=0.3 --out oracle_chip.json
+
+The protocol's knobs take the policy config's names (`--policy.<field>=<value>`, see `Protocol`).
+
+Not here yet: the `latent` cost (render the candidates, encode them with a checkpoint's frozen
+encoders) and a `twin_oracle` policy type for `lerobot-eval`; see the project notes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import add_policy_override_help, log_to_console, one_line_errors, policy_overrides
+from lerobot_feelworld.goals import GoalStore, parse_schedule, schedule_frames
+from lerobot_feelworld.planning.costs import planning_cost
+from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
+from lerobot_feelworld.world import Goal
+from lerobot_feelworld.world_model.model import Frames
+
+logger = logging.getLogger(__name__)
+
+STATE_DIM = 7  # tool point (3), gripper opening (1), object position (3), each in cm
+SIG = mujoco.mjtState.mjSTATE_INTEGRATION
+TERMINAL = ("success", "broken", "bruised", "jammed")
+
+
+def privileged(sim) -> np.ndarray:
+    """s = (tool point, gripper opening, object position) in cm (7,)."""
+    tcp, _ = sim.tcp()
+    opening_cm = 0.1 * float(sim.state()[-1])
+    obj = sim.task.object_pos(sim.data)
+    return np.concatenate([100.0 * tcp, [opening_cm], 100.0 * np.asarray(obj)]).astype(np.float32)
+
+
+@dataclass
+class TwinSnapshot:
+    """Everything a control step of the twin reads or changes: the integration state (qpos, qvel,
+    controls, warm start, active welds), the model fields tasks change at run time (weld poses,
+    colours), the task's latched events, the held command and the tick count."""
+
+    state: np.ndarray
+    eq_data: np.ndarray
+    geom_rgba: np.ndarray
+    events: dict
+    command: np.ndarray
+    time_ticks: int
+
+    @classmethod
+    def take(cls, sim) -> TwinSnapshot:
+        state = np.empty(mujoco.mj_stateSize(sim.model, SIG))
+        mujoco.mj_getState(sim.model, sim.data, state, SIG)
+        return cls(
+            state=state,
+            eq_data=sim.model.eq_data.copy(),
+            geom_rgba=sim.model.geom_rgba.copy(),
+            events=copy.deepcopy(sim.task.events),
+            command=sim.command.copy(),
+            time_ticks=sim.time_ticks,
+        )
+
+    def restore(self, sim) -> None:
+        mujoco.mj_setState(sim.model, sim.data, self.state, SIG)
+        sim.model.eq_data[:] = self.eq_data
+        sim.model.geom_rgba[:] = self.geom_rgba
+        sim.task.events = copy.deepcopy(self.events)
+        sim.command = self.command.copy()
+        sim.time_ticks = self.time_ticks
+        sim._readings = None
+        mujoco.mj_forward(sim.model, sim.data)
+
+
+@dataclass
+class OraclePrediction:
+    visual: Tensor  # (N, H, 1, STATE_DIM): the privileged state after each imagined step
+    contact_logit: None = None
+    slip_logit: None = None
+    tactile: None = None
+
+
+class TwinOracle:
+    """The twin as a world model with the planner's verbs (see the module notes)."""
+
+    sensors: list[str] = []
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.n_imagined = 0  # control steps imagined (for the timing report)
+
+    def prepare_context(self, context: Frames, past_actions: Tensor) -> TwinSnapshot:
+        return TwinSnapshot.take(self.sim)
+
+    def imagine(self, snapshot: TwinSnapshot, plan: Tensor) -> OraclePrediction:
+        actions = plan.detach().cpu().double().numpy()
+        out = np.empty((actions.shape[0], actions.shape[1], 1, STATE_DIM), np.float32)
+        for i, seq in enumerate(actions):
+            snapshot.restore(self.sim)
+            for k, action in enumerate(seq):
+                self.sim.step(action)
+                out[i, k, 0] = privileged(self.sim)
+        self.n_imagined += actions.shape[0] * actions.shape[1]
+        snapshot.restore(self.sim)
+        return OraclePrediction(visual=torch.from_numpy(out))
+
+    def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> OraclePrediction:
+        return self.imagine(self.prepare_context(context, past_actions), plan)
+
+    def cost(self, pred: OraclePrediction, rows: int, goal: Goal, settings) -> tuple[Tensor, dict[str, Tensor]]:
+        """The planner's own Eq. 15 in its visual-only form on the privileged state."""
+        visual = pred.visual.view(rows, -1, *pred.visual.shape[1:])
+        return planning_cost(visual, goal.visual, mode="visual_only")
+
+    def chunk(self, samples: int, device_type: str) -> int:
+        return samples
+
+
+def expert_states(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], str]:
+    """The privileged state after each control step of the scripted expert on `seed`."""
+    from lerobot_feelworld.sim.expert import Expert
+
+    sim.reset(seed)
+    expert = Expert(sim, None, np.random.default_rng(seed))
+    states = []
+    for _ in range(max_steps):
+        sim.step(expert.act())
+        states.append(privileged(sim))
+        if sim.outcome() in TERMINAL:
+            break
+    return states, sim.outcome()
+
+
+@dataclass
+class Protocol:
+    """The planning protocol measured: the policy's knobs, by the config's names."""
+
+    goal_schedule: str = "every:3"
+    goal_budget: int = 4
+    goal_reach: float = 0.0
+    cem_samples: int = 32
+    cem_horizon: int = 6
+    cem_elites: int = 8
+    cem_iterations: int = 4
+    cem_init_std: float = 0.3  # in units of the per-step bound (`cem_init_std_unit='step'`)
+    cem_min_std: float = 0.05
+    cem_return: str = "best"
+    cem_warm_start: bool = False
+    n_action_steps: int = 2
+    episode_length: int = 50
+
+
+def run_episode(task: str, seed: int, p: Protocol, sim=None) -> dict:
+    """One closed-loop episode of the oracle planner on the twin's `seed`."""
+    from lerobot_feelworld.sim.core import TwinSim
+
+    sim = sim or TwinSim(task)
+    states, expert_outcome = expert_states(sim, seed)
+    frames = schedule_frames(p.goal_schedule, len(states))
+    store = GoalStore((1, STATE_DIM), [], 0, capacity=len(frames))
+    store.set_schedule([Goal(torch.from_numpy(states[f]).view(1, STATE_DIM)) for f in frames])
+    sim.reset(seed)
+    oracle = TwinOracle(sim)
+    settings = PlannerSettings(
+        cem_samples=p.cem_samples, cem_horizon=p.cem_horizon, cem_elites=p.cem_elites,
+        cem_iterations=p.cem_iterations, cem_init_std=p.cem_init_std, cem_min_std=p.cem_min_std,
+        planner_cost="visual_only", w_tactile=0.0, w_slip=0.0, gate_threshold=0.5,
+    )  # fmt: skip
+    step_bound = torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA, dtype=torch.float32)
+    low = torch.tensor(F.IMETA_Y1_ACTION_LOW, dtype=torch.float32)
+    high = torch.tensor(F.IMETA_Y1_ACTION_HIGH, dtype=torch.float32)
+    dummy = Frames(visual=torch.zeros(1, 1, 1, 1), tactile=None, state=torch.zeros(1, 1, 7), contact=None)
+    generator = torch.Generator().manual_seed(seed)
+    queue: list[np.ndarray] = []
+    warm, last, outcome, steps, goal_index, t0 = None, None, "running", 0, [], time.perf_counter()
+    for step in range(p.episode_length):
+        if not queue:
+            if step:
+                store.advance(torch.from_numpy(privileged(sim)).view(1, 1, STATE_DIM), p.n_action_steps,
+                              p.goal_budget, p.goal_reach)  # fmt: skip
+            goal_index.append(store.index)
+            hold = torch.from_numpy(sim.command.astype(np.float32)).view(1, 7)
+            start = hold if last is None else last
+            mean = warm if warm is not None else start.unsqueeze(1).expand(1, p.cem_horizon, 7)
+            result = plan(
+                oracle, dummy, torch.zeros(1, 0, 7), store.get(), settings, low=low, high=high,
+                generator=generator, init_mean=mean, start=start, max_delta=step_bound,
+                init_std=p.cem_init_std * step_bound,
+            )  # fmt: skip
+            chosen = result.best if p.cem_return == "best" else result.mean
+            if p.cem_warm_start:
+                tail = result.mean[:, -1:].expand(-1, p.n_action_steps, -1)
+                warm = torch.cat([result.mean[:, p.n_action_steps :], tail], dim=1)
+            queue = [a for a in chosen[0, : p.n_action_steps]]
+        action = queue.pop(0)
+        sim.step(action.double().numpy())
+        last = action.view(1, 7)
+        steps = step + 1
+        outcome = sim.outcome()
+        if outcome in TERMINAL:
+            break
+    return {
+        "seed": seed,
+        "outcome": outcome,
+        "steps": steps,
+        "expert_outcome": expert_outcome,
+        "expert_steps": len(states),
+        "schedule_frames": frames,
+        "goal_index_per_replan": goal_index,
+        "peak_grip_n": float(sim.task.events.get("peak_grip_n", 0.0)),
+        "imagined_steps": oracle.n_imagined,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _seeds(spec: str) -> list[int]:
+    if ":" in spec:
+        a, b = (int(x) for x in spec.split(":"))
+        return list(range(a, b))
+    return [int(x) for x in spec.split(",")]
+
+
+def main(argv: list[str] | None = None) -> None:
+    from tqdm import tqdm
+
+    from lerobot_feelworld.eval.closed_loop_report import wilson_interval
+
+    log_to_console()
+    # Candidates clipped in float32 by the CEM meet the twin's float64 bound within rounding: the
+    # safety module's per-step "binds" notes would flood the log.
+    logging.getLogger("lerobot_feelworld.sim.safety").setLevel(logging.WARNING)
+    ap = argparse.ArgumentParser(prog="feelworld-oracle", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", required=True, choices=("chip", "fruit", "usb"))
+    ap.add_argument("--seeds", default="500000:500010", help="A:B (range) or a,b,c")
+    ap.add_argument("--out", type=Path, required=True, help="JSON report")
+    add_policy_override_help(ap)
+    args, extra = ap.parse_known_args(argv)
+    with one_line_errors("feelworld-oracle: error", ValueError):
+        protocol = Protocol(**policy_overrides(extra, Protocol()))
+        parse_schedule(protocol.goal_schedule)
+        if protocol.cem_return not in ("best", "mean"):
+            raise ValueError(f"--policy.cem_return must be best or mean, got {protocol.cem_return!r}")
+    from lerobot_feelworld.sim.core import TwinSim
+
+    sim = TwinSim(args.task)
+    rows = []
+    for seed in tqdm(_seeds(args.seeds), desc=f"oracle {args.task}"):
+        rows.append(run_episode(args.task, seed, protocol, sim))
+        logger.info("seed %d: %s in %d steps (%.0f s)", seed, rows[-1]["outcome"], rows[-1]["steps"], rows[-1]["seconds"])
+    wins = sum(r["outcome"] == "success" for r in rows)
+    lo, hi = wilson_interval(wins, len(rows))
+    outcomes: dict[str, int] = {}
+    for r in rows:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+    report = {
+        "task": args.task,
+        "cost": "state",
+        "protocol": protocol.__dict__,
+        "n": len(rows),
+        "successes": wins,
+        "success_rate": wins / len(rows),
+        "ci95": [lo, hi],
+        "outcomes": outcomes,
+        "episodes": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1))
+    logger.info("%s: %d / %d success (95%% CI %.2f-%.2f), outcomes %s", args.task, wins, len(rows), lo, hi, outcomes)
+
+
+if __name__ == "__main__":
+    main()

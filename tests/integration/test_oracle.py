@@ -1,0 +1,112 @@
+"""The twin as an oracle world model (`eval/oracle.py`): its imagined rollouts are the twin's own
+steps bit for bit, the real episode is untouched, its cost is the planner's Eq. 15, and the
+project's planner runs through it unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_feelworld.eval import oracle as O
+from lerobot_feelworld.planning.costs import planning_cost
+from lerobot_feelworld.world import Goal
+from lerobot_feelworld.world_model.model import Frames
+
+pytest.importorskip("mujoco")
+
+
+@pytest.fixture(scope="module")
+def sim():
+    from lerobot_feelworld.sim.core import TwinSim
+
+    return TwinSim("chip")
+
+
+def _advance_with_expert(sim, seed, steps):
+    from lerobot_feelworld.sim.expert import Expert
+
+    sim.reset(seed)
+    expert = Expert(sim, None, np.random.default_rng(seed))
+    for _ in range(steps):
+        sim.step(expert.act())
+    return expert
+
+
+def _actions(sim, n, h, seed):
+    rng = np.random.default_rng(seed)
+    base = sim.command.astype(np.float32)
+    return torch.from_numpy(base + rng.normal(0, 0.05, size=(n, h, 7)).astype(np.float32) * [1, 1, 1, 1, 1, 1, 60])
+
+
+def test_imagined_steps_equal_the_twins_own_steps_bit_for_bit(sim):
+    _advance_with_expert(sim, 500001, 28)  # near the grasp: contact and welds are in play
+    plan = _actions(sim, 3, 4, 0)
+    oracle = O.TwinOracle(sim)
+    before = O.TwinSnapshot.take(sim)
+    pred = oracle.imagine(oracle.prepare_context(None, None), plan)
+    after = O.TwinSnapshot.take(sim)
+    assert np.array_equal(before.state, after.state) and after.events == before.events  # untouched
+    for i in range(plan.shape[0]):  # a fresh replay of the same seed and steps, then the candidate
+        _advance_with_expert(sim, 500001, 28)
+        for k in range(plan.shape[1]):
+            sim.step(plan[i, k].double().numpy())
+            assert np.array_equal(pred.visual[i, k, 0].numpy(), O.privileged(sim)), (i, k)
+    assert oracle.n_imagined == 12
+
+
+def test_a_snapshot_restores_what_the_task_latches(sim):
+    _advance_with_expert(sim, 500002, 30)
+    snap = O.TwinSnapshot.take(sim)
+    sim.task.events["broken"] = True
+    sim.model.eq_data[:] += 1.0
+    sim.step(sim.command + 0.1)
+    snap.restore(sim)
+    again = O.TwinSnapshot.take(sim)
+    assert np.array_equal(again.state, snap.state) and np.array_equal(again.eq_data, snap.eq_data)
+    assert again.events == snap.events and not again.events["broken"]
+
+
+def test_the_oracle_cost_is_the_planners_visual_eq15(sim):
+    sim.reset(500003)
+    oracle = O.TwinOracle(sim)
+    plan = _actions(sim, 4, 3, 1)
+    pred = oracle.imagine(oracle.prepare_context(None, None), plan)
+    goal = Goal(torch.from_numpy(O.privileged(sim)).view(1, O.STATE_DIM) + 1.0)
+    cost, _ = oracle.cost(pred, 1, goal, None)
+    by_hand = (pred.visual[:, :, 0] - goal.visual[0]).abs().mean(-1).sum(-1)  # mean |s - g| over the horizon
+    torch.testing.assert_close(cost[0], by_hand)
+    torch.testing.assert_close(cost, planning_cost(pred.visual.unsqueeze(0), goal.visual, mode="visual_only")[0])
+
+
+def test_the_projects_planner_runs_through_the_oracle(sim, monkeypatch):
+    """One replan of `run_episode`'s kind: the planner's candidates are what the oracle imagines,
+    and the chosen sequence honours the per-step bound from the held command."""
+    from lerobot_feelworld import features as F
+    from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
+
+    sim.reset(500004)
+    oracle = O.TwinOracle(sim)
+    settings = PlannerSettings(
+        cem_samples=6, cem_horizon=2, cem_elites=2, cem_iterations=2, cem_init_std=1.0, cem_min_std=0.05,
+        planner_cost="visual_only", w_tactile=0.0, w_slip=0.0, gate_threshold=0.5,
+    )  # fmt: skip
+    hold = torch.from_numpy(sim.command.astype(np.float32)).view(1, 7)
+    bound = torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA)
+    goal = Goal(torch.from_numpy(O.privileged(sim)).view(1, O.STATE_DIM))
+    dummy = Frames(visual=torch.zeros(1, 1, 1, 1), tactile=None, state=torch.zeros(1, 1, 7), contact=None)
+    result = plan(oracle, dummy, torch.zeros(1, 0, 7), goal, settings, start=hold, max_delta=bound,
+                  init_mean=hold.unsqueeze(1).expand(1, 2, 7), generator=torch.Generator().manual_seed(0))  # fmt: skip
+    assert oracle.n_imagined == 6 * 2 * 2
+    steps = torch.diff(torch.cat([hold.unsqueeze(1), result.best], dim=1), dim=1).abs()
+    assert (steps <= bound + 1e-5).all()
+    assert result.best_cost.item() <= result.history[0]["iteration_best_cost"].item() + 1e-6
+
+
+def test_an_episode_follows_the_expert_schedule(sim):
+    p = O.Protocol(cem_samples=4, cem_elites=2, cem_iterations=1, cem_horizon=2, episode_length=6, goal_schedule="every:3",
+                   goal_budget=2)  # fmt: skip
+    row = O.run_episode("chip", 500005, p, sim)
+    assert row["steps"] == 6 and row["schedule_frames"][:2] == [3, 6]
+    assert row["goal_index_per_replan"] == [0, 1, 2]  # a budget of 2 = one replan of 2 steps each
+    assert row["imagined_steps"] == 3 * 4 * 1 * 2
