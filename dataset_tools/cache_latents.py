@@ -110,7 +110,7 @@ def _encode_episode(src, policy, lo: int, hi: int, in_keys: list[str], batch_siz
             if is_tactile_key(k):
                 batch[k] = as_points(batch[k], tactile_points_of(src.meta.features[k]))
         with torch.no_grad():
-            lat = policy.world.encode_latents(batch)
+            lat = policy.world.raw_latents(batch)  # the encoders' own scale; the policy normalises
         items_all += items
         latents_all.append({k: v.float().cpu().numpy() for k, v in lat.items()})
     return items_all, {k: np.concatenate([d[k] for d in latents_all]) for k in latents_all[0]}

@@ -93,6 +93,12 @@ class FeelWorldConfig(PreTrainedConfig):
     # Hard gate g_t = 1[c_hat_t >= gate_threshold] in rollouts and at inference (Eq. 12).
     gate_threshold: float = 0.5
 
+    # z-score every latent the model reads (observed, cached, goal) with per-dimension statistics
+    # of the frozen encoders' latents over the training set (`world.LatentNorm`: the dataset's
+    # statistics of a latent cache, else fitted on the first training batch), so that the context
+    # noise sigma of Eq. 13, the lambda weights and the planner's distances act on a known scale.
+    normalize_latents: bool = True
+
     # Heads (Eq. 3-8)
     # Kernel of the causal 1-D convolution of the slip head H_s (Eq. 7).
     slip_kernel: int = 3

@@ -34,7 +34,7 @@ from lerobot_feelworld.planning.latent_planner import PlannerSettings
 # Registers the processor steps, so that a saved pipeline loads by registry name.
 from lerobot_feelworld.processor_feelworld import FeelWorldBatchStep  # noqa: F401
 from lerobot_feelworld.video import quiet_torchcodec_fallback
-from lerobot_feelworld.world import WorldModel, label
+from lerobot_feelworld.world import LatentNorm, WorldModel, label
 from lerobot_feelworld.world_model.encoders import TactileEncoder, VisionEncoder
 from lerobot_feelworld.world_model.kernels import Kernels
 from lerobot_feelworld.world_model.model import FeelWorldModel, Frames
@@ -155,6 +155,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
         visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
         self.goal = GoalStore(visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity)
+        # The latents' per-dimension statistics (`world.LatentNorm`), kept with the checkpoint.
+        self.latent_norm = LatentNorm(
+            self.vision_encoder.dim, self.config.sizes.tactile_dim, enabled=self.config.normalize_latents
+        )
 
     @property
     def world(self) -> WorldModel:
@@ -172,11 +176,14 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 tactile_points=points,
                 n_context=self.config.n_context,
                 kernels=kernels,
+                norm=self.latent_norm,
             )
         return self._world
 
     # Set-up helpers
     def _set_stats(self, stats: dict[str, dict[str, Tensor]]) -> None:
+        if self.latent_norm.set_from_dataset_stats(stats, self.sensors):
+            logger.info("Latent statistics from the dataset's (cached latents)")
         a, q = stats.get(F.ACTION_KEY), stats.get(F.STATE_KEY)
         if a is None or q is None:
             return
@@ -304,6 +311,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 f"FeelWorld computes a batch-mean loss only, got reduction={reduction!r}"
             )
         cfg = self.config
+        if self.training and cfg.normalize_latents and not bool(self.latent_norm.is_set):
+            # No statistics from the dataset (images, not cached latents): from the first batch.
+            with torch.no_grad():
+                self.latent_norm.fit(self.world.raw_latents(batch), self.sensors)
+            logger.info("Latent statistics fitted on the first training batch")
         frames = self.world.encode(batch)
         b, w = frames.visual.shape[:2]
         if w != cfg.window:

@@ -28,6 +28,85 @@ from lerobot_feelworld.world_model.kernels import Kernels
 from lerobot_feelworld.world_model.model import ContextState, FeelWorldModel, Frames, Prediction
 
 
+class LatentNorm(nn.Module):
+    """Per-dimension statistics of the frozen encoders' latents: every latent the world model
+    reads (observed, cached, goal) is z-scored with them, so that the dynamics' inputs, the
+    losses, the context noise of Eq. 13 and the planner's distances all work on a known scale
+    (the paper's latents come from LayerNorm'd ViT features; a tactile autoencoder's latents
+    can vary by 1e-4). Visual statistics (D_v,) over tokens and frames, tactile (d_tau,) over
+    sensors and frames. Set from the dataset's statistics (a latent cache has them) or fitted on
+    the first training batch; identity until set, or when `enabled` is False."""
+
+    def __init__(self, visual_dim: int, tactile_dim: int, enabled: bool = True):
+        super().__init__()
+        self.enabled = enabled
+        self.register_buffer("visual_mean", torch.zeros(visual_dim))
+        self.register_buffer("visual_std", torch.ones(visual_dim))
+        self.register_buffer("tactile_mean", torch.zeros(tactile_dim))
+        self.register_buffer("tactile_std", torch.ones(tactile_dim))
+        self.register_buffer("is_set", torch.zeros((), dtype=torch.bool))
+
+    MIN_STD = 1e-6
+
+    def _store(self, v_mean, v_std, t_mean=None, t_std=None) -> None:
+        self.visual_mean.copy_(v_mean)
+        self.visual_std.copy_(v_std.clamp(min=self.MIN_STD))
+        if t_mean is not None:
+            self.tactile_mean.copy_(t_mean)
+            self.tactile_std.copy_(t_std.clamp(min=self.MIN_STD))
+        self.is_set.fill_(True)
+
+    def set_from_dataset_stats(self, stats: dict, sensors: list[str]) -> bool:
+        """From LeRobot's dataset statistics of the cached latents, where the dataset has them."""
+        v = stats.get(F.VISUAL_LATENT_KEY)
+        if v is None or v.get("mean") is None:
+            return False
+        as_t = lambda x: torch.as_tensor(x, dtype=torch.float32).reshape(-1)  # noqa: E731
+        v_mean, v_std = as_t(v["mean"]), as_t(v["std"])
+        if v_mean.numel() != self.visual_mean.numel():
+            return False  # per-token statistics of another layout: fit instead
+        t = [stats.get(F.tactile_latent_key(s)) for s in sensors]
+        if sensors and all(x is not None and x.get("mean") is not None for x in t):
+            means = torch.stack([as_t(x["mean"]) for x in t])
+            second = torch.stack([as_t(x["std"]) ** 2 + as_t(x["mean"]) ** 2 for x in t]).mean(0)
+            t_mean = means.mean(0)
+            self._store(v_mean, v_std, t_mean, (second - t_mean**2).clamp(min=0).sqrt())
+        else:
+            self._store(v_mean, v_std)
+        return True
+
+    @torch.no_grad()
+    def fit(self, latents: dict[str, Tensor], sensors: list[str]) -> None:
+        """From raw latents (any leading axes) of a batch."""
+        v = latents[F.VISUAL_LATENT_KEY].float().reshape(-1, self.visual_mean.numel())
+        if sensors:
+            t = torch.cat([latents[F.tactile_latent_key(s)].float().reshape(-1, self.tactile_mean.numel()) for s in sensors])
+            self._store(v.mean(0), v.std(0, unbiased=False), t.mean(0), t.std(0, unbiased=False))
+        else:
+            self._store(v.mean(0), v.std(0, unbiased=False))
+
+    @property
+    def active(self) -> bool:
+        return self.enabled and bool(self.is_set)
+
+    def normalise(self, latents: dict[str, Tensor], sensors: list[str]) -> dict[str, Tensor]:
+        if not self.active:
+            return latents
+        out = dict(latents)
+        out[F.VISUAL_LATENT_KEY] = (latents[F.VISUAL_LATENT_KEY] - self.visual_mean) / self.visual_std
+        for s in sensors:
+            key = F.tactile_latent_key(s)
+            out[key] = (latents[key] - self.tactile_mean) / self.tactile_std
+        return out
+
+    def raw_visual(self, x: Tensor) -> Tensor:
+        """Normalised visual latents (..., D_v) back to the encoder's scale (for decoders)."""
+        return x * self.visual_std.to(x.device) + self.visual_mean.to(x.device) if self.active else x
+
+    def raw_tactile(self, x: Tensor) -> Tensor:
+        return x * self.tactile_std.to(x.device) + self.tactile_mean.to(x.device) if self.active else x
+
+
 @dataclass
 class Goal:
     """Goal latents: visual (S, D_v) and tactile (M, d_tau) or None."""
@@ -50,6 +129,7 @@ class WorldModel:
         tactile_points: dict[str, int],
         n_context: int,
         kernels: Kernels,
+        norm: LatentNorm | None = None,
     ):
         self.model = model
         self.vision_encoder = vision_encoder
@@ -59,6 +139,7 @@ class WorldModel:
         self.tactile_points = dict(tactile_points)  # N per sensor, where clouds were trained on
         self.n_context = n_context
         self.kernels = kernels
+        self.norm = norm
 
     # Sizes
     @property
@@ -89,12 +170,17 @@ class WorldModel:
 
     # Encoding
     def encode_latents(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Latents of a batch: images (B, [T,] 3, H, W) and point clouds (B, [T,] N, 3) or flat
-        (B, [T,] 3N) ->
+        """`raw_latents` on the world model's scale (`LatentNorm`): what every verb reads."""
+        raw = self.raw_latents(batch)
+        return raw if self.norm is None else self.norm.normalise(raw, self.sensors)
+
+    def raw_latents(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The frozen encoders' latents of a batch: images (B, [T,] 3, H, W) and point clouds
+        (B, [T,] N, 3) or flat (B, [T,] 3N) ->
 
         {"observation.latent.visual": (B, [T,] S, D_v),
          "observation.latent.tactile.<sensor>": (B, [T,] d_tau)}.
-        Latents already in the batch are passed through.
+        Latents already in the batch (a latent cache's) are passed through.
         """
         out: dict[str, Tensor] = {}
         if F.VISUAL_LATENT_KEY in batch:

@@ -75,6 +75,19 @@ class Episode:
         return int(self.raw[F.STATE_KEY].shape[0])
 
 
+class OnRawLatents(torch.nn.Module):
+    """A decoder of the encoders' latents, fed the world model's normalised latents."""
+
+    def __init__(self, decoder: torch.nn.Module, to_raw):
+        super().__init__()
+        self.decoder = decoder
+        self.to_raw = to_raw
+        self.image_hw = getattr(decoder, "image_hw", None)
+
+    def forward(self, latent: Tensor, *args) -> Tensor:
+        return self.decoder(self.to_raw(latent), *args)
+
+
 def table_horizon(settings: Settings) -> int:
     """`table_horizon` if evaluated, else the largest evaluated horizon below it, else the smallest."""
     hs = sorted(settings.horizons)
@@ -271,6 +284,11 @@ def evaluate_checkpoint(
         skipped["tactile"] = f"no tactile input or prediction (ablation={cfg.ablation!r})"
     vdec = visual_decoder[0] if visual_decoder else None
     tdec = tactile_decoder[0] if tactile_decoder and has_tactile else None
+    # Decoders were trained on the encoders' own latents: predictions go back to that scale.
+    if vdec is not None and world.norm is not None:
+        vdec = OnRawLatents(vdec, world.norm.raw_visual)
+    if tdec is not None and world.norm is not None:
+        tdec = OnRawLatents(tdec, world.norm.raw_tactile)
     if vdec is None:
         skipped["pixel"] = visual_decoder[1] if visual_decoder else "no --decoder given"
     if tdec is None and has_tactile:

@@ -8,7 +8,7 @@ choices) plans through it unchanged. `prepare_context` snapshots the full physic
 recording the privileged state the cost reads; the real episode is untouched.
 
 The cost is the `state` cost: the privileged state s = (tool point, gripper opening, object
-position), each in cm, compared with the goal entry's by the planner's own visual-only Eq. 15
+position, each in cm, and the tool's orientation), compared with the goal entry's by the planner's own visual-only Eq. 15
 (mean absolute distance, summed over the horizon). The goal schedule is the scripted expert's
 states on the episode's own seed, through the policy's own `GoalStore` (every K-th control
 step, a budget per entry, the last entry holds).
@@ -47,17 +47,21 @@ from lerobot_feelworld.world_model.model import Frames
 
 logger = logging.getLogger(__name__)
 
-STATE_DIM = 7  # tool point (3), gripper opening (1), object position (3), each in cm
+# tool point (3), gripper opening (1), object position (3), each in cm; the tool's x and z axes (6),
+# x10 (0.1 rad of tilt or yaw weighs as 1 cm)
+STATE_DIM = 13
+ORIENTATION_WEIGHT = 10.0
 SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 TERMINAL = ("success", "broken", "bruised", "jammed")
 
 
 def privileged(sim) -> np.ndarray:
-    """s = (tool point, gripper opening, object position) in cm (7,)."""
-    tcp, _ = sim.tcp()
+    """s = (tool point, gripper opening, object position) in cm and the tool's orientation (13,)."""
+    tcp, rot = sim.tcp()
     opening_cm = 0.1 * float(sim.state()[-1])
     obj = sim.task.object_pos(sim.data)
-    return np.concatenate([100.0 * tcp, [opening_cm], 100.0 * np.asarray(obj)]).astype(np.float32)
+    axes = ORIENTATION_WEIGHT * np.concatenate([rot[:, 0], rot[:, 2]])
+    return np.concatenate([100.0 * tcp, [opening_cm], 100.0 * np.asarray(obj), axes]).astype(np.float32)
 
 
 @dataclass

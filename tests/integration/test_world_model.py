@@ -181,6 +181,7 @@ def test_rollout_feeds_own_predictions(policy):
 
 def test_context_noise_only_in_training(policy):
     batch = training_batch(policy.config)
+    policy.latent_norm.fit(policy.world.raw_latents(batch), policy.sensors)  # as the first training batch does
     policy.eval()
     with torch.no_grad():
         a, b = policy.forward(batch)[1], policy.forward(batch)[1]
