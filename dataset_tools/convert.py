@@ -10,6 +10,14 @@ so a rerun skips finished episodes and an interrupted run leaves nothing half-wr
         [--vision-only] [--skip-bad] [--workers N] [--vcodec h264] [--resize 240x320]
         [--format v3.0|v2.1] [--push-to-hub] [--verbose]
 
+`feelworld-convert --from-lerobot SRC_ROOT --repo-id user/name --root OUT` rewrites a dataset
+recorded by stock `lerobot-record` / `lerobot-rollout` with `--robot.type=imeta_y1` (tactile data
+folded into `observation.state`) into the same layout (`from_lerobot.py`).
+
+Before each commit every video frame of the new episodes is checked against the table
+(`video_check.py`, packet times, no decoding): episodes that fail are rolled back, so a rerun
+writes them again.
+
 Recordings that say what happened (the twin's demos: `attrs["outcome"]`, `perturbation`,
 `sim_seed`, `sim_hidden`) keep it: `<root>/meta/feelworld_episodes.jsonl` holds one record per
 episode index (source file, task, frames, origin, outcome, success, perturbation, seed,
@@ -20,22 +28,17 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
-import contextlib
 import dataclasses
 import logging
 import multiprocessing as mp
-import os
+import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from lerobot_feelworld.features import (
-    CONTACT_KEY,
     DEFAULT_TACTILE_STORAGE,
-    SLIP_KEY,
     TACTILE_STORAGES,
     build_features,
     camera_of,
@@ -43,15 +46,28 @@ from lerobot_feelworld.features import (
     split_keys,
     tactile_points_of,
 )
-from lerobot_feelworld.goals import SUCCESS
 from lerobot_feelworld.video import video_backend
 
+from .conversion import (
+    ConversionReport,
+    VerificationError,
+    episode_meta,
+    quiet_video_encoder,
+    verify,
+)
 from .episode import EpisodeSpec, PreparedEpisode, check_schema, label_totals, prepare_episode
 from .errors import RawDataError
 from .imeta_hdf5 import COLOUR_ORDERS
-from .journal import Journal, RootLockedError, SourcesChangedError, WriterSession, file_identity
+from .journal import (
+    EpisodeCheckError,
+    RootLockedError,
+    SourcesChangedError,
+    WriterSession,
+    file_identity,
+)
 from .readers import READER_NAMES, get_reader
 from .resample import ACTION_MODES
+from .video_check import check_episode_videos
 
 logger = logging.getLogger(__name__)
 
@@ -59,24 +75,6 @@ ROBOT_TYPE = "imeta_y1"
 FORMATS = ("v3.0", "v2.1")
 # Files this project's own tools write into a raw folder: no episode, and not worth a warning.
 OWN_RAW_FILES = ("sim_demos.json",)  # feelworld-sim-demos' run summary
-# Keys of each line of meta/feelworld_episodes.jsonl (after `episode_index`), from the journal record.
-EPISODE_RECORD_KEYS = (
-    "name",
-    "source",
-    "task",
-    "frames",
-    "origin",
-    "outcome",
-    "success",
-    "perturbation",
-    "seed",
-    "hidden",
-)
-# SVT-AV1 (LeRobot's default `libsvtav1`) prints its banner and settings, about 20 lines per
-# video file, to stderr from C: libav's log level and Python's logging do not reach it. Its own
-# `SVT_LOG` variable does (0 fatal, 1 error, 2 warning, 3 info); it is read each time an encoder
-# is created, so setting it before the writer starts covers every encoder of the run.
-SVT_LOG_ENV, SVT_LOG_QUIET = "SVT_LOG", "1"
 
 
 @dataclass
@@ -107,6 +105,9 @@ class ConvertConfig:
     raw_fps: float = 30.0  # rate of recordings that do not state theirs (the official recorder's)
     colour_order: str = "recorder"  # see imeta_hdf5.COLOUR_ORDERS
     refuse_frame_skipping: bool = False  # refuse files that look recorded with skip_static_data
+    limit_check: bool = (
+        True  # refuse joint / gripper values outside the arm's limits (imeta_hdf5.check_limits)
+    )
     # "flat" (3N,), which lerobot-edit-dataset can edit, or "points" (N, 3); see features.TACTILE_STORAGES
     tactile_storage: str = DEFAULT_TACTILE_STORAGE
     format: str = "v3.0"
@@ -172,48 +173,6 @@ class ConvertConfig:
         }
 
 
-@dataclass
-class ConversionReport:
-    root: str
-    converted: list[dict] = field(default_factory=list)  # this run
-    already_done: int = 0
-    skipped: list[dict] = field(default_factory=list)
-    episodes: int = 0  # in the dataset
-    frames: int = 0
-    labels_raw: dict = field(default_factory=dict)
-    labels_out: dict = field(default_factory=dict)
-    verification: dict = field(default_factory=dict)
-    seconds: float = 0.0
-    raw_frames_converted: int = 0
-    ignored: list[str] = field(default_factory=list)  # entries of the raw folder that are no episode
-
-    def summary(self) -> str:
-        lines = [
-            f"dataset {self.root}: {self.episodes} episodes, {self.frames} frames "
-            f"({len(self.converted)} converted now, {self.already_done} already done, {len(self.skipped)} skipped)",
-        ]
-        if self.converted and self.seconds > 0:
-            out_frames = sum(e["frames"] for e in self.converted)
-            lines.append(
-                f"throughput: {self.raw_frames_converted / self.seconds:.1f} raw frames/s, "
-                f"{out_frames / self.seconds:.1f} output frames/s, {len(self.converted) / self.seconds:.2f} episodes/s"
-            )
-        if self.labels_raw:
-            r, o = self.labels_raw, self.labels_out
-            lines.append("labels          frames  contact share  slip share  (slip frames)")
-            lines.append(
-                f"  before (raw) {r['frames']:8d}  {r['contact_share']:13.4f}  {r['slip_share']:10.4f}  ({r['slip_frames']})"
-            )
-            lines.append(
-                f"  after        {o['frames']:8d}  {o['contact_share']:13.4f}  {o['slip_share']:10.4f}  ({o['slip_frames']})"
-            )
-        for s in self.skipped:
-            lines.append(f"skipped {s['source']}: {s['error']}")
-        for name in self.ignored:
-            lines.append(f"ignored {name}: not named episode_<i>.hdf5")
-        return "\n".join(lines)
-
-
 def _prepare_safe(
     reader_name: str, reader_kw: dict, path: Path, spec: EpisodeSpec
 ) -> PreparedEpisode | RawDataError:
@@ -230,7 +189,7 @@ def _prepared(
     cfg: ConvertConfig, spec: EpisodeSpec, paths: list[Path]
 ) -> Iterator[tuple[Path, PreparedEpisode | RawDataError]]:
     """Prepared episodes in order; with workers > 1 up to `workers` episodes are read ahead."""
-    rkw = {"raw_fps": cfg.raw_fps, "colour_order": cfg.colour_order}
+    rkw = {"raw_fps": cfg.raw_fps, "colour_order": cfg.colour_order, "limit_check": cfg.limit_check}
     if cfg.workers == 1:
         for p in paths:
             yield p, _prepare_safe(cfg.reader, rkw, p, spec)
@@ -290,28 +249,6 @@ def _episode_record(path: Path, index: int, pe: PreparedEpisode) -> dict:
     }
 
 
-def episode_meta(record: dict) -> dict:
-    """A journal record as its line of meta/feelworld_episodes.jsonl (`EPISODE_RECORD_KEYS`; null
-    where the recording said nothing: records of real robots, or written before outcomes were kept)."""
-    out = {k: record.get(k) for k in EPISODE_RECORD_KEYS}
-    out["success"] = None if out["outcome"] is None else out["outcome"] == SUCCESS
-    return out
-
-
-@contextlib.contextmanager
-def quiet_video_encoder(verbose: bool):
-    """While inside, SVT-AV1 prints errors only (see `SVT_LOG_ENV`), unless `verbose` or the
-    user set `SVT_LOG` already (their value is left as it is)."""
-    if verbose or SVT_LOG_ENV in os.environ:
-        yield
-        return
-    os.environ[SVT_LOG_ENV] = SVT_LOG_QUIET
-    try:
-        yield
-    finally:
-        os.environ.pop(SVT_LOG_ENV, None)
-
-
 class _Progress:
     def __init__(self, total: int, enabled: bool):
         self.bar = None
@@ -367,6 +304,7 @@ def _session(cfg: ConvertConfig, sources: dict[str, str]) -> WriterSession:
         commit_every=cfg.commit_every,
         commit_seconds=cfg.commit_seconds,
         episode_records=episode_meta,
+        check_episodes=check_episode_videos if cfg.verify else None,
     )
 
 
@@ -505,7 +443,9 @@ def _finish(cfg: ConvertConfig, session: WriterSession, report: ConversionReport
 
 def convert(cfg: ConvertConfig) -> ConversionReport:
     t0 = time.perf_counter()
-    reader = get_reader(cfg.reader, raw_fps=cfg.raw_fps, colour_order=cfg.colour_order)
+    reader = get_reader(
+        cfg.reader, raw_fps=cfg.raw_fps, colour_order=cfg.colour_order, limit_check=cfg.limit_check
+    )
     _check_root(cfg)
     sources, ignored = _list_sources(cfg, reader)
     report = ConversionReport(root=str(cfg.dataset_root), ignored=ignored)
@@ -519,60 +459,6 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
     return report
 
 
-class VerificationError(RuntimeError):
-    pass
-
-
-def verify(repo_id: str, root: Path, journal: Journal) -> dict:
-    """Reopen the dataset with LeRobotDataset and check it against what the converter wrote."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    ds = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
-    eps = journal.episodes
-    problems = []
-    if ds.num_episodes != len(eps):
-        problems.append(f"episodes: expected {len(eps)}, found {ds.num_episodes}")
-    want_frames = sum(e["frames"] for e in eps)
-    if ds.num_frames != want_frames:
-        problems.append(f"frames: expected {want_frames}, found {ds.num_frames}")
-    for k, ft in journal.state["features"].items():
-        got = ds.meta.features.get(k)
-        if got is None or list(got["shape"]) != list(ft["shape"]):
-            problems.append(f"feature '{k}': expected shape {ft['shape']}, found {got and got['shape']}")
-    lengths = [int(x) for x in ds.meta.episodes["length"]]
-    for e in eps:
-        if e["episode_index"] >= len(lengths) or lengths[e["episode_index"]] != e["frames"]:
-            problems.append(f"episode {e['episode_index']} ({e['name']}): expected {e['frames']} frames")
-    stats = {}
-    if CONTACT_KEY in ds.meta.features:
-        hf = ds.hf_dataset
-        contact = int(np.asarray(hf[CONTACT_KEY]).sum())
-        slip = int(np.asarray(hf[SLIP_KEY]).sum())
-        want = label_totals(eps, "labels_out")
-        if (contact, slip) != (want["contact_frames"], want["slip_frames"]):
-            problems.append(
-                f"labels: expected {want['contact_frames']} contact / {want['slip_frames']} slip frames, "
-                f"found {contact} / {slip}"
-            )
-        stats = {"contact_frames": contact, "slip_frames": slip}
-    if len(ds) > 0:  # decode the first and the last frame: videos and tactile arrays come back
-        for idx in (0, len(ds) - 1):
-            item = ds[idx]
-            for k, ft in journal.state["features"].items():
-                shape = tuple(ft["shape"])
-                if ft["dtype"] in ("video", "image"):
-                    shape = (shape[2], shape[0], shape[1])
-                if k in item and tuple(item[k].shape) != shape and not (shape == (1,) and item[k].ndim == 0):
-                    problems.append(
-                        f"frame {idx} '{k}': expected shape {shape}, found {tuple(item[k].shape)}"
-                    )
-    if problems:
-        raise VerificationError(
-            f"{root}: reopened dataset does not match the conversion: " + "; ".join(problems)
-        )
-    return {"episodes": ds.num_episodes, "frames": ds.num_frames, **stats}
-
-
 def _size(text: str) -> tuple[int, int]:
     try:
         h, w = (int(x) for x in text.lower().split("x"))
@@ -584,6 +470,13 @@ def _size(text: str) -> tuple[int, int]:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="feelworld-convert", description=__doc__.split("\n\n")[0])
     ap.add_argument("--raw-dir", type=Path, required=True, help="folder of episode_<i>.hdf5 files")
+    ap.add_argument(
+        "--from-lerobot",
+        metavar="SRC_ROOT",
+        help="instead of --raw-dir: a dataset recorded by stock lerobot-record / lerobot-rollout with "
+        "--robot.type=imeta_y1 (tactile folded into observation.state), rewritten into the data contract's "
+        "layout (see `feelworld-convert --from-lerobot SRC_ROOT --help`)",
+    )
     ap.add_argument("--repo-id", required=True, help="dataset id, e.g. user/imeta_y1_grasp")
     ap.add_argument("--root", type=Path, required=True, help="output folder (created; rerun to resume)")
     ap.add_argument("--fps", type=int, default=6, help="output rate (raw recordings are 30 Hz)")
@@ -663,6 +556,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="refuse files that look recorded with skip_static_data on (default: warn)",
     )
     ap.add_argument(
+        "--no-limit-check",
+        action="store_true",
+        help="accept joint angles / gripper openings outside the Imeta-Y1's limits (default: refuse them, "
+        "with the file, frame and value: a state in degrees or x1e6 units is caught there)",
+    )
+    ap.add_argument(
         "--format",
         choices=FORMATS,
         default="v3.0",
@@ -719,6 +618,7 @@ def _config(args: argparse.Namespace) -> ConvertConfig:
         raw_fps=args.raw_fps,
         colour_order=args.colour_order,
         refuse_frame_skipping=args.refuse_frame_skipping,
+        limit_check=not args.no_limit_check,
         tactile_storage=args.tactile_storage,
         format=args.format,
         push_to_hub=args.push_to_hub,
@@ -733,6 +633,11 @@ def _config(args: argparse.Namespace) -> ConvertConfig:
 
 
 def main(argv: list[str] | None = None) -> None:
+    args_in = sys.argv[1:] if argv is None else list(argv)
+    if any(a == "--from-lerobot" or a.startswith("--from-lerobot=") for a in args_in):
+        from .from_lerobot import main as from_lerobot_main
+
+        return from_lerobot_main(args_in)
     args = parse_args(argv)
     try:
         cfg = _config(args)
@@ -746,7 +651,14 @@ def main(argv: list[str] | None = None) -> None:
         helps = not cfg.skip_bad and e.field not in ("<file names>", "<all episodes>")
         hint = "\n(pass --skip-bad to skip bad episodes and go on)" if helps else ""
         raise SystemExit(f"error: {e}{hint}") from None
-    except (OSError, ValueError, RootLockedError, SourcesChangedError, VerificationError) as e:
+    except (
+        OSError,
+        ValueError,
+        RootLockedError,
+        SourcesChangedError,
+        VerificationError,
+        EpisodeCheckError,
+    ) as e:
         raise SystemExit(f"error: {e}") from None
     print(report.summary())
     if cfg.push_to_hub:

@@ -25,6 +25,8 @@ import cv2
 import h5py
 import numpy as np
 
+from lerobot_feelworld import features as F
+
 from . import imeta_layout as L
 from .errors import RawDataError
 from .raw import CameraStream, RawEpisode, TactileStream
@@ -33,6 +35,11 @@ logger = logging.getLogger(__name__)
 
 
 COLOUR_ORDERS = ("recorder", "standard")
+# How far a recorded joint (rad) or gripper (mm) value may lie outside the arm's limits
+# (`features.IMETA_Y1_ACTION_LOW/HIGH`) before the file is refused as written in other units: a
+# real arm reads a little past its URDF limits (encoder noise, a joint pushed by hand), a state in
+# degrees or in x1e3 / x1e6 fixed point lies far outside them.
+LIMIT_MARGIN: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 5.0)
 # Timestamps whose median step implies a rate this many times off the raw rate are refused.
 RATE_FACTOR = 10.0
 
@@ -102,6 +109,54 @@ def _joint_array(f: h5py.File, path: Path, name: str, *, required: bool = True) 
         t, j = np.argwhere(bad)[0]
         raise RawDataError(path, name, "finite values", f"{arr[t, j]} at frame {t}, column {j}")
     return arr
+
+
+def _limit_unit_hint(value: float, low: float, high: float, margin: float, gripper: bool) -> str:
+    """For a joint / gripper value far outside its limits: the unit it was probably written in
+    (the first of degrees, x1e3, x1e6, x1e9 that brings it within them)."""
+    if abs(value) <= 5 * max(abs(low), abs(high)):
+        return ""  # a little outside: other limits, not other units
+
+    def inside(v: float) -> bool:
+        return low - margin <= v <= high + margin
+
+    if not gripper and abs(value) <= 360.0 and inside(np.deg2rad(value)):
+        return "; this looks like degrees: write radians"
+    for power in (3, 6, 9):
+        if inside(value / 10**power):
+            return f"; this looks scaled by 1e{power} (x / 1e{power} is within the limits): write {'mm' if gripper else 'rad'}"
+    return ""
+
+
+def check_limits(
+    arr: np.ndarray,
+    path: Path,
+    name: str,
+    low: Sequence[float] = F.IMETA_Y1_ACTION_LOW,
+    high: Sequence[float] = F.IMETA_Y1_ACTION_HIGH,
+    margin: Sequence[float] = LIMIT_MARGIN,
+) -> None:
+    """Joint angles (rad) and gripper opening (mm), (T, 7) or two arms' (T, 14), must lie within
+    the arm's limits +- `margin`; the first value outside is refused with its frame and a unit hint."""
+    reps = arr.shape[1] // len(low)
+    lo = np.tile(np.asarray(low, np.float64) - margin, reps)
+    hi = np.tile(np.asarray(high, np.float64) + margin, reps)
+    out = (arr < lo) | (arr > hi)
+    if not out.any():
+        return
+    t, j = (int(x) for x in np.argwhere(out)[0])
+    joint = F.joint_names(arr.shape[1])[j]
+    k = j % len(low)
+    gripper = k == len(low) - 1
+    unit = "mm" if gripper else "rad"
+    raise RawDataError(
+        path,
+        name,
+        f"{joint} within [{low[k]:g}, {high[k]:g}] {unit} (the Imeta-Y1's limits) +- {margin[k]:g}",
+        f"{float(arr[t, j])!r} at frame {t}, column {j} ({int(out.sum())} values outside)"
+        + _limit_unit_hint(float(arr[t, j]), low[k], high[k], margin[k], gripper),
+        hint="Pass --no-limit-check to convert an arm with other limits",
+    )
 
 
 def _unit_hint(ratio: float) -> str:
@@ -241,7 +296,9 @@ class ImetaHdf5Reader:
 
     name = "imeta-hdf5"
 
-    def __init__(self, raw_fps: float = L.RAW_FPS, colour_order: str = "recorder"):
+    def __init__(self, raw_fps: float = L.RAW_FPS, colour_order: str = "recorder", limit_check: bool = True):
+        # limit_check: refuse joint / gripper values outside the arm's limits (`check_limits`).
+        self.limit_check = bool(limit_check)
         if colour_order not in COLOUR_ORDERS:
             raise ValueError(f"colour_order must be one of {COLOUR_ORDERS}, got '{colour_order}'")
         if not raw_fps > 0:
@@ -301,6 +358,9 @@ class ImetaHdf5Reader:
                 raise RawDataError(
                     path, L.ACTION, f"shape {state.shape} (as {L.STATE})", f"shape {action.shape}"
                 )
+            if self.limit_check:
+                check_limits(state, path, L.STATE)
+                check_limits(action, path, L.ACTION)
             extra = {}
             for name in (L.VELOCITY, L.EFFORT):
                 arr = _joint_array(f, path, name, required=False)

@@ -265,6 +265,11 @@ class SourcesChangedError(ValueError):
     pass
 
 
+class EpisodeCheckError(RuntimeError):
+    """Episodes written since the last commit failed the session's `check_episodes`; they were
+    rolled back, so that a rerun writes them again instead of skipping them as done."""
+
+
 # ---------------------------------------------------------------------------- root lock
 
 
@@ -364,6 +369,11 @@ class WriterSession:
     Each episode record is stored in the journal as given; `name` is required, and `source_id`
     is added from `sources` when the name is there.
 
+    With `check_episodes(root, episode_indices) -> problems` (e.g. `video_check.check_episode_videos`),
+    every commit first checks the episodes written since the last one, the writer finalized: on
+    any problem they are all rolled back, the rest is committed and `EpisodeCheckError` raised,
+    so a rerun writes them again instead of skipping them as done.
+
     With `episode_records` (journal record -> public record), the session keeps
     `<root>/meta/feelworld_episodes.jsonl` (`lerobot_feelworld.goals.EPISODES_FILE`) as a view of
     the committed episodes: one line `{"episode_index": i, **episode_records(record)}` per
@@ -385,6 +395,7 @@ class WriterSession:
         commit_seconds: float = 60.0,
         check_existing: Callable[[Journal], None] | None = None,
         episode_records: Callable[[dict], dict] | None = None,
+        check_episodes: Callable[[Path, list[int]], list[str]] | None = None,
     ):
         if commit_every < 1 or commit_seconds < 0:
             raise ValueError(
@@ -400,6 +411,7 @@ class WriterSession:
         self.commit_seconds = commit_seconds
         self._check_existing = check_existing
         self._episode_records = episode_records
+        self._check_episodes = check_episodes
         self.journal: Journal | None = None
         self.writer = None
         self.pending: list[dict] = []
@@ -527,16 +539,45 @@ class WriterSession:
         """Note a source that was not written (bad input); kept in the journal's `skipped`."""
         self.skipped.append(record)
 
+    def _check_pending(self) -> list[str]:
+        """Run `check_episodes` on the episodes written since the last commit (writer finalized).
+        On a problem they are rolled back to the last commit and their names returned with it."""
+        if self._check_episodes is None or not self.pending or self.journal is None:
+            return []
+        first = len(self.journal.episodes)
+        problems = self._check_episodes(self.root, list(range(first, first + len(self.pending))))
+        if not problems:
+            return []
+        names = [e["name"] for e in self.pending]
+        self.journal.rollback()
+        self.pending = []
+        self._write_records()
+        return [
+            f"{self.root}: {len(names)} episode(s) written since the last commit ({', '.join(names[:5])}"
+            f"{' ...' if len(names) > 5 else ''}) were rolled back, not committed: " + "; ".join(problems)
+        ]
+
+    def _refuse(self, failed: list[str]) -> None:
+        raise EpisodeCheckError(
+            failed[0] + ". Rerun the same command: they are written again (under CPU load LeRobot's "
+            "streaming video encoder drops frames; fewer --workers or --no-streaming-encoding avoid it)"
+        )
+
     def commit(self) -> None:
-        """Finalize the writer and commit; the next episode resumes a fresh writer."""
+        """Finalize the writer, check the new episodes (`check_episodes`) and commit; the next
+        episode resumes a fresh writer. Episodes that fail the check are rolled back and
+        `EpisodeCheckError` is raised."""
         if self.writer is not None:
             self.writer.finalize()
             self.writer = None
+        failed = self._check_pending()
         if self.journal is not None:
             self.journal.commit(self.pending, self.skipped)
             self._write_records()
         self.pending = []
         self._last_commit = time.monotonic()
+        if failed:
+            self._refuse(failed)
 
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
@@ -550,9 +591,14 @@ class WriterSession:
                     self.pending = []
                     self._write_records()
                     return
+            failed = self._check_pending()
             if self.journal is not None:
                 self.journal.commit(self.pending, self.skipped)
                 self.pending = []
                 self._write_records()
+            if failed:
+                if exc_type is None:
+                    self._refuse(failed)
+                logger.error("%s", failed[0])  # another error is on its way out: say this one too
         finally:
             self._lock.release()

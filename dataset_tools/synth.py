@@ -117,8 +117,10 @@ def joints_from_scene(sc: dict) -> np.ndarray:
     q = np.stack(
         [
             1.2 * (gx - 0.5),
-            0.8 - 0.9 * gz,
-            -1.1 + 0.7 * gz + 0.2 * gx,
+            # Joints 2 and 3 are offset into the arm's limits (JOINT2 -3.5 .. 0.2, JOINT3 -0.2 ..
+            # 4.1 rad), which the converter checks (imeta_hdf5.check_limits).
+            0.1 - 0.9 * gz,
+            0.1 + 0.7 * gz + 0.2 * gx,
             0.3 * np.sin(2 * np.pi * gx),
             0.5 * (gz - 0.5),
             0.1 * gx,

@@ -423,7 +423,10 @@ class FeelWorldConfig(PreTrainedConfig):
             if not self.tactile_sensors:
                 raise ValueError(
                     f"ablation={self.ablation!r} needs tactile input ('{F.TACTILE_PREFIX}<sensor>'); "
-                    "the dataset has none. Use --policy.ablation=visual_only for a vision-only dataset."
+                    + (
+                        F.folded_tactile_hint(self.input_features)
+                        or "the dataset has none. Use --policy.ablation=visual_only for a vision-only dataset."
+                    )
                 )
             if self.use_hierarchical:
                 for key in F.LABEL_KEYS:

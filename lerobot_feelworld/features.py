@@ -250,6 +250,65 @@ def policy_features(
     return inputs, {ACTION_KEY: PolicyFeature(FeatureType.ACTION, (state_dim,))}
 
 
+# The folded layout. Stock `lerobot-record` / `lerobot-rollout` keep only camera tuples and scalar
+# floats of a robot, and fold every float into `observation.state`; the `imeta_y1` robot therefore
+# exposes each tactile point as three floats and contact / slip as one each. Its state is then
+# 7 joints / gripper + 3 N per sensor + contact + slip (1545 values for two 16 x 16 pads), in
+# this order, named as below. `feelworld-convert --from-lerobot` turns such a dataset into the
+# contract's keys; the pre-processor's `feelworld_split_state` step does the same at run time.
+FOLDED_CONTACT_NAME = "contact.pos"
+FOLDED_SLIP_NAME = "slip.pos"
+FOLDED_TACTILE_PREFIX = "tactile."
+FOLDED_AXES: tuple[str, ...] = ("x", "y", "z")
+
+
+def folded_tactile_names(sensor: str, n_points: int) -> list[str]:
+    """The 3 N float names of one sensor's folded cloud, point-major: p000.x, p000.y, p000.z, p001.x, ..."""
+    prefix = f"{FOLDED_TACTILE_PREFIX}{sensor}"
+    return [f"{prefix}.p{i:03d}.{a}.pos" for i in range(int(n_points)) for a in FOLDED_AXES]
+
+
+def folded_state_names(sensors: Sequence[str], n_points: int) -> list[str]:
+    """The names of a folded `observation.state`, in the order stock LeRobot stores them."""
+    names = list(JOINT_NAMES)
+    for s in sensors:
+        names += folded_tactile_names(s, n_points)
+    return names + [FOLDED_CONTACT_NAME, FOLDED_SLIP_NAME]
+
+
+def folded_tactile_hint(input_features: Mapping) -> str | None:
+    """Why a dataset has no tactile feature when it holds the tactile data folded into its state,
+    and how to fix it; None when it does not look folded.
+
+    `input_features`: dataset features (dicts with "shape" and "names", as in `info.json`) or a
+    policy's `PolicyFeature`s (shape only). With names, the folded names (`folded_state_names`)
+    decide; with shapes only, a state wider than two arms' (14) whose extra values are
+    3 N per sensor + contact + slip, in a dataset without `observation.tactile.*` keys.
+    """
+    if any(is_tactile_key(k) for k in input_features):
+        return None
+    state = input_features.get(STATE_KEY)
+    if state is None:
+        return None
+    shape = tuple(state["shape"] if isinstance(state, Mapping) else state.shape)
+    names = state.get("names") if isinstance(state, Mapping) else None
+    width = int(shape[0]) if len(shape) == 1 else 0
+    if isinstance(names, Sequence) and not isinstance(names, str):
+        folded = FOLDED_CONTACT_NAME in names or any(str(n).startswith(FOLDED_TACTILE_PREFIX) for n in names)
+    else:
+        folded = width > TWO_ARM_STATE_DIM and (width - STATE_DIM - 2) % 3 == 0
+    if not folded:
+        return None
+    return (
+        f"the dataset has no '{TACTILE_PREFIX}<sensor>' feature, but its '{STATE_KEY}' has {width} values: "
+        f"it looks recorded by stock lerobot-record / lerobot-rollout with --robot.type=imeta_y1, which folds "
+        f"the tactile clouds, contact and slip into the state ({STATE_DIM} joints / gripper + 3 N per sensor + "
+        "contact + slip). Convert it into the data contract's layout with `feelworld-convert --from-lerobot "
+        "SRC_ROOT --repo-id USER/NAME --root NEW_ROOT` and train on NEW_ROOT (or pass "
+        "--policy.ablation=visual_only to train without the tactile data)"
+    )
+
+
 def latent_feature(shape: Sequence[int]) -> dict:
     """The dataset feature of a precomputed latent (`observation.latent.*`): float32 of `shape`
     ((S, D_v) for the visual latent, (d_tau,) per tactile sensor)."""

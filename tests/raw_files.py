@@ -41,9 +41,14 @@ def write_recorder(
     rest: int = 5,
     frame=known_colours,
 ):
-    """A recorder file; the arm rests (identical states) for the first `rest` frames."""
+    """A recorder file; the arm rests (identical states) for the first `rest` frames.
+
+    Column j holds (j mod 7) / 10 (- 0.05 for the left arm) + t / 2000 at moving frame t: within
+    the arm's limits (the converter refuses values outside them) for T up to about 200."""
     t = np.maximum(np.arange(T) - rest, 0).astype(np.float32)
-    state = (t[:, None] / 100 + np.arange(dim, dtype=np.float32)[None] / 10).astype(np.float32)
+    j = np.arange(dim)
+    col = (j % 7) / 10 - (j // 7) * 0.05
+    state = (t[:, None] / 2000 + col[None]).astype(np.float32)
     with h5py.File(path, "w") as f:
         f.attrs["task"] = "hand over the cup"
         f.create_dataset("observation/state", data=state)
@@ -82,9 +87,14 @@ def write_official(path: Path, T: int = 40, cams=("cam_high", "cam_left_wrist"),
     Every path is spelled out here, not taken from dataset_tools.imeta_layout: if the reader's
     idea of the layout drifted from the recorder's, this file would stop being read.
     Frame t of camera c is a flat colour (10*t, 100+c, 50) so that decoded pixels identify it.
+    State column j at frame t is t / 1000 + j / 100 and the action is the state + 0.05, so that
+    values name their frame and column and stay within the arm's limits (which the converter
+    checks) for T up to about 350: `frame_of(state)` reads t back.
     """
-    state = np.stack([np.full(7, t, np.float32) + np.arange(7, dtype=np.float32) / 10 for t in range(T)])
-    action = state + 0.5
+    state = np.stack(
+        [np.full(7, t / 1000, np.float32) + np.arange(7, dtype=np.float32) / 100 for t in range(T)]
+    )
+    action = state + np.float32(0.05)
     with h5py.File(path, "w") as f:
         f.attrs["task"] = "grasp the cup"
         f.create_dataset("observation/state", data=state)
@@ -109,6 +119,11 @@ def write_official(path: Path, T: int = 40, cams=("cam_high", "cam_left_wrist"),
                 slip[17] = s == "right_finger"  # one raw frame, not a kept one (kept: 0, 5, 10, 15, 20 ...)
                 f.create_dataset(f"observation/tactile/{s}/slip", data=slip)
     return state, action
+
+
+def frame_of(state: np.ndarray) -> np.ndarray:
+    """The raw frame numbers `write_official` encoded in states (..., 7) (from column 0)."""
+    return np.rint(np.asarray(state)[..., 0] * 1000).astype(int)
 
 
 # Corruptions of an official file (applied to an open h5py.File)

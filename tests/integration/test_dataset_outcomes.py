@@ -74,7 +74,8 @@ def hand_raw(tmp_path_factory) -> Path:
         path = d / f"episode_{i}.hdf5"
         write_recorder(path, T=30)
         with h5py.File(path, "a") as f:
-            f["observation/state"][...] += 10.0 * i  # each episode's states tell it apart
+            # Each episode's states tell it apart: the episode number in the gripper column (mm).
+            f["observation/state"][:, 6] = f["observation/state"][:, 6] + 10.0 * i
             for k, v in HAND.get(i, {}).items():
                 f.attrs[k] = v
     return d
@@ -314,5 +315,5 @@ def test_viz_title_shows_outcome_and_perturbation(hand_converted, tmp_path):
     assert "episode 0" in title and "outcome broken" in title and "perturbation strong" in title
     real = tmp_path / "real.png"
     viz.main(["--repo-id", "t/outcomes", "--root", str(hand_converted), "--episode", "3", "--png", str(real)])
-    assert "outcome" not in Image.open(real).info["Title"]  # a real recording's outcome is unknown
+    assert "outcome not recorded" in Image.open(real).info["Title"]  # a real recording's outcome is unknown
     assert np.asarray(Image.open(png)).shape[0] > 300

@@ -292,10 +292,13 @@ def test_integer_state_is_converted_with_a_warning(tmp_path, caplog):
     write_recorder(p, T=20)
     with h5py.File(p, "a") as f:
         del f["observation/state"]
-        f.create_dataset("observation/state", data=np.arange(140, dtype=np.int32).reshape(20, 7))
+        state = np.zeros((20, 7), np.int32)
+        state[:, 6] = np.arange(20)  # the frame number in the gripper column (mm), within its stroke
+        state[:, 2] = np.arange(20) % 3  # joint_3 may reach 4.1 rad
+        f.create_dataset("observation/state", data=state)
     caplog.set_level("WARNING")
     raw = ImetaHdf5Reader().read(p)
-    assert raw.state.dtype == np.float32 and raw.state[1, 0] == 7.0
+    assert raw.state.dtype == np.float32 and raw.state[7, 6] == 7.0 and raw.state[5, 2] == 2.0
     assert any(
         "episode_0.hdf5" in r.message and "/observation/state" in r.message and "int32" in r.message
         for r in caplog.records

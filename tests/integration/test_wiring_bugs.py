@@ -303,7 +303,7 @@ def flat_conversion(tmp_path_factory):
         path = raw / f"episode_{i}.hdf5"
         write_official(path, T=RAW_FRAMES, cams=("cam_high",), h=16, w=16, tactile=True)
         with h5py.File(path, "r+") as f:
-            f["observation/state"][...] = f["observation/state"][()] + 1000 * i
+            f["observation/state"][:, 6] = f["observation/state"][:, 6] + i  # the episode number (gripper, mm)
             for si, s in enumerate(SENSORS):
                 f[f"observation/tactile/{s}/points"][...] = _known_points(i, si, RAW_FRAMES)
     root = tmp_path_factory.mktemp("out") / "ds"
@@ -366,7 +366,7 @@ def test_converted_episode_i_comes_from_episode_i(flat_conversion):
     assert ds.num_episodes == N_EPISODES
     state = _column(ds, F.STATE_KEY)
     episodes = _column(ds, "episode_index").reshape(-1)
-    source = (state[:, 0] // 1000).astype(int)  # the episode number written into the state
+    source = np.floor(state[:, 6]).astype(int)  # the episode number written into the gripper column
     for e in range(N_EPISODES):
         assert set(source[episodes == e].tolist()) == {e}, (
             f"dataset episode {e} holds frames of {sorted(set(source[episodes == e].tolist()))}"

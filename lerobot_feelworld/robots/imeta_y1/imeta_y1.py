@@ -44,22 +44,20 @@ from .config_imeta_y1 import ImetaY1Config
 
 logger = logging.getLogger(__name__)
 
-CONTACT_NAME = "contact.pos"
-SLIP_NAME = "slip.pos"
-AXES = ("x", "y", "z")
+# The folded names (the data contract's `features.folded_state_names`), kept here by their old names.
+CONTACT_NAME = F.FOLDED_CONTACT_NAME
+SLIP_NAME = F.FOLDED_SLIP_NAME
+AXES = F.FOLDED_AXES
 
 
 def tactile_names(sensor: str, n_points: int) -> list[str]:
     """The 3 N float names of one sensor's cloud, point-major: p000.x, p000.y, p000.z, p001.x, ..."""
-    return [f"tactile.{sensor}.p{i:03d}.{a}.pos" for i in range(n_points) for a in AXES]
+    return F.folded_tactile_names(sensor, n_points)
 
 
 def flat_state_layout(sensors: list[str], n_points: int) -> list[str]:
     """Names of the folded `observation.state` stock LeRobot builds from this robot's floats."""
-    names = list(F.JOINT_NAMES)
-    for s in sensors:
-        names += tactile_names(s, n_points)
-    return names + [CONTACT_NAME, SLIP_NAME]
+    return F.folded_state_names(sensors, n_points)
 
 
 def deadline_hint(late_s: float, deadline_s: float) -> str:

@@ -1,0 +1,214 @@
+"""`feelworld-convert --from-lerobot`: a dataset written by LeRobot's own recording path for the
+`imeta_y1` robot (the features `lerobot-record` builds from `robot.observation_features` with
+its own helpers, frames from its `build_dataset_frame`, LeRobot's writer) becomes the data
+contract's layout; `features.folded_tactile_hint` recognises the folded layout."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.pipeline_features import aggregate_pipeline_dataset_features, create_initial_features
+from lerobot.processor import make_default_processors
+from lerobot.utils.constants import ACTION, OBS_STR
+from lerobot.utils.feature_utils import build_dataset_frame, combine_feature_dicts, dataset_to_policy_features
+
+import lerobot_policy_feelworld  # noqa: F401
+from dataset_tools import convert as convert_cli
+from dataset_tools.conversion import EPISODE_RECORD_KEYS
+from dataset_tools.errors import RawDataError
+from dataset_tools.from_lerobot import FromLeRobotConfig, convert_from_lerobot, parse_folded_state
+from lerobot_feelworld import features as F
+from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config
+
+GRID = [2, 3]
+N = 6
+H, W = 24, 32
+FRAMES = (5, 4)  # frames per episode
+
+
+def stock_features(robot) -> dict:
+    """What `lerobot-record` (lerobot/scripts/lerobot_record.py) builds from the robot."""
+    teleop_action, _, robot_obs = make_default_processors()
+    return combine_feature_dicts(
+        aggregate_pipeline_dataset_features(
+            pipeline=teleop_action, initial_features=create_initial_features(action=robot.action_features)
+        ),
+        aggregate_pipeline_dataset_features(
+            pipeline=robot_obs,
+            initial_features=create_initial_features(observation=robot.observation_features),
+        ),
+    )
+
+
+def observation(robot, ep: int, t: int) -> dict:
+    """A robot observation whose every float names its slot: value = 100 * ep + slot + t / 64."""
+    obs = {}
+    floats = [k for k, v in robot.observation_features.items() if v is float]
+    for slot, k in enumerate(floats):
+        obs[k] = 100.0 * ep + slot + t / 64
+    for j, k in enumerate(F.JOINT_NAMES):  # joints within the arm's limits
+        obs[k] = 0.01 * t + 0.001 * j + 0.1 * ep
+    obs["contact.pos"] = float(t >= 2)
+    obs["slip.pos"] = float(t == 3)
+    obs["cam_high"] = np.full((H, W, 3), (40 * t, 100 + 50 * ep, 50), np.uint8)
+    return obs
+
+
+@pytest.fixture(scope="module")
+def stock(tmp_path_factory):
+    robot = ImetaY1(ImetaY1Config(image_height=H, image_width=W, tactile_grid=GRID, sim_cameras=["cam_high"]))
+    root = tmp_path_factory.mktemp("stock") / "ds"
+    feats = stock_features(robot)
+    ds = LeRobotDataset.create(
+        "local/stock", 6, root=root, robot_type=robot.name, features=feats, use_videos=True
+    )
+    obs_all = []
+    try:
+        for ep, frames in enumerate(FRAMES):
+            obs_all.append([])
+            for t in range(frames):
+                obs = observation(robot, ep, t)
+                act = {k: obs[k] + 0.5 for k in robot.action_features}
+                frame = {
+                    **build_dataset_frame(ds.features, obs, prefix=OBS_STR),
+                    **build_dataset_frame(ds.features, act, prefix=ACTION),
+                    "task": f"grasp {ep}",
+                }
+                ds.add_frame(frame)
+                obs_all[-1].append(obs)
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    return robot, root, feats, obs_all
+
+
+@pytest.fixture(scope="module")
+def converted(stock, tmp_path_factory):
+    _, src, _, _ = stock
+    out = tmp_path_factory.mktemp("out") / "ds"
+    convert_cli.main(["--from-lerobot", str(src), "--repo-id", "local/contract", "--root", str(out)])
+    return out, LeRobotDataset("local/contract", root=out)
+
+
+def test_stock_layout_is_1545_values_for_the_default_robot():
+    feats = stock_features(ImetaY1(ImetaY1Config()))
+    assert tuple(feats[F.STATE_KEY]["shape"]) == (1545,)
+    assert feats[F.STATE_KEY]["names"] == F.folded_state_names(F.DEFAULT_TACTILE_SENSORS, 256)
+
+
+def test_converted_features_are_the_contract(converted):
+    _, ds = converted
+    ft = ds.meta.features
+    assert ft[F.STATE_KEY]["shape"] == (7,) and ft[F.STATE_KEY]["names"] == list(F.JOINT_NAMES)
+    assert ft[F.ACTION_KEY]["shape"] == (7,)
+    for s in F.DEFAULT_TACTILE_SENSORS:
+        assert ft[F.tactile_key(s)]["shape"] == (3 * N,)
+        assert ft[F.tactile_key(s)]["names"] == {F.TACTILE_POINTS_NAME: [N, 3]}
+    assert ft[F.CONTACT_KEY]["shape"] == (1,) and ft[F.SLIP_KEY]["shape"] == (1,)
+    assert ft[F.image_key("cam_high")]["dtype"] == "video"
+    assert ds.num_episodes == len(FRAMES) and ds.num_frames == sum(FRAMES)
+
+
+def test_every_value_lands_in_its_contract_slot(stock, converted):
+    robot, _, _, obs_all = stock
+    _, ds = converted
+    i = 0
+    for ep, frames in enumerate(FRAMES):
+        for t in range(frames):
+            obs, item = obs_all[ep][t], ds[i]
+            np.testing.assert_array_equal(
+                item[F.STATE_KEY].numpy(), np.array([obs[k] for k in F.JOINT_NAMES], np.float32)
+            )
+            np.testing.assert_array_equal(
+                item[F.ACTION_KEY].numpy(), np.array([obs[k] + 0.5 for k in F.JOINT_NAMES], np.float32)
+            )
+            for s in F.DEFAULT_TACTILE_SENSORS:
+                want = np.array(
+                    [obs[k] for k in F.folded_tactile_names(s, N)], np.float32
+                )  # x0, y0, z0, x1 ...
+                np.testing.assert_array_equal(item[F.tactile_key(s)].numpy(), want, err_msg=f"{ep} {t} {s}")
+            assert item[F.CONTACT_KEY].item() == obs["contact.pos"]
+            assert item[F.SLIP_KEY].item() == obs["slip.pos"]
+            assert item["task"] == f"grasp {ep}"
+            rgb = item[F.image_key("cam_high")].numpy()[:, H // 2, W // 2] * 255
+            np.testing.assert_allclose(rgb, obs["cam_high"][0, 0], atol=12, err_msg=f"episode {ep} frame {t}")
+            i += 1
+
+
+def test_episode_records_are_written_like_the_converter(converted):
+    root, _ = converted
+    lines = [json.loads(x) for x in (root / "meta" / "feelworld_episodes.jsonl").read_text().splitlines()]
+    assert [r["episode_index"] for r in lines] == [0, 1]
+    assert [r["frames"] for r in lines] == list(FRAMES)
+    assert [r["task"] for r in lines] == ["grasp 0", "grasp 1"]
+    assert set(lines[0]) == {"episode_index", *EPISODE_RECORD_KEYS}
+    assert lines[0]["origin"] == "real" and lines[0]["outcome"] is None
+
+
+def test_policy_accepts_the_converted_dataset_and_not_the_stock_one(stock, converted):
+    _, _, stock_feats, _ = stock
+    _, ds = converted
+
+    def config(dataset_features):
+        pf = dataset_to_policy_features(dataset_features)
+        inputs = {k: v for k, v in pf.items() if v.type is not FeatureType.ACTION}
+        outputs = {k: v for k, v in pf.items() if v.type is FeatureType.ACTION}
+        return FeelWorldConfig(preset="tiny", device="cpu", input_features=inputs, output_features=outputs)
+
+    config(ds.meta.features).validate_features()
+    assert config(ds.meta.features).tactile_sensors == list(F.DEFAULT_TACTILE_SENSORS)
+    with pytest.raises(ValueError, match="feelworld-convert --from-lerobot") as e:
+        config(stock_feats).validate_features()
+
+
+def test_hint_recognises_the_folded_layout(stock, converted):
+    _, _, stock_feats, _ = stock
+    _, ds = converted
+    hint = F.folded_tactile_hint(stock_feats)  # dataset features: by names
+    assert hint is not None and "--from-lerobot" in hint and f"has {7 + 6 * N + 2} values" in hint
+    policy = dataset_to_policy_features(stock_feats)  # what the policy config sees: shapes only
+    assert "feelworld-convert --from-lerobot" in F.folded_tactile_hint(policy)
+    assert F.folded_tactile_hint(ds.meta.features) is None
+    assert F.folded_tactile_hint(dataset_to_policy_features(ds.meta.features)) is None
+    seven = {F.STATE_KEY: PolicyFeature(FeatureType.STATE, (7,))}
+    assert F.folded_tactile_hint(seven) is None  # a vision-only dataset: the old message stays
+    for width in (12, 14):  # up to two arms' width: never taken for folded (12 = 9 + 3 fits the rule)
+        assert F.folded_tactile_hint({F.STATE_KEY: PolicyFeature(FeatureType.STATE, (width,))}) is None
+    assert F.folded_tactile_hint({F.STATE_KEY: PolicyFeature(FeatureType.STATE, (1545,))}) is not None
+
+
+def test_rerun_skips_finished_episodes(stock, converted):
+    _, src, _, _ = stock
+    root, _ = converted
+    report = convert_from_lerobot(FromLeRobotConfig(src_root=src, repo_id="local/contract", root=root))
+    assert report.already_done == len(FRAMES) and report.converted == []
+    assert report.episodes == len(FRAMES)
+
+
+def test_a_contract_dataset_is_refused_with_a_one_line_error(converted, tmp_path, capsys):
+    root, _ = converted
+    with pytest.raises(SystemExit) as e:
+        convert_cli.main(["--from-lerobot", str(root), "--repo-id", "x/y", "--root", str(tmp_path / "o")])
+    msg = str(e.value)
+    assert "\n" not in msg and "info.json" in msg and "observation.tactile." in msg
+
+
+def test_parse_names_the_missing_value():
+    names = F.folded_state_names(["left_finger"], 2)
+    lay = parse_folded_state(names, "info.json")
+    assert lay.points == {"left_finger": 2} and lay.contact == len(names) - 2 and lay.slip == len(names) - 1
+    np.testing.assert_array_equal(lay.tactile["left_finger"], np.arange(7, 13))
+    shuffled = names[::-1]
+    lay = parse_folded_state(shuffled, "info.json")  # any order: by name
+    assert shuffled[lay.tactile["left_finger"][4]] == "tactile.left_finger.p001.y.pos"
+    with pytest.raises(RawDataError, match=r"tactile.left_finger.p001.y.pos"):
+        parse_folded_state([n for n in names if n != "tactile.left_finger.p001.y.pos"], "info.json")
+    with pytest.raises(RawDataError, match=r"no slip.pos"):
+        parse_folded_state(names[:-1], "info.json")
+    with pytest.raises(RawDataError, match=r"'wrist.vel'"):
+        parse_folded_state([*names, "wrist.vel"], "info.json")
