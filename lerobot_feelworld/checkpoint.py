@@ -1,14 +1,36 @@
-"""Strict loading of FeelWorld checkpoints: a file that cannot be read, weights that do not match
-the model its config builds, or NaN / inf weights are refused, naming the file."""
+"""Strict saving and loading of FeelWorld checkpoints: a file that cannot be read, weights that do
+not match the model its config builds, weights whose digest differs from the one saved with them
+(a flipped bit), or NaN / inf weights are refused, naming the file."""
 
 from __future__ import annotations
 
-from torch import nn
+import hashlib
+
+import torch
+from torch import Tensor, nn
 from lerobot.utils.device_utils import resolve_safetensors_device
 from safetensors import safe_open
 from safetensors.torch import load_model as load_model_as_safetensor
 
 SAFETENSORS_FILE = "model.safetensors"
+DIGEST_KEY = "feelworld_weights_sha256"  # in the safetensors header's metadata
+
+
+def digest(tensors: dict[str, Tensor]) -> str:
+    """SHA-256 over the names, dtypes, shapes and bytes of `tensors`, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().contiguous().cpu()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def save(tensors: dict[str, Tensor], path: str) -> None:
+    """safetensors file with the tensors' digest in its metadata."""
+    from safetensors.torch import save_file
+
+    save_file(tensors, path, metadata={DIGEST_KEY: digest(tensors)})
 
 
 def non_finite(module: nn.Module, may_be_infinite: tuple[str, ...] = ()) -> list[str]:
@@ -35,8 +57,15 @@ def load_checked(
     try:
         with safe_open(model_file, framework="pt") as f:
             found = set(f.keys())
+            saved = (f.metadata() or {}).get(DIGEST_KEY)
+            now = digest({k: f.get_tensor(k) for k in found}) if saved is not None else None
     except Exception as err:  # safetensors raises its own error types, without the file name
         raise ValueError(f"cannot read checkpoint {model_file}: {err} (a truncated or corrupt safetensors file?)") from err
+    if saved is not None and now != saved:
+        raise ValueError(
+            f"checkpoint {model_file}: its weights' digest {now[:16]}... differs from the one saved with "
+            f"them ({saved[:16]}...): the file was changed or corrupted after saving; refusing to load it"
+        )
     missing, unexpected = sorted(expected - found), sorted(found - expected)
     if missing or unexpected:
         raise ValueError(

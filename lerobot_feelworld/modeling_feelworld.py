@@ -17,7 +17,6 @@ from typing import Any
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from safetensors.torch import save_file
 from torch import Tensor
 
 from lerobot_feelworld import checkpoint
@@ -277,7 +276,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         skip = self._external_prefixes()
         state = state_dict if state_dict is not None else self.state_dict()
         state = {k: v.detach().contiguous() for k, v in state.items() if not k.startswith(skip)}
-        save_file(state, str(Path(save_directory) / SAFETENSORS_FILE))
+        checkpoint.save(state, str(Path(save_directory) / SAFETENSORS_FILE))  # with its weights' digest
 
     # The dataset's action range may be unbounded (inf) where no statistics were given.
     _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")

@@ -270,6 +270,26 @@ def test_checkpoint_with_non_finite_weights_is_refused(tmp_path):
         FeelWorldPolicy.from_pretrained(tmp_path)
 
 
+def test_checkpoint_with_a_flipped_bit_is_refused(tmp_path):
+    """One flipped exponent bit in a weight loads silently without the digest; with it, refused."""
+    import json
+    import struct
+
+    pol, _ = make()
+    pol.save_pretrained(tmp_path)
+    path = tmp_path / "model.safetensors"
+    raw = bytearray(path.read_bytes())
+    header_len = struct.unpack("<Q", raw[:8])[0]
+    header = json.loads(raw[8 : 8 + header_len])
+    name = next(k for k in header if k.startswith("model.visual_head.weight"))
+    start = 8 + header_len + header[name]["data_offsets"][0]
+    raw[start + 3] ^= 0x40  # the top exponent bit of the first float32 (little-endian)
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=r"digest.*differs") as e:
+        FeelWorldPolicy.from_pretrained(tmp_path)
+    assert str(path) in str(e.value)
+
+
 def test_truncated_checkpoint_names_the_file(tmp_path):
     pol, _ = make()
     pol.save_pretrained(tmp_path)
