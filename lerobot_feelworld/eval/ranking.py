@@ -1,0 +1,196 @@
+"""`feelworld-ranking-probe`: does a checkpoint rank a planner's candidates as the world does?
+
+At real states of twin episodes (the scripted expert run on each seed, its context fed to the
+policy as `lerobot-eval` would), candidates are drawn as the CEM's first iteration draws them
+(the policy's initial mean and sigma_0, clipped to its bounds and per-step limit). Each is
+scored twice: by the checkpoint (`policy.world`: imagine, then its own Eq. 15 cost) and by the
+twin (the candidate rolled out in the twin, its true frames encoded by the checkpoint's own
+frozen encoders, the same Eq. 15 with the true contact as the gate and the true slip). Reported
+per state and overall: Spearman's rank correlation, the top-K overlap (chance K / N), and how
+often the model's gate agrees with true contact on the imagined steps.
+
+    python -m lerobot_feelworld.eval.ranking --policy-path CKPT --task chip --seeds 500000:500002 \\
+        --steps 5,15,25,30 --candidates 56 --out ranking.json
+
+Seeds should be ones the checkpoint never saw in training. The goal of each episode is the
+expert's final observation on its seed (`--env.goal_from_expert`'s goal).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import log_to_console, one_line_errors
+from lerobot_feelworld.eval.oracle import TwinSnapshot
+from lerobot_feelworld.planning.cem import clip_sequences
+from lerobot_feelworld.planning.costs import planning_cost
+
+logger = logging.getLogger(__name__)
+
+
+def env_batch(obs: dict, pre) -> dict[str, Tensor]:
+    """One env observation -> the policy's pre-processed batch of one (as `lerobot-eval`)."""
+    from lerobot.envs.utils import preprocess_observation
+
+    batched = {k: (np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()}) for k, v in obs.items()}
+    return pre(preprocess_observation(batched))
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation (average ranks for ties)."""
+    from scipy.stats import spearmanr
+
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
+
+
+def top_k_overlap(a: np.ndarray, b: np.ndarray, k: int) -> float:
+    """|lowest k of a & lowest k of b| / k."""
+    return len(set(np.argsort(a, kind="stable")[:k]) & set(np.argsort(b, kind="stable")[:k])) / k
+
+
+def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    """Candidates (1, n, H, A) as the CEM's first iteration draws them, and the context."""
+    cfg = policy.config
+    context, past = policy.history.context()
+    pose = policy.state_as_action(context.state[:, -1])
+    last = policy.history.last_action
+    mean = policy.initial_mean(pose, last, 1).unsqueeze(1).expand(1, cfg.cem_horizon, -1)
+    std = cfg.cem_init_std * (policy.max_delta if cfg.cem_init_std_unit == "step" else torch.ones_like(policy.action_std))
+    noise = torch.randn(1, n, cfg.cem_horizon, mean.shape[-1], generator=generator)
+    low, high = policy.action_bounds
+    start = last if last is not None else pose
+    cand = clip_sequences(mean.unsqueeze(1) + std * noise, low=low, high=high, start=start, max_delta=policy.max_delta)
+    return cand, context, past
+
+
+@torch.no_grad()
+def probe_state(policy, pre, env, cand: Tensor, context, past, settings, k: int) -> dict:
+    world, goal = policy.world, policy.goal.get()
+    pred = world.imagine(world.prepare_context(context, past), cand[0])
+    model_cost, _ = world.cost(pred, 1, goal, settings)
+    snap = TwinSnapshot.take(env.sim)
+    true_visual, true_tactile, true_contact, true_slip = [], [], [], []
+    actions = cand[0] * policy.action_std + policy.action_mean  # dataset units
+    for seq in actions:
+        snap.restore(env.sim)
+        frames = []
+        for action in seq:
+            env.sim.step(action.double().numpy())
+            frames.append(env_batch(env._observation(), pre))
+        batch = {key: torch.cat([f[key] for f in frames]).unsqueeze(0) for key in frames[0] if isinstance(frames[0][key], Tensor)}
+        enc = world.encode(batch)
+        true_visual.append(enc.visual[0])
+        true_tactile.append(None if enc.tactile is None else enc.tactile[0])
+        true_contact.append(batch[F.CONTACT_KEY].reshape(-1).float())
+        true_slip.append(batch[F.SLIP_KEY].reshape(-1).float() if F.SLIP_KEY in batch else torch.zeros(len(seq)))
+    snap.restore(env.sim)
+    tactile = None if true_tactile[0] is None else torch.stack(true_tactile)[None]
+    true_cost, _ = planning_cost(
+        torch.stack(true_visual)[None], goal.visual, mode=settings.planner_cost, tactile=tactile,
+        goal_tactile=goal.tactile, contact_prob=torch.stack(true_contact)[None], slip_prob=torch.stack(true_slip)[None],
+        w_tactile=settings.w_tactile, w_slip=settings.w_slip, threshold=settings.gate_threshold,
+    )  # fmt: skip
+    m, t = model_cost[0].numpy(), true_cost[0].numpy()
+    row = {"spearman": spearman(m, t), "top_k_overlap": top_k_overlap(m, t, k)}
+    if pred.contact_logit is not None:
+        gate = torch.sigmoid(pred.contact_logit.float()) >= settings.gate_threshold
+        truth = torch.stack(true_contact) >= 0.5
+        row["gate_agreement"] = float((gate == truth).float().mean())
+        row["model_gate_on"] = float(gate.float().mean())
+        row["true_contact"] = float(truth.float().mean())
+    return row
+
+
+def run(
+    policy, pre, task: str, seeds: list[int], steps_at: list[int], n: int, k: int, image_hw, cameras, taxels=(16, 16)
+) -> dict:
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+    from lerobot_feelworld.sim.expert import Expert
+
+    env = ImetaY1SimEnv(
+        task, image_height=image_hw[0], image_width=image_hw[1], cameras=tuple(cameras), taxels=tuple(taxels),
+        goal_from_expert=True,
+    )  # fmt: skip
+    settings = policy.planner_settings()
+    generator = torch.Generator().manual_seed(0)
+    rows = []
+    try:
+        for seed in seeds:
+            obs, _ = env.reset(seed=seed)
+            policy.reset()
+            policy._goal_from_observation(env_batch(obs, pre))
+            expert = Expert(env.sim, None, np.random.default_rng(seed))
+            for t in range(max(steps_at) + 1):
+                policy.observe(env_batch(obs, pre))
+                if t in steps_at:
+                    cand, context, past = draw_candidates(policy, n, generator)
+                    row = probe_state(policy, pre, env, cand, context, past, settings, k)
+                    rows.append({"seed": seed, "step": t, **row})
+                    logger.info("seed %d step %d: %s", seed, t, {a: round(b, 3) for a, b in row.items()})
+                action = expert.act()
+                policy.history.add_action((torch.as_tensor(action, dtype=torch.float32)[None] - policy.action_mean) / policy.action_std)
+                obs, _, terminated, _, _ = env.step(action)
+                if terminated:
+                    break
+    finally:
+        env.close()
+
+    def mean(key):
+        vals = [r[key] for r in rows if key in r and np.isfinite(r[key])]
+        return {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))} if vals else None
+
+    return {
+        "task": task,
+        "states": len(rows),
+        "candidates": n,
+        "top_k": k,
+        "chance_top_k_overlap": k / n,
+        "overall": {key: mean(key) for key in ("spearman", "top_k_overlap", "gate_agreement", "model_gate_on", "true_contact")},
+        "per_state": rows,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    log_to_console()
+    logging.getLogger("lerobot_feelworld.sim.safety").setLevel(logging.WARNING)
+    ap = argparse.ArgumentParser(prog="feelworld-ranking-probe", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy-path", required=True)
+    ap.add_argument("--task", required=True, choices=("chip", "fruit", "usb"))
+    ap.add_argument("--seeds", default="500000:500002", help="A:B (range) or a,b,c")
+    ap.add_argument("--steps", default="5,15,25,30", help="control steps of each episode to probe at")
+    ap.add_argument("--candidates", type=int, default=56)
+    ap.add_argument("--top-k", type=int, default=8)
+    ap.add_argument("--taxels", default="16x16", help="the twin's tactile grid (the checkpoint's N points)")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    with one_line_errors("feelworld-ranking-probe: error", ValueError, KeyError, FileNotFoundError):
+        policy = FeelWorldPolicy.from_pretrained(args.policy_path).eval()
+        pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(args.policy_path))
+        cams = [F.camera_of(k) for k in policy.camera_keys]
+        hw = tuple(policy.config.input_features[policy.camera_keys[0]].shape[-2:]) if policy.camera_keys[0] in policy.config.input_features else (policy.config.sizes.image_size,) * 2
+        a, _, b = args.seeds.partition(":")
+        seeds = list(range(int(a), int(b))) if b else [int(x) for x in args.seeds.split(",")]
+        taxels = tuple(int(x) for x in args.taxels.split("x"))
+        steps = [int(s) for s in args.steps.split(",")]
+        report = run(policy, pre, args.task, seeds, steps, args.candidates, args.top_k, hw, cams, taxels)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1))
+    logger.info("ranking probe: %s", json.dumps(report["overall"]))
+
+
+if __name__ == "__main__":
+    main()

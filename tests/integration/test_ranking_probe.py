@@ -1,0 +1,66 @@
+"""The ranking probe (`eval/ranking.py`): its statistics, its candidates drawn as the CEM's first
+iteration, and one probed state of a tiny random-initialised checkpoint in the twin."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_feelworld.eval import ranking as R
+
+from helpers import tiny_policy
+
+pytest.importorskip("mujoco")
+
+
+def test_rank_statistics():
+    a = np.array([0.1, 0.5, 0.2, 0.9, 0.3])
+    assert R.spearman(a, a * 3 + 1) == pytest.approx(1.0)
+    assert R.spearman(a, -a) == pytest.approx(-1.0)
+    assert np.isnan(R.spearman(a, np.ones(5)))  # no ranking to compare
+    assert R.top_k_overlap(a, a, 2) == 1.0
+    assert R.top_k_overlap(a, -a, 2) == 0.0
+    assert R.top_k_overlap(a, np.array([0.1, 0.0, 0.9, 0.8, 0.7]), 2) == 0.5  # {0, 2} vs {1, 0}
+
+
+def _observed_policy(**kw):
+    from helpers import observation, training_batch
+
+    pol = tiny_policy(cem_horizon=3, **kw)
+    batch = training_batch(pol.config, batch=1)
+    pol.set_goal({k: v[0] for k, v in observation(batch, 3).items()})
+    pol.observe(observation(batch, 0))
+    return pol
+
+
+def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
+    delta = [0.05] * 6 + [2.0]
+    pol = _observed_policy(action_max_delta=delta, cem_init_std=0.5, cem_init_std_unit="step")
+    cand, context, past = R.draw_candidates(pol, 64, torch.Generator().manual_seed(0))
+    assert cand.shape == (1, 64, 3, 7)
+    start = pol.state_as_action(context.state[:, -1])
+    steps = torch.diff(torch.cat([start.unsqueeze(1).expand(1, 64, 7).unsqueeze(2), cand], dim=2), dim=2).abs()
+    assert (steps <= pol.max_delta + 1e-5).all()
+    # sigma_0 in step units: the first step's spread is about half the bound before clipping
+    spread = (cand[0, :, 0] - start).std(0)
+    assert (spread < pol.max_delta).all() and (spread > 0.2 * pol.max_delta).all()
+
+
+@pytest.mark.e2e  # seconds: renders and encodes every candidate's true frames
+def test_one_probed_state_in_the_twin():
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_feelworld import features as F
+    from lerobot_feelworld.reference import configuration_reference  # noqa: F401 (registers the env's types)
+    from helpers import tiny_config
+
+    inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
+    kw = dict(cem_horizon=2, input_features=inputs, output_features=outputs)
+    cfg = tiny_config(**kw)
+    pol = tiny_policy(**kw)
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=None)
+    report = R.run(pol, pre, "chip", [500000], [2], n=6, k=2, image_hw=(24, 24), cameras=["cam_high"], taxels=(4, 4))
+    assert report["states"] == 1 and report["candidates"] == 6
+    row = report["per_state"][0]
+    assert -1.0 <= row["spearman"] <= 1.0 and 0.0 <= row["top_k_overlap"] <= 1.0
+    assert 0.0 <= row["gate_agreement"] <= 1.0
