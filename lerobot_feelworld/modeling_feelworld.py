@@ -387,11 +387,18 @@ class FeelWorldPolicy(PreTrainedPolicy):
     def _goal_from_observation(self, batch: dict[str, Tensor]) -> None:
         """At an episode's start, a goal carried in the observation (`observation.goal_image.<camera>`
         for every camera and `observation.goal_tactile.<sensor>` for every sensor, e.g. from the
-        twin's `--env.goal_from_expert`) replaces the stored goal for this episode."""
+        twin's `--env.goal_from_expert`) replaces the stored goal for this episode; a stacked one
+        (`--env.goal_schedule=every:K`: (E, 3, H, W) images) is a goal schedule."""
         wanted = {k: F.GOAL_IMAGE_PREFIX + F.camera_of(k) for k in self.camera_keys}
         wanted |= {F.tactile_key(s): F.GOAL_TACTILE_PREFIX + s for s in self.sensors}
-        if all(v in batch for v in wanted.values()):
-            self.set_goal({k: batch[v] for k, v in wanted.items()})
+        if not all(v in batch for v in wanted.values()):
+            return
+        goal = {k: batch[v] for k, v in wanted.items()}
+        if goal[self.camera_keys[0]].ndim == 5:  # (B, E, 3, H, W): a schedule (`--env.goal_schedule`)
+            n = goal[self.camera_keys[0]].shape[1]
+            self.set_goal_schedule([{k: v[:, e] for k, v in goal.items()} for e in range(n)])
+        else:
+            self.set_goal(goal)
 
     # Planning
     def planner_settings(self) -> PlannerSettings:

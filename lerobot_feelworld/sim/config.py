@@ -19,7 +19,7 @@ from lerobot.envs.configs import EnvConfig
 
 from lerobot_feelworld import features as F
 
-from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH
+from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH, expert_schedule_step
 from .tasks import TASKS
 
 ENV_TYPE = "imeta_y1_sim"
@@ -68,10 +68,16 @@ class ImetaY1SimEnvConfig(EnvConfig):
     expert_action: bool = False
     # Each episode's planning goal: the scripted expert's final observation on the same seed.
     goal_from_expert: bool = False
+    # With goal_from_expert: "final" or "every:K", the expert's observations every K control steps
+    # and its last, stacked (the policy plans through them in order; see `env.ImetaY1SimEnv`).
+    goal_schedule: str = "final"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self):
+        expert_schedule_step(self.goal_schedule)  # refuses a bad schedule by name
+        if self.goal_schedule != "final" and not self.goal_from_expert:
+            raise ValueError("goal_schedule needs goal_from_expert=true (the schedule is the expert's run)")
         if self.task not in TASKS:
             raise ValueError(
                 f"unknown task {self.task!r} for env {ENV_TYPE}; known tasks: {', '.join(sorted(TASKS))}"
@@ -129,6 +135,7 @@ class ImetaY1SimEnvConfig(EnvConfig):
             "episode_log": self.episode_log,
             "expert_action": self.expert_action,
             "goal_from_expert": self.goal_from_expert,
+            "goal_schedule": self.goal_schedule,
         }
 
 

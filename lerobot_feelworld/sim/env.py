@@ -31,6 +31,12 @@ Two options serve the closed-loop benchmark (both off by default):
                     Adds `goal_image.<camera>` float32 (3, H, W) in [0, 1] and
                     `goal_tactile.<sensor>` (N, 3) -> observation.goal_image.* / goal_tactile.*,
                     which `FeelWorldPolicy` takes as its goal at the start of each episode.
+    goal_schedule   with goal_from_expert: "final" (the default: the expert's last observation) or
+                    "every:K": its observations after control steps K, 2K, ... and its last, stacked
+                    as goal_image.<camera> (E, 3, H, W) and goal_tactile.<sensor> (E, N, 3) with
+                    E = GOAL_MAX_STEPS // K + 1, the last observation repeated to fill E (the
+                    policy's schedule holds its last entry anyway); the policy plans through them
+                    in order (`goal_budget`, `goal_reach`).
 """
 
 from __future__ import annotations
@@ -49,7 +55,7 @@ from lerobot_feelworld.features import (
 )
 
 from .core import TwinSim
-from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH, RenderSize
+from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH, RenderSize, expert_schedule_step
 from .safety import SafetyLimits
 from .tasks import BROKEN, BRUISED, JAMMED, SUCCESS
 
@@ -75,7 +81,9 @@ class ImetaY1SimEnv(gym.Env):
         episode_log: str | None = None,
         expert_action: bool = False,
         goal_from_expert: bool = False,
+        goal_schedule: str = "final",
     ):
+        self.goal_every = expert_schedule_step(goal_schedule)
         limits = SafetyLimits(
             tuple(action_low), tuple(action_high), None if max_step_delta is None else tuple(max_step_delta)
         )
@@ -108,10 +116,11 @@ class ImetaY1SimEnv(gym.Env):
         if self.expert_action:
             obs["expert_action"] = spaces.Box(-np.inf, np.inf, (7,), np.float32)
         if self.goal_from_expert:
+            lead = () if not self.goal_every else (GOAL_MAX_STEPS // self.goal_every + 1,)
             for cam in self.cameras:
-                obs[f"goal_image.{cam}"] = spaces.Box(0.0, 1.0, (3, image_height, image_width), np.float32)
+                obs[f"goal_image.{cam}"] = spaces.Box(0.0, 1.0, (*lead, 3, image_height, image_width), np.float32)
             for sensor in DEFAULT_TACTILE_SENSORS:
-                obs[f"goal_tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
+                obs[f"goal_tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (*lead, n, 3), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Box(
             np.asarray(action_low, np.float32), np.asarray(action_high, np.float32), dtype=np.float32
@@ -140,11 +149,25 @@ class ImetaY1SimEnv(gym.Env):
         sim = self.sim
         sim.reset(seed)
         expert = Expert(sim, None, np.random.default_rng(seed))
-        for _ in range(GOAL_MAX_STEPS):
+        entries = []
+        for step in range(1, GOAL_MAX_STEPS + 1):
             sim.step(expert.act())
-            if sim.outcome() in TERMINAL:
+            done = sim.outcome() in TERMINAL
+            if done or (self.goal_every and step % self.goal_every == 0):
+                entries.append(self._goal_entry())
+            if done:
                 break
+        if not entries or (sim.outcome() not in TERMINAL):
+            entries.append(self._goal_entry())  # the expert's last observation
         self._goal_outcome = sim.outcome()
+        if not self.goal_every:
+            return entries[-1]
+        size = GOAL_MAX_STEPS // self.goal_every + 1
+        entries = (entries + [entries[-1]] * size)[:size]
+        return {key: np.stack([e[key] for e in entries]) for key in entries[0]}
+
+    def _goal_entry(self) -> dict[str, np.ndarray]:
+        sim = self.sim
         goal = {
             f"goal_image.{cam}": np.ascontiguousarray(sim.render(cam).transpose(2, 0, 1), np.float32) / 255.0
             for cam in self.cameras

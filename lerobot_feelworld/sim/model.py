@@ -199,3 +199,13 @@ def build_mjcf(
   </actuator>
 </mujoco>
 """
+
+
+def expert_schedule_step(spec: str) -> int:
+    """K of "every:K" (0 for "final"), refusing anything else by name."""
+    if spec == "final":
+        return 0
+    kind, _, k = spec.partition(":")
+    if kind != "every" or not k.isdigit() or int(k) < 1:
+        raise ValueError(f"goal_schedule must be 'final' or 'every:K' with K >= 1, got {spec!r}")
+    return int(k)

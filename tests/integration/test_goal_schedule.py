@@ -193,3 +193,41 @@ def test_cem_init_std_in_step_units_reaches_the_cem(monkeypatch):
     assert seen[-1] == 0.5  # normalised units: the number itself
     with pytest.raises(ValueError, match="cem_init_std_unit"):
         tiny_config(cem_init_std_unit="step", action_max_delta=None)
+
+
+# The twin's expert gives the whole schedule
+@pytest.mark.e2e  # seconds: runs the expert and renders its goals
+def test_the_twins_expert_schedule_reaches_the_policy():
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_feelworld.sim.env import GOAL_MAX_STEPS, ImetaY1SimEnv
+    from lerobot_feelworld.sim.expert import Expert
+
+    kw = dict(image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
+    env = ImetaY1SimEnv("chip", goal_from_expert=True, goal_schedule="every:5", **kw)
+    ref = ImetaY1SimEnv("chip", **kw)
+    try:
+        obs, _ = env.reset(seed=7)
+        e = GOAL_MAX_STEPS // 5 + 1
+        assert obs["goal_image.cam_high"].shape == (e, 3, 24, 24) and obs["goal_tactile.left_finger"].shape == (e, 16, 3)
+        ref.reset(seed=7)
+        expert = Expert(ref.sim, None, np.random.default_rng(7))
+        for step in range(1, 11):
+            ref.step(expert.act())
+        want = ref.sim.render("cam_high").transpose(2, 0, 1) / 255.0  # after step 10: entry 1
+        np.testing.assert_allclose(obs["goal_image.cam_high"][1], want, atol=1e-6)
+        np.testing.assert_array_equal(obs["goal_image.cam_high"][-1], obs["goal_image.cam_high"][-2])  # padded
+        inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
+        pol = tiny_policy(input_features=inputs, output_features=outputs)
+        batch = preprocess_observation({k: np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()} for k, v in obs.items()})
+        pol._goal_from_observation(batch)
+        assert len(pol.goal) == e
+        single = tiny_policy(input_features=inputs, output_features=outputs)
+        single.set_goal({F.image_key("cam_high"): batch["observation.goal_image.cam_high"][:, 1],
+                         **{F.tactile_key(s): batch[f"observation.goal_tactile.{s}"][:, 1] for s in F.DEFAULT_TACTILE_SENSORS}})  # fmt: skip
+        torch.testing.assert_close(pol.goal.get(1).visual, single.goal.get().visual)
+    finally:
+        env.close()
+        ref.close()
+    with pytest.raises(ValueError, match="goal_schedule"):
+        ImetaY1SimEnv("chip", goal_from_expert=True, goal_schedule="every:0", **kw)
