@@ -145,7 +145,10 @@ def _replay(frames: list[dict], seed: int, check) -> str:
 
 def _check_contract(i, frame, want, obs):
     for key in CONTRACT_KEYS:
-        np.testing.assert_array_equal(frame[key].numpy(), want[key], err_msg=f"frame {i} {key}")
+        got = frame[key].numpy()
+        if F.is_tactile_key(key):
+            got = F.as_points(got, np.shape(want[key])[0])  # the flat storage, point-major
+        np.testing.assert_array_equal(got, want[key], err_msg=f"frame {i} {key}")
     for cam in CAMS:
         img = (frame[F.image_key(cam)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         assert _psnr(img, want[F.image_key(cam)]) > PSNR_DB, (i, cam)
@@ -175,7 +178,9 @@ def _policy_flags(checkpoint: Path, demos: Path) -> list[str]:
 def test_feelworld_record_demos_reopen_equal_to_the_twin(demos):
     ds = _reopen("chip_demos", demos)
     assert ds.meta.total_episodes == 2 and ds.meta.total_frames == 2 * 48
-    assert ds.features[F.tactile_key("left_finger")]["shape"] == (N, 3)
+    # feelworld-record's default storage is flat: (3N,) = x0, y0, z0, x1, ..., [N, 3] in the names
+    assert ds.features[F.tactile_key("left_finger")]["shape"] == (3 * N,)
+    assert ds.features[F.tactile_key("left_finger")]["names"] == {F.TACTILE_POINTS_NAME: [N, 3]}
     records = [json.loads(x) for x in (demos / "meta" / "feelworld_episodes.jsonl").read_text().splitlines()]
     for ep, frames in _episodes(ds).items():
         outcome = _replay(frames, records[ep]["seed"], _check_contract)

@@ -132,7 +132,8 @@ def test_two_demos_convert_and_contact_rises_at_the_grasp(tmp_path, task):
 
     ds = LeRobotDataset(f"local/sim_{task}", root=root)
     assert ds.num_episodes == 2 and ds.num_frames == 2 * 40
-    assert ds.features["observation.tactile.left_finger"]["shape"] == (64, 3)
+    assert ds.features["observation.tactile.left_finger"]["shape"] == (3 * 64,)  # the flat default
+    assert ds.features["observation.tactile.left_finger"]["names"] == {"points_xyz_mm": [64, 3]}
     for ep in range(2):
         lo, hi = ds.meta.episodes["dataset_from_index"][ep], ds.meta.episodes["dataset_to_index"][ep]
         contact = np.array([float(ds[i]["observation.contact"]) for i in range(lo, hi)])
