@@ -7,17 +7,29 @@ tactile extension (point clouds, contact and slip per finger), with every path f
 `imeta_layout`. Each file also carries what happened:
 
     attrs["outcome"]        "success", or the failure: broken, bruised, dropped, jammed, missed
-    attrs["perturbation"]   "none", a failed attempt (weak, strong, off_centre, misaligned), or
-                            slip_recover (a caught slip: the grasp slides and holds, success)
+    attrs["perturbation"]   "none", a failed attempt (weak, strong, off_centre, misaligned),
+                            slip_recover (a caught slip: the grasp slides and holds, success),
+                            or play (see below)
+    attrs["play_events"]    play episodes only: JSON list of {"step", "kind"} (control steps)
     attrs["sim_seed"]       the twin's seed of the episode (same seed, same episode)
     attrs["sim_hidden"]     JSON of the hidden properties drawn from it (forces in N, m, s)
     attrs["feelworld_origin"]  "twin" (the converter and the dataset card tell it from real data)
+
+Play episodes (`--play-share`, default 0: none, and every other episode exactly as without
+the option) are exploration data for the world model: the expert's motion with smooth
+correlated noise on the tool target, its yaw and the gripper, random pauses, retreats (back off
+and re-approach), gripper closures on air at random heights above the object, regrasps (open
+and close again) and, on usb, a grip that eases and tightens back (`lerobot_feelworld.sim.play`).
+Their commands stay inside the arm's limits and one control step's bound; their outcome is
+recorded as any other's (a play episode may succeed or fail). The play episodes are
+round(play_share x episodes), chosen from `--seed`; `--failure-share` and `--slip-share` then
+apply to the others.
 
 Sample i of every stream is at i / 30 s: the observation before tick i and the command sent at
 tick i (the control step's target, bounded per tick by the safety module).
 
     feelworld-sim-demos --task chip --episodes 20 --out raw/chip --seed 0 [--steps 96]
-        [--failure-share 0.3] [--slip-share 0.5] [--height 224 --width 224]
+        [--failure-share 0.3] [--slip-share 0.5] [--play-share 0.0] [--height 224 --width 224]
         [--cameras cam_high,cam_right_wrist]
 """
 
@@ -47,6 +59,9 @@ ATTR_OUTCOME = "outcome"
 ATTR_PERTURBATION = "perturbation"
 ATTR_SIM_SEED = "sim_seed"
 ATTR_SIM_HIDDEN = "sim_hidden"
+ATTR_PLAY_EVENTS = "play_events"
+# Generator stream of the play (beside the twin's seed): "play" in ASCII.
+PLAY_STREAM = 0x706C6179
 TICKS_PER_STEP = 5
 
 
@@ -57,6 +72,9 @@ class DemoConfig:
     failure_share: float = 0.3
     # Of the episodes that are not failed attempts, the share with a caught slip (lift tasks).
     slip_share: float = 0.5
+    # Share of all episodes that are play (`lerobot_feelworld.sim.play`); failure_share and
+    # slip_share apply to the others.
+    play_share: float = 0.0
     height: int = TWIN_IMAGE_HEIGHT
     width: int = TWIN_IMAGE_WIDTH
     cameras: tuple[str, ...] = TWIN_CAMERAS
@@ -71,6 +89,8 @@ class DemoConfig:
             raise ValueError(f"failure_share must be in [0, 1], got {self.failure_share}")
         if not 0.0 <= self.slip_share <= 1.0:
             raise ValueError(f"slip_share must be in [0, 1], got {self.slip_share}")
+        if not 0.0 <= self.play_share <= 1.0:
+            raise ValueError(f"play_share must be in [0, 1], got {self.play_share}")
         bad = [c for c in self.cameras if c not in IMETA_CAMERAS]
         if bad or not self.cameras:
             raise ValueError(f"cameras must be among {', '.join(IMETA_CAMERAS)}, got {list(self.cameras)}")
@@ -82,19 +102,28 @@ def episode_seed(seed: int, index: int) -> int:
 
 
 def perturbations(
-    task: str, episodes: int, share: float, seed: int, slip_share: float = 0.0
+    task: str, episodes: int, share: float, seed: int, slip_share: float = 0.0, play_share: float = 0.0
 ) -> list[str | None]:
-    """Which episodes are perturbed attempts: round(share * episodes) failed attempts, chosen and
-    given a kind from `seed`; then, for the lift tasks, round(slip_share x the rest) caught
-    slips (`slip_recover`), also chosen from `seed`."""
+    """Which episodes are play and which perturbed attempts: round(play_share x episodes) play
+    episodes (`"play"`), chosen from `seed` by a generator of their own; of the other m,
+    round(share x m) failed attempts, chosen and given a kind from `seed`; then, for the lift
+    tasks, round(slip_share x the rest) caught slips (`slip_recover`), also chosen from `seed`.
+    With play_share 0 this is the choice made before play existed, for every seed."""
     from lerobot_feelworld.sim.expert import FAILURES, PERTURBATIONS, SLIP_RECOVER
+    from lerobot_feelworld.sim.play import PLAY
 
+    n_play = int(round(play_share * episodes))
+    play = set(np.random.default_rng([seed, 8]).permutation(episodes)[:n_play].tolist()) if n_play else set()
+    others = [i for i in range(episodes) if i not in play]
     rng = np.random.default_rng([seed, 7])
-    n = int(round(share * episodes))
-    order = rng.permutation(episodes).tolist()
+    n = int(round(share * len(others)))
+    order = [others[j] for j in rng.permutation(len(others)).tolist()]
     chosen = set(order[:n])
     kinds = FAILURES[task]
-    out = [str(kinds[rng.integers(len(kinds))]) if i in chosen else None for i in range(episodes)]
+    out: list[str | None] = [PLAY if i in play else None for i in range(episodes)]
+    for i in range(episodes):  # kinds drawn in episode order, as before play existed
+        if i in chosen:
+            out[i] = str(kinds[rng.integers(len(kinds))])
     if SLIP_RECOVER in PERTURBATIONS[task]:
         rest = order[n:]
         for i in rest[: int(round(slip_share * len(rest)))]:
@@ -103,11 +132,16 @@ def perturbations(
 
 
 def record_episode(sim, cfg: DemoConfig, perturbation: str | None, sim_seed: int) -> dict:
-    """Run the expert for `cfg.steps` control steps; the raw streams at 30 Hz and the outcome."""
+    """Run the expert (or, for `"play"`, the play on it) for `cfg.steps` control steps; the raw
+    streams at 30 Hz and the outcome."""
     from lerobot_feelworld.sim.expert import Expert
+    from lerobot_feelworld.sim.play import PLAY, PlayExpert, object_width_mm
 
     sim.reset(sim_seed)
-    expert = Expert(sim, perturbation, np.random.default_rng(sim_seed))
+    if perturbation == PLAY:
+        expert = PlayExpert(sim, np.random.default_rng([sim_seed, PLAY_STREAM]))
+    else:
+        expert = Expert(sim, perturbation, np.random.default_rng(sim_seed))
     T = cfg.steps * TICKS_PER_STEP
     state = np.zeros((T, 7), np.float32)
     velocity = np.zeros((T, 7), np.float32)
@@ -150,6 +184,8 @@ def record_episode(sim, cfg: DemoConfig, perturbation: str | None, sim_seed: int
         "outcome": sim.outcome(),
         "hidden": dict(sim.task.hidden),
         "description": sim.task.description,
+        "object_width_mm": object_width_mm(sim.task),
+        "play_events": getattr(expert, "events", None),
     }
 
 
@@ -165,6 +201,8 @@ def write_episode(path: Path, ep: dict, perturbation: str | None, sim_seed: int)
         f.attrs[ATTR_PERTURBATION] = perturbation or "none"
         f.attrs[ATTR_SIM_SEED] = sim_seed
         f.attrs[ATTR_SIM_HIDDEN] = json.dumps(ep["hidden"], sort_keys=True)
+        if ep.get("play_events") is not None:
+            f.attrs[ATTR_PLAY_EVENTS] = json.dumps(ep["play_events"])
         f.create_dataset(L.STATE, data=ep["state"])
         f.create_dataset(L.VELOCITY, data=ep["velocity"])
         f.create_dataset(L.EFFORT, data=ep["effort"])
@@ -187,9 +225,10 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
 
     from lerobot_feelworld.sim.core import TwinSim
     from lerobot_feelworld.sim.model import RenderSize
+    from lerobot_feelworld.sim.play import closed_in_free_space
 
     sim = TwinSim(cfg.task, image_size=RenderSize(cfg.height, cfg.width), taxels=cfg.taxels)
-    kinds = perturbations(cfg.task, episodes, cfg.failure_share, cfg.seed, cfg.slip_share)
+    kinds = perturbations(cfg.task, episodes, cfg.failure_share, cfg.seed, cfg.slip_share, cfg.play_share)
     summaries = []
     try:
         for i in tqdm(range(episodes), desc=f"sim demos ({cfg.task})", disable=not progress):
@@ -200,6 +239,7 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
             frames = len(ep["state"])
             any_contact = np.any(np.stack(list(ep["contact"].values())), axis=0)
             any_slip = np.any(np.stack(list(ep["slip"].values())), axis=0)
+            free = closed_in_free_space(ep["state"][:, 6], any_contact, ep["object_width_mm"])
             summaries.append(
                 {
                     "episode": i,
@@ -214,6 +254,8 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
                     "frames_6fps": frames // TICKS_PER_STEP,
                     "contact_frames_6fps": int(any_contact[::TICKS_PER_STEP].sum()),
                     "slip_frames_6fps": int(any_slip.reshape(-1, TICKS_PER_STEP).any(axis=1).sum()),
+                    # The gripper closed on air (`sim.play.closed_in_free_space`), at 6 fps.
+                    "free_closed_frames_6fps": int(free[::TICKS_PER_STEP].sum()),
                     "seconds": time.perf_counter() - t0,
                 }
             )
@@ -248,6 +290,13 @@ def main(argv: list[str] | None = None) -> None:
         default=0.5,
         help="share of the other episodes with a caught slip (chip, fruit): the grasp slides and holds",
     )
+    ap.add_argument(
+        "--play-share",
+        type=float,
+        default=0.0,
+        help="share of play episodes (exploration data: the expert with noise, pauses, retreats, "
+        "closures on air, regrasps; perturbation 'play'); failure and slip shares apply to the others",
+    )
     ap.add_argument("--height", type=int, default=TWIN_IMAGE_HEIGHT)
     ap.add_argument("--width", type=int, default=TWIN_IMAGE_WIDTH)
     ap.add_argument("--cameras", default=",".join(TWIN_CAMERAS), help="comma-separated")
@@ -266,6 +315,7 @@ def main(argv: list[str] | None = None) -> None:
             steps=args.steps,
             failure_share=args.failure_share,
             slip_share=args.slip_share,
+            play_share=args.play_share,
             height=args.height,
             width=args.width,
             cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
@@ -299,8 +349,11 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def summary_table(summaries: list[dict]) -> str:
-    """Per perturbation: episodes, outcomes, contact and slip shares of the 6 fps frames."""
-    rows = ["perturbation | episodes | outcomes | contact (6 fps) | slip (6 fps)"]
+    """Per perturbation (play included): episodes, outcomes, contact and slip shares of the 6 fps
+    frames, and the share with the gripper closed on air (`sim.play.closed_in_free_space`)."""
+    rows = [
+        "perturbation | episodes | outcomes | contact (6 fps) | slip (6 fps) | closed, no contact (6 fps)"
+    ]
     groups: dict[str, list[dict]] = {}
     for s in summaries:
         groups.setdefault(s["perturbation"], []).append(s)
@@ -309,8 +362,11 @@ def summary_table(summaries: list[dict]) -> str:
         outcomes = Counter(s["outcome"] for s in group)
         contact = sum(s["contact_frames_6fps"] for s in group) / max(n, 1)
         slip = sum(s["slip_frames_6fps"] for s in group) / max(n, 1)
+        free = sum(s.get("free_closed_frames_6fps", 0) for s in group) / max(n, 1)
         shown = ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
-        rows.append(f"{name} | {len(group)} | {shown} | {100 * contact:.1f}% | {100 * slip:.2f}%")
+        rows.append(
+            f"{name} | {len(group)} | {shown} | {100 * contact:.1f}% | {100 * slip:.2f}% | {100 * free:.1f}%"
+        )
     return "\n".join(rows)
 
 

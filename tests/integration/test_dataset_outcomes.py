@@ -208,6 +208,9 @@ def test_choose_goal_episode_hand_computed():
     assert (failed.episode, failed.warn) == (0, True) and "dropped 1" in failed.reason
     stale = choose_goal_episode(rec, 3)  # the dataset has 3 episodes, the records 4
     assert (stale.episode, stale.warn) == (0, True)
+    # A successful play (exploration) episode is not a demonstration: never the goal.
+    played = [dict(r, perturbation="play" if r["episode_index"] == 2 else None) for r in rec]
+    assert choose_goal_episode(played, 4).episode == 3
 
 
 def test_records_without_episode_index_count_by_line(tmp_path):

@@ -470,3 +470,21 @@ def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp
             build_policy(src_meta.features, preset="tiny", cameras=list(CAMS), encoder_seed=1),
             progress=False,
         )
+
+
+def test_eval_readers_give_points_from_the_flat_default(converted):
+    """`feelworld-pretrain-tactile` and `feelworld-eval` read clouds (T, N, 3) from a default (flat)
+    conversion, point-major as the raw file holds them."""
+    import torch
+
+    from lerobot_feelworld.eval import data as D
+    from lerobot_feelworld.eval.pretrain_tactile import load_clouds
+
+    root, _ = converted
+    ds = lerobot(root)
+    assert ds.meta.features[tactile_key("left_finger")]["shape"] == (192,)
+    clouds, sensors = load_clouds(ds, [0])
+    assert clouds.shape[1:] == (64, 3) and len(sensors) == 2
+    col = D.columns(ds, [tactile_key("left_finger")])[tactile_key("left_finger")][0]
+    flat = torch.as_tensor(np.stack(ds.hf_dataset.with_format("numpy")[tactile_key("left_finger")]))[: col.shape[0]]
+    torch.testing.assert_close(col, flat.reshape(-1, 64, 3))
