@@ -509,6 +509,17 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.history.add_frame(frame)
         self._observed += 1
 
+    def observed_context(self) -> tuple[Frames, Tensor, Tensor | None]:
+        """What the planner plans from now: context frames (B, C), past actions (B, C-1, A) and
+        the last executed action (B, A) or None (normalised)."""
+        context, past = self.history.context()
+        return context, past, self.history.last_action
+
+    def record_action(self, action: Tensor) -> None:
+        """An action (B, A, normalised) executed by someone else (an expert driving the robot
+        while the policy watches), so that the history holds what was done."""
+        self.history.add_action(action)
+
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """Add the observation `batch` (B, ...) to the history and plan from it: the first

@@ -61,9 +61,8 @@ def top_k_overlap(a: np.ndarray, b: np.ndarray, k: int) -> float:
 def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
     """Candidates (1, n, H, A) as the CEM's first iteration draws them, and the context."""
     cfg = policy.config
-    context, past = policy.history.context()
+    context, past, last = policy.observed_context()
     pose = policy.state_as_action(context.state[:, -1])
-    last = policy.history.last_action
     mean = policy.initial_mean(pose, last, 1).unsqueeze(1).expand(1, cfg.cem_horizon, -1)
     std = cfg.cem_init_std * (policy.max_delta if cfg.cem_init_std_unit == "step" else torch.ones_like(policy.action_std))
     noise = torch.randn(1, n, cfg.cem_horizon, mean.shape[-1], generator=generator)
@@ -138,7 +137,7 @@ def run(
                     rows.append({"seed": seed, "step": t, **row})
                     logger.info("seed %d step %d: %s", seed, t, {a: round(b, 3) for a, b in row.items()})
                 action = expert.act()
-                policy.history.add_action((torch.as_tensor(action, dtype=torch.float32)[None] - policy.action_mean) / policy.action_std)
+                policy.record_action((torch.as_tensor(action, dtype=torch.float32)[None] - policy.action_mean) / policy.action_std)
                 obs, _, terminated, _, _ = env.step(action)
                 if terminated:
                     break
