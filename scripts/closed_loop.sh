@@ -4,7 +4,7 @@
 #
 #   bash scripts/closed_loop.sh chip runs/chip --jobs 2    # CPU recipe (realtime_cpu preset, paper CEM, 20 episodes per planner)
 #   RECIPE=gpu bash scripts/closed_loop.sh chip runs/chip  # paper-size recipe (base preset, 40 episodes per planner)
-#   bash scripts/closed_loop.sh chip runs/chip --cem-samples 128 --eval-episodes 30   # any size override
+#   bash scripts/closed_loop.sh chip runs/chip --policy.cem_samples=128 --eval-episodes 30   # any size override (policy settings by their config names)
 #
 # It runs `feelworld-closed-loop` (lerobot_feelworld/eval/closed_loop.py), which drives the stock commands,
 # one per stage (logs in <out>/logs/<stage>.log):

@@ -392,10 +392,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--jobs", type=int, default=1, help="independent stages (trainings, evaluations) run at once"
     )
+    policy_fields = policy_knobs()
     for f in fields(Recipe):
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(Recipe(), f.name)), default=None,
+        # One name per knob: a recipe value that is a policy setting takes the policy config's
+        # name (`--policy.cem_samples=64`, as lerobot-train / lerobot-eval take it); the runner's
+        # own sizes keep theirs (`--train-steps 400`).
+        flag = f"--policy.{f.name}" if f.name in policy_fields else f"--{f.name.replace('_', '-')}"
+        p.add_argument(flag, dest=f.name, type=type(getattr(Recipe(), f.name)), default=None,
                        help=f"override the recipe's {f.name}")  # fmt: skip
     return p.parse_args(argv)
+
+
+def policy_knobs() -> set[str]:
+    """Recipe fields that are `FeelWorldConfig` fields (the policy's settings)."""
+    from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+
+    return {f.name for f in fields(FeelWorldConfig)} & {f.name for f in fields(Recipe)}
 
 
 def recipe_from_args(args: argparse.Namespace) -> Recipe:

@@ -106,3 +106,18 @@ def test_in_place_stage_writes_into_its_folder_and_redoes_its_own_interrupted_at
     (tmp_path / "foreign").mkdir()
     with pytest.raises(RuntimeError, match="not written by this tool"):
         pipe.stage("foreign", build, in_place=True)
+
+
+def test_recipe_policy_settings_take_the_policy_configs_names():
+    """One name per knob: a recipe value that is a policy setting is `--policy.<field>`; the
+    runner's own sizes keep their flags; the old `--cem-samples` spelling is refused."""
+    from lerobot_feelworld.eval.closed_loop import parse_args, policy_knobs, recipe_from_args
+
+    assert {"cem_samples", "cem_horizon", "n_context", "preset"} <= policy_knobs()
+    assert "train_steps" not in policy_knobs() and "eval_episodes" not in policy_knobs()
+    args = parse_args(["--task", "chip", "--out", "x", "--recipe", "smoke", "--policy.cem_samples=64",
+                       "--policy.preset", "small", "--train-steps", "5"])  # fmt: skip
+    r = recipe_from_args(args)
+    assert (r.cem_samples, r.preset, r.train_steps) == (64, "small", 5)
+    with pytest.raises(SystemExit):
+        parse_args(["--task", "chip", "--out", "x", "--cem-samples", "64"])
