@@ -96,15 +96,9 @@ def choose_goal_episode(records: list[dict], num_episodes: int) -> GoalChoice:
     return GoalChoice(first, f"the first successful episode in {EPISODES_FILE}" + (after if first else ""))
 
 
-def goal_from_dataset(
-    *, repo_id: str | None, root: str | Path | None, episode: int | None, frame: int, keys: list[str]
-) -> dict[str, Tensor]:
-    """Observation `keys` of frame `frame` (negative counts from the end, -1 = last frame) of
-    episode `episode` of a LeRobot dataset (local `root`, or `repo_id` from the Hub cache).
-
-    `episode=None` chooses it (`choose_goal_episode`): the first successful episode when the
-    dataset records outcomes, else episode 0; the log says which and why.
-    """
+def _goal_episode(repo_id: str | None, root: str | Path | None, episode: int | None):
+    """The goal episode of a LeRobot dataset, opened: (dataset, episode, why it was chosen).
+    `episode=None` chooses it (`choose_goal_episode`), warning when the choice shows a failure."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     name = repo_id or Path(root).name
@@ -116,7 +110,19 @@ def goal_from_dataset(
             logger.warning("Planning goal from episode %d of %s: %s", episode, root or repo_id, why)
     else:
         why = "given by goal_episode"
-    ds = LeRobotDataset(name, root=root, episodes=[episode])
+    return LeRobotDataset(name, root=root, episodes=[episode]), episode, why
+
+
+def goal_from_dataset(
+    *, repo_id: str | None, root: str | Path | None, episode: int | None, frame: int, keys: list[str]
+) -> dict[str, Tensor]:
+    """Observation `keys` of frame `frame` (negative counts from the end, -1 = last frame) of
+    episode `episode` of a LeRobot dataset (local `root`, or `repo_id` from the Hub cache).
+
+    `episode=None` chooses it (`choose_goal_episode`): the first successful episode when the
+    dataset records outcomes, else episode 0; the log says which and why.
+    """
+    ds, episode, why = _goal_episode(repo_id, root, episode)
     n = ds.num_frames
     if not -n <= frame < n:
         raise IndexError(f"goal frame {frame} is outside episode {episode} of {root or repo_id} ({n} frames)")
@@ -196,18 +202,7 @@ def goal_schedule_from_dataset(
 ) -> list[dict[str, Tensor]]:
     """The observations `keys` of the frames `schedule_frames` picks from an episode of a LeRobot
     dataset (`episode=None`: chosen as `goal_from_dataset` does)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-
-    name = repo_id or Path(root).name
-    if episode is None:
-        meta = LeRobotDatasetMetadata(name, root=root)
-        choice = choose_goal_episode(episode_records(meta.root), meta.total_episodes)
-        episode, why = choice.episode, choice.reason
-        if choice.warn:
-            logger.warning("Planning goals from episode %d of %s: %s", episode, root or repo_id, why)
-    else:
-        why = "given by goal_episode"
-    ds = LeRobotDataset(name, root=root, episodes=[episode])
+    ds, episode, why = _goal_episode(repo_id, root, episode)
     table = ds.hf_dataset.with_format("numpy")
     contact = table[F.CONTACT_KEY] if F.CONTACT_KEY in ds.meta.features else None
     gripper = np.asarray(table[F.STATE_KEY])[:, GRIPPER_INDEX] if F.STATE_KEY in ds.meta.features else None
