@@ -49,6 +49,20 @@ PAD_CONTACT_SOLREF = "0.007 1"
 PAD_CONTACT_SOLIMP = "0.775 0.97 0.002"
 
 
+def _geom_mask(ngeom: int, geoms) -> np.ndarray:
+    key = (ngeom, frozenset(int(g) for g in geoms))
+    mask = _MASKS.get(key)
+    if mask is None:
+        mask = np.zeros(ngeom, bool)
+        mask[list(key[1])] = True
+        mask.flags.writeable = False
+        _MASKS[key] = mask
+    return mask
+
+
+_MASKS: dict[tuple[int, frozenset], np.ndarray] = {}  # geom-set masks (the monitor asks 150 times a second)
+
+
 def contact_force_between(model: mujoco.MjModel, data: mujoco.MjData, geoms_a, geoms_b) -> np.ndarray:
     """Total contact force (world, N) that geoms `geoms_b` exert on geoms `geoms_a`."""
     total = np.zeros(3)
@@ -56,22 +70,26 @@ def contact_force_between(model: mujoco.MjModel, data: mujoco.MjData, geoms_a, g
     if n == 0:
         return total
     # Select the contacts between the two sets without a Python loop over all of them.
-    g1, g2 = data.contact.geom1[:n], data.contact.geom2[:n]
-    in_a, in_b = np.zeros(model.ngeom, bool), np.zeros(model.ngeom, bool)
-    in_a[list(geoms_a)], in_b[list(geoms_b)] = True, True
+    contact = data.contact
+    g1, g2 = contact.geom1[:n], contact.geom2[:n]
+    in_a, in_b = _geom_mask(model.ngeom, geoms_a), _geom_mask(model.ngeom, geoms_b)
     on_b = in_a[g1] & in_b[g2]  # the force in the contact frame acts on geom2
     on_a = in_a[g2] & in_b[g1]
-    f6 = np.zeros(6)
-    for i in np.flatnonzero(on_b | on_a):
-        mujoco.mj_contactForce(model, data, int(i), f6)
-        sign = -1.0 if on_b[i] else 1.0
-        total += sign * (data.contact.frame[i].reshape(3, 3).T @ f6[:3])
-    return total
+    picked = np.flatnonzero(on_b | on_a)
+    if picked.size == 0:
+        return total
+    frames = contact.frame[picked].reshape(-1, 3, 3)
+    local = np.zeros((picked.size, 6))
+    for j, i in enumerate(picked.tolist()):
+        mujoco.mj_contactForce(model, data, i, local[j])
+    signs = np.where(on_b[picked], -1.0, 1.0)
+    # frame rows are the contact axes in world coordinates: world force = frame^T f
+    return np.einsum("kji,kj,k->i", frames, local[:, :3], signs)
 
 
 def pad_normal_forces(model, data, pads, obj_geoms) -> list[float]:
     """Normal force (N) of the object on each pad: the squeeze."""
-    return [float(np.linalg.norm(contact_force_between(model, data, {pad}, obj_geoms))) for pad in pads]
+    return [float(np.linalg.norm(contact_force_between(model, data, (pad,), obj_geoms))) for pad in pads]
 
 
 def relative_pose(data: mujoco.MjData, body1: int, body2: int) -> tuple[np.ndarray, np.ndarray]:
