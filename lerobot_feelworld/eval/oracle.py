@@ -110,19 +110,31 @@ class OraclePrediction:
 
 
 class TwinOracle:
-    """The twin as a world model with the planner's verbs (see the module notes)."""
+    """The twin as a world model with the planner's verbs (see the module notes).
+
+    Plans arrive in normalised action units, as the policy's planner works: `action_mean` and
+    `action_std` (A,) map them back to the twin's (joint rad, gripper mm); None is the identity."""
 
     sensors: list[str] = []
 
-    def __init__(self, sim):
+    def __init__(self, sim, action_mean: Tensor | None = None, action_std: Tensor | None = None):
         self.sim = sim
+        self.action_mean = torch.zeros(7) if action_mean is None else action_mean.float()
+        self.action_std = torch.ones(7) if action_std is None else action_std.float()
         self.n_imagined = 0  # control steps imagined (for the timing report)
+
+    def to_twin(self, plan: Tensor) -> Tensor:
+        """Normalised actions (..., A) in the twin's units."""
+        return plan * self.action_std.to(plan.dtype) + self.action_mean.to(plan.dtype)
+
+    def to_normalised(self, action: Tensor) -> Tensor:
+        return (action - self.action_mean.to(action.dtype)) / self.action_std.to(action.dtype)
 
     def prepare_context(self, context: Frames, past_actions: Tensor) -> TwinSnapshot:
         return TwinSnapshot.take(self.sim)
 
     def imagine(self, snapshot: TwinSnapshot, plan: Tensor) -> OraclePrediction:
-        actions = plan.detach().cpu().double().numpy()
+        actions = self.to_twin(plan.detach().cpu()).double().numpy()
         out = np.empty((actions.shape[0], actions.shape[1], 1, STATE_DIM), np.float32)
         for i, seq in enumerate(actions):
             snapshot.restore(self.sim)
@@ -145,19 +157,36 @@ class TwinOracle:
         return samples
 
 
-def expert_states(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], str]:
-    """The privileged state after each control step of the scripted expert on `seed`."""
+def expert_run(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], list[np.ndarray], str]:
+    """The privileged state after each control step of the scripted expert on `seed`, its actions
+    and its outcome."""
     from lerobot_feelworld.sim.expert import Expert
 
     sim.reset(seed)
     expert = Expert(sim, None, np.random.default_rng(seed))
-    states = []
+    states, actions = [], []
     for _ in range(max_steps):
-        sim.step(expert.act())
+        actions.append(np.asarray(expert.act(), dtype=np.float64))
+        sim.step(actions[-1])
         states.append(privileged(sim))
         if sim.outcome() in TERMINAL:
             break
-    return states, sim.outcome()
+    return states, actions, sim.outcome()
+
+
+def expert_states(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], str]:
+    """The privileged state after each control step of the scripted expert on `seed`."""
+    states, _, outcome = expert_run(sim, seed, max_steps)
+    return states, outcome
+
+
+def action_stats(sim, seeds: list[int]) -> tuple[Tensor, Tensor]:
+    """Per-dimension mean and std (A,) of the scripted expert's actions on `seeds`: what a
+    dataset of its demonstrations gives the policy as `action` statistics (std floored at 1e-8,
+    as the policy floors it)."""
+    acts = np.concatenate([np.stack(expert_run(sim, s)[1]) for s in seeds])
+    mean, std = torch.from_numpy(acts.mean(0)).float(), torch.from_numpy(acts.std(0)).float()
+    return mean, std.clamp(min=1e-8)
 
 
 @dataclass
@@ -171,16 +200,20 @@ class Protocol:
     cem_horizon: int = 6
     cem_elites: int = 8
     cem_iterations: int = 4
-    cem_init_std: float = 0.3  # in units of the per-step bound (`cem_init_std_unit='step'`)
-    cem_min_std: float = 0.05
+    cem_init_std: float = 0.3  # in `cem_init_std_unit`s
+    cem_init_std_unit: str = "normalised"  # of the expert demonstrations' action std, or "step" (the per-step bound)
+    cem_min_std: float = 0.05  # normalised
     cem_return: str = "best"
     cem_warm_start: bool = False
     n_action_steps: int = 2
     episode_length: int = 50
 
 
-def run_episode(task: str, seed: int, p: Protocol, sim=None) -> dict:
-    """One closed-loop episode of the oracle planner on the twin's `seed`."""
+def run_episode(task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor, Tensor] | None = None) -> dict:
+    """One closed-loop episode of the oracle planner on the twin's `seed`.
+
+    The planner works in normalised action units, as the policy's does: `stats` is the action
+    (mean, std) of the demonstrations (`action_stats`); None plans in the twin's own units."""
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = sim or TwinSim(task)
@@ -189,32 +222,37 @@ def run_episode(task: str, seed: int, p: Protocol, sim=None) -> dict:
     store = GoalStore((1, STATE_DIM), [], 0, capacity=len(frames))
     store.set_schedule([Goal(torch.from_numpy(states[f]).view(1, STATE_DIM)) for f in frames])
     sim.reset(seed)
-    oracle = TwinOracle(sim)
+    oracle = TwinOracle(sim, *(stats or (None, None)))
     settings = PlannerSettings(
         cem_samples=p.cem_samples, cem_horizon=p.cem_horizon, cem_elites=p.cem_elites,
         cem_iterations=p.cem_iterations, cem_init_std=p.cem_init_std, cem_min_std=p.cem_min_std,
         planner_cost="visual_only", w_tactile=0.0, w_slip=0.0, gate_threshold=0.5,
     )  # fmt: skip
-    step_bound = torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA, dtype=torch.float32)
-    low = torch.tensor(F.IMETA_Y1_ACTION_LOW, dtype=torch.float32)
-    high = torch.tensor(F.IMETA_Y1_ACTION_HIGH, dtype=torch.float32)
+    scale = oracle.action_std
+    step_bound = torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA, dtype=torch.float32) / scale
+    low = oracle.to_normalised(torch.tensor(F.IMETA_Y1_ACTION_LOW, dtype=torch.float32))
+    high = oracle.to_normalised(torch.tensor(F.IMETA_Y1_ACTION_HIGH, dtype=torch.float32))
+    init_std = p.cem_init_std * (step_bound if p.cem_init_std_unit == "step" else torch.ones_like(scale))
     dummy = Frames(visual=torch.zeros(1, 1, 1, 1), tactile=None, state=torch.zeros(1, 1, 7), contact=None)
     generator = torch.Generator().manual_seed(seed)
-    queue: list[np.ndarray] = []
+    queue: list[Tensor] = []
     warm, last, outcome, steps, goal_index, t0 = None, None, "running", 0, [], time.perf_counter()
+    tracking: list[list[float]] = []  # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
     for step in range(p.episode_length):
         if not queue:
             if step:
                 store.advance(torch.from_numpy(privileged(sim)).view(1, 1, STATE_DIM), p.n_action_steps,
                               p.goal_budget, p.goal_reach)  # fmt: skip
             goal_index.append(store.index)
-            hold = torch.from_numpy(sim.command.astype(np.float32)).view(1, 7)
+            now, target = privileged(sim), store.get().visual.view(-1).numpy()
+            tracking.append([round(float(np.linalg.norm(now[:3] - target[:3])), 2), round(float(now[3] - target[3]), 2),
+                             round(float(np.linalg.norm(now[4:7] - target[4:7])), 2)])  # fmt: skip
+            hold = oracle.to_normalised(torch.from_numpy(sim.command.astype(np.float32))).view(1, 7)
             start = hold if last is None else last
             mean = warm if warm is not None else start.unsqueeze(1).expand(1, p.cem_horizon, 7)
             result = plan(
                 oracle, dummy, torch.zeros(1, 0, 7), store.get(), settings, low=low, high=high,
-                generator=generator, init_mean=mean, start=start, max_delta=step_bound,
-                init_std=p.cem_init_std * step_bound,
+                generator=generator, init_mean=mean, start=start, max_delta=step_bound, init_std=init_std,
             )  # fmt: skip
             chosen = result.best if p.cem_return == "best" else result.mean
             if p.cem_warm_start:
@@ -222,7 +260,7 @@ def run_episode(task: str, seed: int, p: Protocol, sim=None) -> dict:
                 warm = torch.cat([result.mean[:, p.n_action_steps :], tail], dim=1)
             queue = [a for a in chosen[0, : p.n_action_steps]]
         action = queue.pop(0)
-        sim.step(action.double().numpy())
+        sim.step(oracle.to_twin(action).double().numpy())
         last = action.view(1, 7)
         steps = step + 1
         outcome = sim.outcome()
@@ -236,6 +274,7 @@ def run_episode(task: str, seed: int, p: Protocol, sim=None) -> dict:
         "expert_steps": len(states),
         "schedule_frames": frames,
         "goal_index_per_replan": goal_index,
+        "tracking_per_replan": tracking,
         "peak_grip_n": float(sim.task.events.get("peak_grip_n", 0.0)),
         "imagined_steps": oracle.n_imagined,
         "seconds": time.perf_counter() - t0,
@@ -262,19 +301,25 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--task", required=True, choices=("chip", "fruit", "usb"))
     ap.add_argument("--seeds", default="500000:500010", help="A:B (range) or a,b,c")
     ap.add_argument("--out", type=Path, required=True, help="JSON report")
+    ap.add_argument("--stats-seeds", default="0:8",
+                    help="seeds of the scripted expert's runs whose action statistics normalise the plan "
+                         "(as a demonstration dataset's do the policy's); keep them apart from --seeds")  # fmt: skip
     add_policy_override_help(ap)
     args, extra = ap.parse_known_args(argv)
     with one_line_errors("feelworld-oracle: error", ValueError):
         protocol = Protocol(**policy_overrides(extra, Protocol()))
         parse_schedule(protocol.goal_schedule)
+        if protocol.cem_init_std_unit not in ("normalised", "step"):
+            raise ValueError(f"--policy.cem_init_std_unit must be normalised or step, got {protocol.cem_init_std_unit!r}")
         if protocol.cem_return not in ("best", "mean"):
             raise ValueError(f"--policy.cem_return must be best or mean, got {protocol.cem_return!r}")
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = TwinSim(args.task)
+    stats = action_stats(sim, _seeds(args.stats_seeds))
     rows = []
     for seed in tqdm(_seeds(args.seeds), desc=f"oracle {args.task}"):
-        rows.append(run_episode(args.task, seed, protocol, sim))
+        rows.append(run_episode(args.task, seed, protocol, sim, stats))
         logger.info("seed %d: %s in %d steps (%.0f s)", seed, rows[-1]["outcome"], rows[-1]["steps"], rows[-1]["seconds"])
     wins = sum(r["outcome"] == "success" for r in rows)
     lo, hi = wilson_interval(wins, len(rows))
@@ -285,6 +330,7 @@ def main(argv: list[str] | None = None) -> None:
         "task": args.task,
         "cost": "state",
         "protocol": protocol.__dict__,
+        "action_stats": {"seeds": args.stats_seeds, "mean": stats[0].tolist(), "std": stats[1].tolist()},
         "n": len(rows),
         "successes": wins,
         "success_rate": wins / len(rows),
