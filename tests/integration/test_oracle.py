@@ -110,3 +110,53 @@ def test_an_episode_follows_the_expert_schedule(sim):
     assert row["steps"] == 6 and row["schedule_frames"][:2] == [3, 6]
     assert row["goal_index_per_replan"] == [0, 1, 2]  # a budget of 2 = one replan of 2 steps each
     assert row["imagined_steps"] == 3 * 4 * 1 * 2
+
+
+def test_plans_arrive_normalised_and_are_stepped_in_the_twins_units(sim):
+    """With demonstration statistics the oracle takes plans in normalised units, as the policy's
+    planner makes them: candidate x is stepped as x * std + mean."""
+    mean = torch.tensor([0.01, -1.8, 1.4, -1.1, 0.0, -1.5, 40.0], dtype=torch.float64)
+    std = torch.tensor([0.06, 0.1, 0.09, 0.16, 1e-8, 0.25, 14.0], dtype=torch.float64)
+    _advance_with_expert(sim, 500006, 20)
+    raw = _actions(sim, 2, 3, 2)
+    oracle = O.TwinOracle(sim, mean, std)
+    pred = oracle.imagine(oracle.prepare_context(None, None), oracle.to_normalised(raw))
+    torch.testing.assert_close(oracle.to_twin(oracle.to_normalised(raw)), raw)
+    for i in range(raw.shape[0]):
+        _advance_with_expert(sim, 500006, 20)
+        for k in range(raw.shape[1]):
+            sim.step(oracle.to_twin(oracle.to_normalised(raw))[i, k].double().numpy())
+        assert np.allclose(pred.visual[i, -1, 0].numpy(), O.privileged(sim), atol=1e-4)
+    identity = O.TwinOracle(sim)
+    assert not torch.allclose(identity.to_twin(raw[0]), oracle.to_twin(raw[0]))
+
+
+def test_action_stats_are_the_experts_actions_moments(sim):
+    mean, std = O.action_stats(sim, [500007])
+    _, actions, _ = O.expert_run(sim, 500007)
+    acts = np.stack(actions)
+    np.testing.assert_allclose(mean.numpy(), acts.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(std.numpy(), np.maximum(acts.std(0), 1e-8), rtol=1e-5, atol=1e-6)
+    assert std[4] < 1e-6 and (std > 0).all()  # the expert (almost) never turns joint 5; never 0
+
+
+def test_the_initial_std_unit_reaches_the_planner(sim, monkeypatch):
+    """`cem_init_std_unit`: 'normalised' passes sigma_0 as is, 'step' scales it by the per-step
+    bound in normalised units (the bound over the demonstrations' std)."""
+    from lerobot_feelworld import features as F
+
+    seen = []
+    real = O.plan
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["init_std"].clone())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(O, "plan", spy)
+    mean, std = torch.zeros(7), torch.tensor([0.05, 0.1, 0.1, 0.2, 1.0, 0.25, 10.0])
+    for unit in ("normalised", "step"):
+        p = O.Protocol(cem_samples=3, cem_elites=1, cem_iterations=1, cem_horizon=1, episode_length=1,
+                       cem_init_std=0.3, cem_init_std_unit=unit)  # fmt: skip
+        O.run_episode("chip", 500008, p, sim, (mean, std))
+    torch.testing.assert_close(seen[0], torch.full((7,), 0.3))
+    torch.testing.assert_close(seen[1], 0.3 * torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA) / std)
