@@ -48,6 +48,7 @@ from lerobot_feelworld.latent_cache import LATENT_CACHE_INFO
 from lerobot_feelworld.video import video_backend
 
 from .journal import Journal, WriterSession
+from .video_check import decode_episode
 
 logger = logging.getLogger(__name__)
 
@@ -99,19 +100,50 @@ def episode_identities(src) -> dict[str, str]:
     return out
 
 
-def _encode_episode(src, policy, lo: int, hi: int, in_keys: list[str], batch_size: int):
+def _episode_items(src, ep: int, lo: int, hi: int, keys: list[str]):
+    """Items of source frames [lo, hi) of episode `ep`: `keys` (and "task") as LeRobot's
+    `__getitem__` gives them, in order.
+
+    Each camera's video is decoded once, forward from the episode's start (`video_check.
+    decode_episode`: frame k is the one within half a frame period of `from_timestamp +
+    timestamp[k]`, as the converter checks it). Not `src[i]`: LeRobot's PyAV fallback seeks and
+    decodes anew for every frame and requires every frame within 1e-4 s of where the table puts
+    it, which fails (`FrameTimestampError`) on frames whose presentation time sits off that grid
+    in the episode's concatenated video file, though they are the right frames.
+    """
+    table_keys = [k for k in keys if k not in src.meta.video_keys]
+    rows = src.hf_dataset[lo:hi]  # one formatted read of the episode's rows
+    times = np.asarray([float(t) for t in rows["timestamp"]], np.float64)
+    meta = src.meta.episodes[ep]
+    videos = {
+        k: decode_episode(
+            src.root / src.meta.get_video_file_path(ep, k), meta[f"videos/{k}/from_timestamp"], times, src.fps
+        )
+        for k in keys
+        if k in src.meta.video_keys
+    }
+    for j in range(hi - lo):
+        item = {k: rows[k][j] for k in table_keys}
+        for k, frames in videos.items():  # (H, W, 3) uint8 -> (3, H, W) float in [0, 1], as LeRobot
+            item[k] = torch.from_numpy(next(frames)).permute(2, 0, 1).float() / 255
+        item["task"] = src.meta.tasks.iloc[int(rows["task_index"][j])].name
+        yield item
+
+
+def _encode_episode(src, policy, ep: int, lo: int, hi: int, in_keys: list[str], batch_size: int):
     """Items of source frames [lo, hi) and their latents, encoded `batch_size` frames at a time."""
     device = next(policy.parameters()).device
     items_all, latents_all = [], []
+    frames = _episode_items(src, ep, lo, hi, [*in_keys, *(k for k in COPIED_KEYS if k in src.meta.features)])
     for start in range(lo, hi, batch_size):
-        items = [src[i] for i in range(start, min(start + batch_size, hi))]
+        items = [next(frames) for _ in range(start, min(start + batch_size, hi))]
         batch = {k: v.to(device) for k, v in _frames_batch(items, in_keys).items()}
         for k in batch:  # a flat (3N,) tactile storage back to (N, 3) for the encoder
             if is_tactile_key(k):
                 batch[k] = as_points(batch[k], tactile_points_of(src.meta.features[k]))
         with torch.no_grad():
             lat = policy.world.raw_latents(batch)  # the encoders' own scale; the policy normalises
-        items_all += items
+        items_all += [{k: v for k, v in it.items() if k not in src.meta.video_keys} for it in items]
         latents_all.append({k: v.float().cpu().numpy() for k, v in lat.items()})
     return items_all, {k: np.concatenate([d[k] for d in latents_all]) for k in latents_all[0]}
 
@@ -209,7 +241,7 @@ def cache_latents(
         try:
             for ep in todo:
                 lo, hi = int(eps[ep]["dataset_from_index"]), int(eps[ep]["dataset_to_index"])
-                items, lat = _encode_episode(src, policy, lo, hi, in_keys, batch_size)
+                items, lat = _encode_episode(src, policy, ep, lo, hi, in_keys, batch_size)
                 session.add_episode(
                     _cache_frames(src, items, lat, copied),
                     {"name": f"episode_{ep}", "source_episode": ep, "frames": hi - lo},
