@@ -7,10 +7,10 @@ from __future__ import annotations
 import hashlib
 
 import torch
-from torch import Tensor, nn
 from lerobot.utils.device_utils import resolve_safetensors_device
 from safetensors import safe_open
 from safetensors.torch import load_model as load_model_as_safetensor
+from torch import Tensor, nn
 
 SAFETENSORS_FILE = "model.safetensors"
 DIGEST_KEY = "feelworld_weights_sha256"  # in the safetensors header's metadata

@@ -19,9 +19,8 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from lerobot_feelworld import checkpoint
+from lerobot_feelworld import checkpoint, latent_cache
 from lerobot_feelworld import features as F
-from lerobot_feelworld import latent_cache
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.goals import GoalStore
 from lerobot_feelworld.history import History

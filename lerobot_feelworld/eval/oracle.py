@@ -14,7 +14,7 @@ states on the episode's own seed, through the policy's own `GoalStore` (every K-
 step, a budget per entry, the last entry holds).
 
     python -m lerobot_feelworld.eval.oracle --task chip --seeds 500000:500010 \
-        --policy.goal_schedule=every:3 --policy.goal_budget=4 --policy.cem_init_std=0.3 --out oracle_chip.json
+        --policy.goal_schedule=every:3 --policy.goal_budget=6 --policy.cem_init_std=0.3 --out oracle_chip.json
 
 The protocol's knobs take the policy config's names (`--policy.<field>=<value>`, see `Protocol`).
 
@@ -25,6 +25,7 @@ encoders) and a `twin_oracle` policy type for `lerobot-eval`; see the project no
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import logging
@@ -38,7 +39,12 @@ import torch
 from torch import Tensor
 
 from lerobot_feelworld import features as F
-from lerobot_feelworld.cli_common import add_policy_override_help, log_to_console, one_line_errors, policy_overrides
+from lerobot_feelworld.cli_common import (
+    add_policy_override_help,
+    log_to_console,
+    one_line_errors,
+    policy_overrides,
+)
 from lerobot_feelworld.goals import GoalStore, parse_schedule, schedule_frames
 from lerobot_feelworld.planning.costs import planning_cost
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
@@ -47,21 +53,30 @@ from lerobot_feelworld.world_model.model import Frames
 
 logger = logging.getLogger(__name__)
 
-# tool point (3), gripper opening (1), object position (3), each in cm; the tool's x and z axes (6),
-# x10 (0.1 rad of tilt or yaw weighs as 1 cm)
+# tool point (3), gripper opening (1), object position (3) in cm, and the tool's x and z axes (6),
+# weighted: 1 cm of the tool point or of the opening weighs 3, 1 cm of the object 1, 0.1 rad of
+# tilt or yaw 0.3. Measured on chip seed 500000 (N48 I4 H4, every:3, budget 6, reach 0.25):
+# tool/opening/orientation weights 1/1/10 missed; 3/1/10 dropped; 3/3/10 missed (out of
+# time); 3/3/3 lifted in 39 steps. With equal weights the arm's noise in the 9 tool and
+# orientation terms decides the elites and the gripper dimension drifts (the opening lagged the
+# goal by 1.5-2.5 cm while closing).
 STATE_DIM = 13
-ORIENTATION_WEIGHT = 10.0
+TOOL_WEIGHT = 3.0
+OPENING_WEIGHT = 3.0
+ORIENTATION_WEIGHT = 3.0
 SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 TERMINAL = ("success", "broken", "bruised", "jammed")
 
 
 def privileged(sim) -> np.ndarray:
-    """s = (tool point, gripper opening, object position) in cm and the tool's orientation (13,)."""
+    """s = (tool point, gripper opening, object position, the tool's orientation), weighted (13,)."""
     tcp, rot = sim.tcp()
-    opening_cm = 0.1 * float(sim.state()[-1])
+    opening_cm = 0.1 * OPENING_WEIGHT * float(sim.state()[-1])
     obj = sim.task.object_pos(sim.data)
     axes = ORIENTATION_WEIGHT * np.concatenate([rot[:, 0], rot[:, 2]])
-    return np.concatenate([100.0 * tcp, [opening_cm], 100.0 * np.asarray(obj), axes]).astype(np.float32)
+    return np.concatenate([100.0 * TOOL_WEIGHT * tcp, [opening_cm], 100.0 * np.asarray(obj), axes]).astype(
+        np.float32
+    )
 
 
 @dataclass
@@ -148,7 +163,9 @@ class TwinOracle:
     def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> OraclePrediction:
         return self.imagine(self.prepare_context(context, past_actions), plan)
 
-    def cost(self, pred: OraclePrediction, rows: int, goal: Goal, settings) -> tuple[Tensor, dict[str, Tensor]]:
+    def cost(
+        self, pred: OraclePrediction, rows: int, goal: Goal, settings
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """The planner's own Eq. 15 in its visual-only form on the privileged state."""
         visual = pred.visual.view(rows, -1, *pred.visual.shape[1:])
         return planning_cost(visual, goal.visual, mode="visual_only")
@@ -194,14 +211,16 @@ class Protocol:
     """The planning protocol measured: the policy's knobs, by the config's names."""
 
     goal_schedule: str = "every:3"
-    goal_budget: int = 4
-    goal_reach: float = 0.0
-    cem_samples: int = 32
-    cem_horizon: int = 6
+    goal_budget: int = 6
+    goal_reach: float = 0.25  # mean |s - g| of the weighted state
+    cem_samples: int = 48
+    cem_horizon: int = 4
     cem_elites: int = 8
     cem_iterations: int = 4
     cem_init_std: float = 0.3  # in `cem_init_std_unit`s
-    cem_init_std_unit: str = "normalised"  # of the expert demonstrations' action std, or "step" (the per-step bound)
+    cem_init_std_unit: str = (
+        "normalised"  # of the expert demonstrations' action std, or "step" (the per-step bound)
+    )
     cem_min_std: float = 0.05  # normalised
     cem_return: str = "best"
     cem_warm_start: bool = False
@@ -209,7 +228,9 @@ class Protocol:
     episode_length: int = 50
 
 
-def run_episode(task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor, Tensor] | None = None) -> dict:
+def run_episode(
+    task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor, Tensor] | None = None
+) -> dict:
     """One closed-loop episode of the oracle planner on the twin's `seed`.
 
     The planner works in normalised action units, as the policy's does: `stats` is the action
@@ -237,7 +258,9 @@ def run_episode(task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor
     generator = torch.Generator().manual_seed(seed)
     queue: list[Tensor] = []
     warm, last, outcome, steps, goal_index, t0 = None, None, "running", 0, [], time.perf_counter()
-    tracking: list[list[float]] = []  # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
+    tracking: list[
+        list[float]
+    ] = []  # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
     for step in range(p.episode_length):
         if not queue:
             if step:
@@ -245,7 +268,7 @@ def run_episode(task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor
                               p.goal_budget, p.goal_reach)  # fmt: skip
             goal_index.append(store.index)
             now, target = privileged(sim), store.get().visual.view(-1).numpy()
-            tracking.append([round(float(np.linalg.norm(now[:3] - target[:3])), 2), round(float(now[3] - target[3]), 2),
+            tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / TOOL_WEIGHT), 2), round(float(now[3] - target[3]) / OPENING_WEIGHT, 2),
                              round(float(np.linalg.norm(now[4:7] - target[4:7])), 2)])  # fmt: skip
             hold = oracle.to_normalised(torch.from_numpy(sim.command.astype(np.float32))).view(1, 7)
             start = hold if last is None else last
@@ -281,6 +304,27 @@ def run_episode(task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor
     }
 
 
+def _episode(job: tuple) -> dict:
+    """`run_episode` in a worker process (its own twin)."""
+    torch.set_num_threads(1)
+    logging.getLogger("lerobot_feelworld.sim.safety").setLevel(logging.WARNING)
+    task, seed, protocol, stats = job
+    return run_episode(task, seed, protocol, None, stats)
+
+
+@contextlib.contextmanager
+def _pool(jobs: int):
+    """A process pool of `jobs` workers (spawned: MuJoCo and torch do not survive a fork), or None."""
+    if jobs == 1:
+        yield None
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield pool
+
+
 def _seeds(spec: str) -> list[int]:
     if ":" in spec:
         a, b = (int(x) for x in spec.split(":"))
@@ -294,6 +338,7 @@ def main(argv: list[str] | None = None) -> None:
     from lerobot_feelworld.eval.closed_loop_report import wilson_interval
 
     log_to_console()
+    torch.set_num_threads(1)  # the work is the twin's stepping; tiny tensor ops only contend
     # Candidates clipped in float32 by the CEM meet the twin's float64 bound within rounding: the
     # safety module's per-step "binds" notes would flood the log.
     logging.getLogger("lerobot_feelworld.sim.safety").setLevel(logging.WARNING)
@@ -304,23 +349,34 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--stats-seeds", default="0:8",
                     help="seeds of the scripted expert's runs whose action statistics normalise the plan "
                          "(as a demonstration dataset's do the policy's); keep them apart from --seeds")  # fmt: skip
+    ap.add_argument("--jobs", type=int, default=1, help="episodes run at once, each in its own process")
     add_policy_override_help(ap)
     args, extra = ap.parse_known_args(argv)
     with one_line_errors("feelworld-oracle: error", ValueError):
+        if args.jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
         protocol = Protocol(**policy_overrides(extra, Protocol()))
         parse_schedule(protocol.goal_schedule)
         if protocol.cem_init_std_unit not in ("normalised", "step"):
-            raise ValueError(f"--policy.cem_init_std_unit must be normalised or step, got {protocol.cem_init_std_unit!r}")
+            raise ValueError(
+                f"--policy.cem_init_std_unit must be normalised or step, got {protocol.cem_init_std_unit!r}"
+            )
         if protocol.cem_return not in ("best", "mean"):
             raise ValueError(f"--policy.cem_return must be best or mean, got {protocol.cem_return!r}")
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = TwinSim(args.task)
     stats = action_stats(sim, _seeds(args.stats_seeds))
+    seeds = _seeds(args.seeds)
     rows = []
-    for seed in tqdm(_seeds(args.seeds), desc=f"oracle {args.task}"):
-        rows.append(run_episode(args.task, seed, protocol, sim, stats))
-        logger.info("seed %d: %s in %d steps (%.0f s)", seed, rows[-1]["outcome"], rows[-1]["steps"], rows[-1]["seconds"])
+    with _pool(args.jobs) as pool:
+        runs = pool.map(_episode, [(args.task, s, protocol, stats) for s in seeds]) if pool else (
+            run_episode(args.task, s, protocol, sim, stats) for s in seeds)  # fmt: skip
+        for row in tqdm(runs, total=len(seeds), desc=f"oracle {args.task}"):
+            rows.append(row)
+            logger.info(
+                "seed %d: %s in %d steps (%.0f s)", row["seed"], row["outcome"], row["steps"], row["seconds"]
+            )
     wins = sum(r["outcome"] == "success" for r in rows)
     lo, hi = wilson_interval(wins, len(rows))
     outcomes: dict[str, int] = {}
@@ -340,7 +396,9 @@ def main(argv: list[str] | None = None) -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
-    logger.info("%s: %d / %d success (95%% CI %.2f-%.2f), outcomes %s", args.task, wins, len(rows), lo, hi, outcomes)
+    logger.info(
+        "%s: %d / %d success (95%% CI %.2f-%.2f), outcomes %s", args.task, wins, len(rows), lo, hi, outcomes
+    )
 
 
 if __name__ == "__main__":

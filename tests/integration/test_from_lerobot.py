@@ -162,7 +162,7 @@ def test_policy_accepts_the_converted_dataset_and_not_the_stock_one(stock, conve
 
     config(ds.meta.features).validate_features()
     assert config(ds.meta.features).tactile_sensors == list(F.DEFAULT_TACTILE_SENSORS)
-    with pytest.raises(ValueError, match="feelworld-convert --from-lerobot") as e:
+    with pytest.raises(ValueError, match="feelworld-convert --from-lerobot"):
         config(stock_feats).validate_features()
 
 

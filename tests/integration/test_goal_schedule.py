@@ -212,7 +212,7 @@ def test_the_twins_expert_schedule_reaches_the_policy():
         assert obs["goal_image.cam_high"].shape == (e, 3, 24, 24) and obs["goal_tactile.left_finger"].shape == (e, 16, 3)
         ref.reset(seed=7)
         expert = Expert(ref.sim, None, np.random.default_rng(7))
-        for step in range(1, 11):
+        for _ in range(10):
             ref.step(expert.act())
         want = ref.sim.render("cam_high").transpose(2, 0, 1) / 255.0  # after step 10: entry 1
         np.testing.assert_allclose(obs["goal_image.cam_high"][1], want, atol=1e-6)

@@ -105,7 +105,7 @@ def test_the_projects_planner_runs_through_the_oracle(sim, monkeypatch):
 
 def test_an_episode_follows_the_expert_schedule(sim):
     p = O.Protocol(cem_samples=4, cem_elites=2, cem_iterations=1, cem_horizon=2, episode_length=6, goal_schedule="every:3",
-                   goal_budget=2)  # fmt: skip
+                   goal_budget=2, goal_reach=0.0)  # fmt: skip
     row = O.run_episode("chip", 500005, p, sim)
     assert row["steps"] == 6 and row["schedule_frames"][:2] == [3, 6]
     assert row["goal_index_per_replan"] == [0, 1, 2]  # a budget of 2 = one replan of 2 steps each
@@ -160,3 +160,33 @@ def test_the_initial_std_unit_reaches_the_planner(sim, monkeypatch):
         O.run_episode("chip", 500008, p, sim, (mean, std))
     torch.testing.assert_close(seen[0], torch.full((7,), 0.3))
     torch.testing.assert_close(seen[1], 0.3 * torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA) / std)
+
+
+@pytest.mark.e2e
+def test_feelworld_oracle_in_worker_processes_gives_the_same_episodes(tmp_path):
+    """`--jobs 2` runs each episode in a spawned worker with its own twin: the report's episodes
+    are those of the in-process run, seed for seed."""
+    import json
+
+    tiny = ["--policy.cem_samples=4", "--policy.cem_elites=2", "--policy.cem_iterations=1",
+            "--policy.cem_horizon=2", "--policy.episode_length=4", "--stats-seeds=0:2", "--seeds=500010,500011"]  # fmt: skip
+    O.main(["--task", "chip", "--out", str(tmp_path / "one.json"), *tiny])
+    O.main(["--task", "chip", "--out", str(tmp_path / "two.json"), "--jobs", "2", *tiny])
+    one, two = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("one", "two"))
+    drop = ("seconds",)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in one["episodes"]] == [
+        {k: v for k, v in r.items() if k not in drop} for r in two["episodes"]
+    ]
+    assert [r["seed"] for r in two["episodes"]] == [500010, 500011] and one["protocol"]["cem_samples"] == 4
+
+
+def test_the_state_cost_weighs_tool_opening_object_and_orientation_as_measured(sim):
+    """s is (tool point, opening, object, tool x and z axes) weighted 3 / 3 / 1 per cm and 3 per
+    rad (the protocol measured to succeed; equal weights let the arm's noise pick the elites)."""
+    _advance_with_expert(sim, 500009, 12)
+    s = O.privileged(sim)
+    tcp, rot = sim.tcp()
+    np.testing.assert_allclose(s[:3], 300.0 * tcp, rtol=1e-6)
+    assert s[3] == pytest.approx(0.3 * float(sim.state()[-1]), rel=1e-6)  # mm -> cm, x3
+    np.testing.assert_allclose(s[4:7], 100.0 * sim.task.object_pos(sim.data), rtol=1e-6)
+    np.testing.assert_allclose(s[7:], 3.0 * np.concatenate([rot[:, 0], rot[:, 2]]), rtol=1e-6, atol=1e-7)

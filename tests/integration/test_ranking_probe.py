@@ -50,8 +50,10 @@ def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
 @pytest.mark.e2e  # seconds: renders and encodes every candidate's true frames
 def test_one_probed_state_in_the_twin():
     from lerobot.policies.factory import make_pre_post_processors
+
     from lerobot_feelworld import features as F
     from lerobot_feelworld.reference import configuration_reference  # noqa: F401 (registers the env's types)
+
     from helpers import tiny_config
 
     inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
