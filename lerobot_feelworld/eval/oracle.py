@@ -61,20 +61,38 @@ logger = logging.getLogger(__name__)
 # orientation terms decides the elites and the gripper dimension drifts (the opening lagged the
 # goal by 1.5-2.5 cm while closing).
 STATE_DIM = 13
-TOOL_WEIGHT = 3.0
-OPENING_WEIGHT = 3.0
-ORIENTATION_WEIGHT = 3.0
+
+
+@dataclass(frozen=True)
+class StateWeights:
+    """Weights of the state cost's parts: per cm of the tool point and of the opening, per rad of
+    the tool's axes (the object's position weighs 1 per cm)."""
+
+    tool: float = 3.0
+    opening: float = 3.0
+    orientation: float = 3.0
+
+    @classmethod
+    def parse(cls, text: str) -> StateWeights:
+        parts = text.split(",")
+        try:
+            values = [float(v) for v in parts]
+        except ValueError:
+            values = []
+        if len(values) != 3 or any(v <= 0 for v in values):
+            raise ValueError(f"--weights takes three positive numbers TOOL,OPENING,ORIENTATION, got {text!r}")
+        return cls(*values)
 SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 TERMINAL = ("success", "broken", "bruised", "jammed")
 
 
-def privileged(sim) -> np.ndarray:
+def privileged(sim, w: StateWeights = StateWeights()) -> np.ndarray:
     """s = (tool point, gripper opening, object position, the tool's orientation), weighted (13,)."""
     tcp, rot = sim.tcp()
-    opening_cm = 0.1 * OPENING_WEIGHT * float(sim.state()[-1])
+    opening_cm = 0.1 * w.opening * float(sim.state()[-1])
     obj = sim.task.object_pos(sim.data)
-    axes = ORIENTATION_WEIGHT * np.concatenate([rot[:, 0], rot[:, 2]])
-    return np.concatenate([100.0 * TOOL_WEIGHT * tcp, [opening_cm], 100.0 * np.asarray(obj), axes]).astype(
+    axes = w.orientation * np.concatenate([rot[:, 0], rot[:, 2]])
+    return np.concatenate([100.0 * w.tool * tcp, [opening_cm], 100.0 * np.asarray(obj), axes]).astype(
         np.float32
     )
 
@@ -132,8 +150,15 @@ class TwinOracle:
 
     sensors: list[str] = []
 
-    def __init__(self, sim, action_mean: Tensor | None = None, action_std: Tensor | None = None):
+    def __init__(
+        self,
+        sim,
+        action_mean: Tensor | None = None,
+        action_std: Tensor | None = None,
+        weights: StateWeights = StateWeights(),
+    ):
         self.sim = sim
+        self.weights = weights
         self.action_mean = torch.zeros(7) if action_mean is None else action_mean.float()
         self.action_std = torch.ones(7) if action_std is None else action_std.float()
         self.n_imagined = 0  # control steps imagined (for the timing report)
@@ -155,7 +180,7 @@ class TwinOracle:
             snapshot.restore(self.sim)
             for k, action in enumerate(seq):
                 self.sim.step(action)
-                out[i, k, 0] = privileged(self.sim)
+                out[i, k, 0] = privileged(self.sim, self.weights)
         self.n_imagined += actions.shape[0] * actions.shape[1]
         snapshot.restore(self.sim)
         return OraclePrediction(visual=torch.from_numpy(out))
@@ -174,7 +199,9 @@ class TwinOracle:
         return samples
 
 
-def expert_run(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], list[np.ndarray], str]:
+def expert_run(
+    sim, seed: int, max_steps: int = 80, weights: StateWeights = StateWeights()
+) -> tuple[list[np.ndarray], list[np.ndarray], str]:
     """The privileged state after each control step of the scripted expert on `seed`, its actions
     and its outcome."""
     from lerobot_feelworld.sim.expert import Expert
@@ -185,15 +212,17 @@ def expert_run(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], l
     for _ in range(max_steps):
         actions.append(np.asarray(expert.act(), dtype=np.float64))
         sim.step(actions[-1])
-        states.append(privileged(sim))
+        states.append(privileged(sim, weights))
         if sim.outcome() in TERMINAL:
             break
     return states, actions, sim.outcome()
 
 
-def expert_states(sim, seed: int, max_steps: int = 80) -> tuple[list[np.ndarray], str]:
+def expert_states(
+    sim, seed: int, max_steps: int = 80, weights: StateWeights = StateWeights()
+) -> tuple[list[np.ndarray], str]:
     """The privileged state after each control step of the scripted expert on `seed`."""
-    states, _, outcome = expert_run(sim, seed, max_steps)
+    states, _, outcome = expert_run(sim, seed, max_steps, weights)
     return states, outcome
 
 
@@ -229,7 +258,12 @@ class Protocol:
 
 
 def run_episode(
-    task: str, seed: int, p: Protocol, sim=None, stats: tuple[Tensor, Tensor] | None = None
+    task: str,
+    seed: int,
+    p: Protocol,
+    sim=None,
+    stats: tuple[Tensor, Tensor] | None = None,
+    weights: StateWeights = StateWeights(),
 ) -> dict:
     """One closed-loop episode of the oracle planner on the twin's `seed`.
 
@@ -238,12 +272,12 @@ def run_episode(
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = sim or TwinSim(task)
-    states, expert_outcome = expert_states(sim, seed)
+    states, expert_outcome = expert_states(sim, seed, weights=weights)
     frames = schedule_frames(p.goal_schedule, len(states))
     store = GoalStore((1, STATE_DIM), [], 0, capacity=len(frames))
     store.set_schedule([Goal(torch.from_numpy(states[f]).view(1, STATE_DIM)) for f in frames])
     sim.reset(seed)
-    oracle = TwinOracle(sim, *(stats or (None, None)))
+    oracle = TwinOracle(sim, *(stats or (None, None)), weights=weights)
     settings = PlannerSettings(
         cem_samples=p.cem_samples, cem_horizon=p.cem_horizon, cem_elites=p.cem_elites,
         cem_iterations=p.cem_iterations, cem_init_std=p.cem_init_std, cem_min_std=p.cem_min_std,
@@ -264,11 +298,11 @@ def run_episode(
     for step in range(p.episode_length):
         if not queue:
             if step:
-                store.advance(torch.from_numpy(privileged(sim)).view(1, 1, STATE_DIM), p.n_action_steps,
+                store.advance(torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM), p.n_action_steps,
                               p.goal_budget, p.goal_reach)  # fmt: skip
             goal_index.append(store.index)
-            now, target = privileged(sim), store.get().visual.view(-1).numpy()
-            tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / TOOL_WEIGHT), 2), round(float(now[3] - target[3]) / OPENING_WEIGHT, 2),
+            now, target = privileged(sim, weights), store.get().visual.view(-1).numpy()
+            tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / weights.tool), 2), round(float(now[3] - target[3]) / weights.opening, 2),
                              round(float(np.linalg.norm(now[4:7] - target[4:7])), 2)])  # fmt: skip
             hold = oracle.to_normalised(torch.from_numpy(sim.command.astype(np.float32))).view(1, 7)
             start = hold if last is None else last
@@ -308,8 +342,8 @@ def _episode(job: tuple) -> dict:
     """`run_episode` in a worker process (its own twin)."""
     torch.set_num_threads(1)
     logging.getLogger("lerobot_feelworld.sim.safety").setLevel(logging.WARNING)
-    task, seed, protocol, stats = job
-    return run_episode(task, seed, protocol, None, stats)
+    task, seed, protocol, stats, weights = job
+    return run_episode(task, seed, protocol, None, stats, weights)
 
 
 @contextlib.contextmanager
@@ -350,9 +384,13 @@ def main(argv: list[str] | None = None) -> None:
                     help="seeds of the scripted expert's runs whose action statistics normalise the plan "
                          "(as a demonstration dataset's do the policy's); keep them apart from --seeds")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=1, help="episodes run at once, each in its own process")
+    ap.add_argument("--weights", default=None, metavar="TOOL,OPENING,ORIENTATION",
+                    help="the state cost's weights per cm of tool point and opening and per rad of tool axes "
+                         "(default 3,3,3)")  # fmt: skip
     add_policy_override_help(ap)
     args, extra = ap.parse_known_args(argv)
     with one_line_errors("feelworld-oracle: error", ValueError):
+        weights = StateWeights.parse(args.weights) if args.weights else StateWeights()
         if args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
         protocol = Protocol(**policy_overrides(extra, Protocol()))
@@ -370,8 +408,8 @@ def main(argv: list[str] | None = None) -> None:
     seeds = _seeds(args.seeds)
     rows = []
     with _pool(args.jobs) as pool:
-        runs = pool.map(_episode, [(args.task, s, protocol, stats) for s in seeds]) if pool else (
-            run_episode(args.task, s, protocol, sim, stats) for s in seeds)  # fmt: skip
+        runs = pool.map(_episode, [(args.task, s, protocol, stats, weights) for s in seeds]) if pool else (
+            run_episode(args.task, s, protocol, sim, stats, weights) for s in seeds)  # fmt: skip
         for row in tqdm(runs, total=len(seeds), desc=f"oracle {args.task}"):
             rows.append(row)
             logger.info(
@@ -385,6 +423,7 @@ def main(argv: list[str] | None = None) -> None:
     report = {
         "task": args.task,
         "cost": "state",
+        "state_weights": weights.__dict__,
         "protocol": protocol.__dict__,
         "action_stats": {"seeds": args.stats_seeds, "mean": stats[0].tolist(), "std": stats[1].tolist()},
         "n": len(rows),

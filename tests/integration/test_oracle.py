@@ -182,11 +182,33 @@ def test_feelworld_oracle_in_worker_processes_gives_the_same_episodes(tmp_path):
 
 def test_the_state_cost_weighs_tool_opening_object_and_orientation_as_measured(sim):
     """s is (tool point, opening, object, tool x and z axes) weighted 3 / 3 / 1 per cm and 3 per
-    rad (the protocol measured to succeed; equal weights let the arm's noise pick the elites)."""
+    rad (the protocol measured to succeed; equal weights let the arm's noise pick the elites);
+    other weights reach it."""
     _advance_with_expert(sim, 500009, 12)
     s = O.privileged(sim)
+    other = O.privileged(sim, O.StateWeights.parse("1,10,2"))
+    np.testing.assert_allclose(other[:3] * 3, s[:3], rtol=1e-6)
+    np.testing.assert_allclose(other[3] * 0.3, s[3], rtol=1e-6)
+    np.testing.assert_allclose(other[7:] * 1.5, s[7:], rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="three positive numbers"):
+        O.StateWeights.parse("1,2")
     tcp, rot = sim.tcp()
     np.testing.assert_allclose(s[:3], 300.0 * tcp, rtol=1e-6)
     assert s[3] == pytest.approx(0.3 * float(sim.state()[-1]), rel=1e-6)  # mm -> cm, x3
     np.testing.assert_allclose(s[4:7], 100.0 * sim.task.object_pos(sim.data), rtol=1e-6)
     np.testing.assert_allclose(s[7:], 3.0 * np.concatenate([rot[:, 0], rot[:, 2]]), rtol=1e-6, atol=1e-7)
+
+
+def test_the_weights_reach_the_imagined_states_and_the_goals(sim, monkeypatch):
+    seen = []
+    real = O.privileged
+
+    def spy(s, w=O.StateWeights()):
+        seen.append(w)
+        return real(s, w)
+
+    monkeypatch.setattr(O, "privileged", spy)
+    w = O.StateWeights(1.0, 5.0, 2.0)
+    p = O.Protocol(cem_samples=3, cem_elites=1, cem_iterations=1, cem_horizon=1, episode_length=3)
+    O.run_episode("chip", 500008, p, sim, None, w)
+    assert len(seen) > 40 and all(x == w for x in seen)  # the expert's goal states, the rollouts, the reach test
