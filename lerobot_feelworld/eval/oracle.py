@@ -54,12 +54,11 @@ from lerobot_feelworld.world_model.model import Frames
 logger = logging.getLogger(__name__)
 
 # tool point (3), gripper opening (1), object position (3) in cm, and the tool's x and z axes (6),
-# weighted: 1 cm of the tool point or of the opening weighs 3, 1 cm of the object 1, 0.1 rad of
-# tilt or yaw 0.3. Measured on chip seed 500000 (N48 I4 H4, every:3, budget 6, reach 0.25):
-# tool/opening/orientation weights 1/1/10 missed; 3/1/10 dropped; 3/3/10 missed (out of
-# time); 3/3/3 lifted in 39 steps. With equal weights the arm's noise in the 9 tool and
-# orientation terms decides the elites and the gripper dimension drifts (the opening lagged the
-# goal by 1.5-2.5 cm while closing).
+# weighted (`StateWeights`): 1 cm of the tool point weighs 3, of the opening 10, of the object 1,
+# 0.1 rad of tilt or yaw 0.3. Measured on chip (N48 K8 I4 H4, every:3, budget 4, reach 0.25):
+# with weights 3 / 3 / 3 the opening lagged the expert's closing by 1-2 cm for several replans
+# (the arm's noise in the tool and orientation terms picks the elites; the gripper dimension
+# drifts; see the project notes); opening 10 succeeded on the five seeds where 3 had failed.
 STATE_DIM = 13
 
 
@@ -69,7 +68,7 @@ class StateWeights:
     the tool's axes (the object's position weighs 1 per cm)."""
 
     tool: float = 3.0
-    opening: float = 3.0
+    opening: float = 10.0
     orientation: float = 3.0
 
     @classmethod
@@ -386,7 +385,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jobs", type=int, default=1, help="episodes run at once, each in its own process")
     ap.add_argument("--weights", default=None, metavar="TOOL,OPENING,ORIENTATION",
                     help="the state cost's weights per cm of tool point and opening and per rad of tool axes "
-                         "(default 3,3,3)")  # fmt: skip
+                         "(default 3,10,3)")  # fmt: skip
     add_policy_override_help(ap)
     args, extra = ap.parse_known_args(argv)
     with one_line_errors("feelworld-oracle: error", ValueError):

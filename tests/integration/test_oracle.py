@@ -181,20 +181,20 @@ def test_feelworld_oracle_in_worker_processes_gives_the_same_episodes(tmp_path):
 
 
 def test_the_state_cost_weighs_tool_opening_object_and_orientation_as_measured(sim):
-    """s is (tool point, opening, object, tool x and z axes) weighted 3 / 3 / 1 per cm and 3 per
-    rad (the protocol measured to succeed; equal weights let the arm's noise pick the elites);
-    other weights reach it."""
+    """s is (tool point, opening, object, tool x and z axes) weighted 3 / 10 / 1 per cm and 3 per
+    rad (the protocol measured to succeed: a lighter opening lets the arm's noise pick the elites
+    and the gripper lags); other weights reach it."""
     _advance_with_expert(sim, 500009, 12)
     s = O.privileged(sim)
     other = O.privileged(sim, O.StateWeights.parse("1,10,2"))
     np.testing.assert_allclose(other[:3] * 3, s[:3], rtol=1e-6)
-    np.testing.assert_allclose(other[3] * 0.3, s[3], rtol=1e-6)
+    np.testing.assert_allclose(other[3], s[3], rtol=1e-6)
     np.testing.assert_allclose(other[7:] * 1.5, s[7:], rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="three positive numbers"):
         O.StateWeights.parse("1,2")
     tcp, rot = sim.tcp()
     np.testing.assert_allclose(s[:3], 300.0 * tcp, rtol=1e-6)
-    assert s[3] == pytest.approx(0.3 * float(sim.state()[-1]), rel=1e-6)  # mm -> cm, x3
+    assert s[3] == pytest.approx(1.0 * float(sim.state()[-1]), rel=1e-6)  # mm -> cm, x10
     np.testing.assert_allclose(s[4:7], 100.0 * sim.task.object_pos(sim.data), rtol=1e-6)
     np.testing.assert_allclose(s[7:], 3.0 * np.concatenate([rot[:, 0], rot[:, 2]]), rtol=1e-6, atol=1e-7)
 
