@@ -123,7 +123,10 @@ class FeelWorldConfig(PreTrainedConfig):
     cem_elites: int = 8  # K
     cem_iterations: int = 8  # I
     n_action_steps: int = 2  # actions executed before replanning
-    cem_init_std: float = 1.0  # sigma_0, in `cem_init_std_unit`s
+    # sigma_0, in `cem_init_std_unit`s. 0.3, not Algorithm 1's 1.0: with the twin as the world
+    # model (`feelworld-oracle`) 0.3 grasps and lifts the chip, 1.0 makes the executed tool point
+    # jitter by several mm around a 4 mm plate (measured rows in the project notes).
+    cem_init_std: float = 0.3
     # "normalised": sigma_0 in normalised action units (the paper's Algorithm 1); "step": in units
     # of the per-step change bound `action_max_delta` of each dimension (what one control step
     # can do), so that sigma_0 = 1 spreads the candidates over one step's reach.
@@ -183,7 +186,9 @@ class FeelWorldConfig(PreTrainedConfig):
     # gripper streams). The planner plans toward the current entry and moves to the next after
     # `goal_budget` control steps, or sooner when the observed visual latent is within
     # `goal_reach` (mean absolute distance; 0 = budget only) of it; the last entry holds.
-    goal_schedule: str = "final"
+    # Default "every:3": with the twin as the world model the single final goal is a myopic trap
+    # (the tool hovers above the untouched object) and "every:3" with a budget of 4 succeeds.
+    goal_schedule: str = "every:3"
     goal_budget: int = 4
     goal_reach: float = 0.0
     goal_capacity: int = 32  # entries a checkpoint can hold (the size of its goal buffers)

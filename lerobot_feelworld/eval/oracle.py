@@ -14,7 +14,7 @@ states on the episode's own seed, through the policy's own `GoalStore` (every K-
 step, a budget per entry, the last entry holds).
 
     python -m lerobot_feelworld.eval.oracle --task chip --seeds 500000:500010 \
-        --policy.goal_schedule=every:3 --policy.goal_budget=6 --policy.cem_init_std=0.3 --out oracle_chip.json
+        --policy.goal_schedule=every:3 --policy.goal_budget=4 --policy.cem_init_std=0.3 --out oracle_chip.json
 
 The protocol's knobs take the policy config's names (`--policy.<field>=<value>`, see `Protocol`).
 
@@ -239,7 +239,7 @@ class Protocol:
     """The planning protocol measured: the policy's knobs, by the config's names."""
 
     goal_schedule: str = "every:3"
-    goal_budget: int = 6
+    goal_budget: int = 4
     goal_reach: float = 0.25  # mean |s - g| of the weighted state
     cem_samples: int = 48
     cem_horizon: int = 4
