@@ -186,9 +186,11 @@ class FeelWorldConfig(PreTrainedConfig):
     # gripper streams). The planner plans toward the current entry and moves to the next after
     # `goal_budget` control steps, or sooner when the observed visual latent is within
     # `goal_reach` (mean absolute distance; 0 = budget only) of it; the last entry holds.
-    # Default "every:3": with the twin as the world model the single final goal is a myopic trap
-    # (the tool hovers above the untouched object) and "every:3" with a budget of 4 succeeds.
-    goal_schedule: str = "every:3"
+    # "final" stays the default (the paper's single subgoal; `goal_frame` keeps its meaning), but
+    # with the twin as the world model the final goal alone is a myopic trap (the tool hovers
+    # above the untouched object) and "every:3" with a budget of 4 succeeds (`feelworld-oracle`,
+    # measured rows in the project notes): recipes that plan a grasp should set "every:3".
+    goal_schedule: str = "final"
     goal_budget: int = 4
     goal_reach: float = 0.0
     goal_capacity: int = 32  # entries a checkpoint can hold (the size of its goal buffers)
