@@ -13,12 +13,12 @@ OUT="${1:-demo_out/run-$(date +%Y%m%d-%H%M%S)}"
 STEPS="${DEMO_STEPS:-40}"  # training steps; the tiny model learns nothing useful either way
 SIZE=96
 mkdir -p "$OUT"
-echo "== 1/6 scripted twin demonstrations (chip) -> $OUT/raw"
+echo "== 1/7 scripted twin demonstrations (chip) -> $OUT/raw"
 feelworld-sim-demos --task chip --episodes 6 --steps 48 --failure-share 0.3 --seed 0 \
   --height $SIZE --width $SIZE --cameras cam_high,cam_right_wrist --out "$OUT/raw"
-echo "== 2/6 convert to a LeRobot dataset at 6 fps -> $OUT/dataset"
+echo "== 2/7 convert to a LeRobot dataset at 6 fps -> $OUT/dataset"
 feelworld-convert --raw-dir "$OUT/raw" --repo-id local/feelworld_demo --root "$OUT/dataset" --vcodec h264 --no-progress
-echo "== 3/6 lerobot-train --policy.type=feelworld ($STEPS steps, tiny preset) -> $OUT/train"
+echo "== 3/7 lerobot-train --policy.type=feelworld ($STEPS steps, tiny preset) -> $OUT/train"
 lerobot-train \
   --policy.type=feelworld --policy.preset=tiny '--policy.cameras=["cam_high","cam_right_wrist"]' \
   --policy.device=cpu --policy.push_to_hub=false \
@@ -26,7 +26,7 @@ lerobot-train \
   --output_dir="$OUT/train" --steps="$STEPS" --batch_size=8 --num_workers=1 \
   --save_freq="$STEPS" --log_freq=25 --wandb.enable=false
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
-echo "== 4/6 plan with contact-aware CEM -> $OUT/plan"
+echo "== 4/7 plan with contact-aware CEM -> $OUT/plan"
 feelworld-plan --policy-path "$CKPT" \
   --dataset-root "$OUT/dataset" --repo-id local/feelworld_demo --episode 0 --frame 8 --out "$OUT/plan"
 python - "$OUT/plan/plan.json" <<'PY'
@@ -37,14 +37,18 @@ print(f"CEM best cost per iteration: {[round(x, 3) for x in c['best_so_far']]}")
 print(f"predicted contact gate over the horizon: {r['gate_over_horizon']}")
 print(f"mean |planned - demonstrated action| (normalised): {r['action_l1_planned_vs_demonstrated_normalised']:.3f}")
 PY
-echo "== 5/6 lerobot-eval on the twin: one closed-loop chip episode (goal: last frame of the first successful demo) -> $OUT/eval"
+echo "== 5/7 lerobot-eval on the twin: one closed-loop chip episode (goal: last frame of the first successful demo) -> $OUT/eval"
 lerobot-eval --policy.path="$CKPT" \
   --policy.goal_dataset_root="$OUT/dataset" --policy.goal_dataset_repo_id=local/feelworld_demo \
   --policy.cem_samples=32 --policy.cem_iterations=2 --policy.device=cpu \
   '--policy.action_max_delta=[0.25,0.25,0.25,0.25,0.25,0.25,16.0]' \
   --env.type=imeta_y1_sim --env.task=chip --env.image_height=$SIZE --env.image_width=$SIZE \
   --eval.n_episodes=1 --eval.batch_size=1 --output_dir="$OUT/eval" 2>&1 | grep -v "per-step change bound" | tail -3
-echo "== 6/6 success figure and pictures -> $OUT/sim_demo.png"
+echo "== 6/7 the same CEM with the twin as the world model (feelworld-oracle): one chip episode -> $OUT/oracle_chip.json"
+# What a perfect model would do under the planning protocol (every:3 goals from the scripted
+# expert's run on the seed, the state cost); about two minutes on a 2-core CPU.
+feelworld-oracle --task chip --seeds 500000 --out "$OUT/oracle_chip.json" 2>&1 | grep "chip:"
+echo "== 7/7 success figure and pictures -> $OUT/sim_demo.png"
 python - "$OUT" <<'PY'
 import json, sys
 from pathlib import Path
@@ -83,8 +87,13 @@ for s in summary:
 n_eval = info["n_episodes"]
 names = [f"demos: {k}" for k in outcomes] + ["eval: success", "eval: other"]
 wins = round(info["pc_success"] * n_eval / 100)
-ax[4].barh(names, [*outcomes.values(), wins, n_eval - wins], color=["tab:gray"] * len(outcomes) + ["tab:green", "tab:red"])
-ax[4].set(title=f"success: eval {info['pc_success']:.0f}%", xlabel="episodes")
+oracle = json.loads((out / "oracle_chip.json").read_text())
+runs = ", ".join(f"seed {e['seed']}: {e['outcome']} in {e['steps']} steps" for e in oracle["episodes"])
+print(f"oracle planner on the twin: {oracle['successes']} / {oracle['n']} success ({runs})")
+names += ["oracle: success", "oracle: other"]
+counts = [*outcomes.values(), wins, n_eval - wins, oracle["successes"], oracle["n"] - oracle["successes"]]
+ax[4].barh(names, counts, color=["tab:gray"] * len(outcomes) + ["tab:green", "tab:red"] * 2)
+ax[4].set(title=f"success: eval {info['pc_success']:.0f}%, oracle {100 * oracle['success_rate']:.0f}%", xlabel="episodes")
 fig.tight_layout()
 fig.savefig(out / "sim_demo.png", dpi=80)
 PY
