@@ -98,6 +98,12 @@ class Recipe:
     # expert's final observation on that seed (`--env.goal_from_expert`); "demo" = the last frame
     # of the first successful training demonstration, the same for every episode.
     goal: str = "expert"
+    # The goal schedule (`--policy.goal_schedule`, and `--env.goal_schedule` for the expert's
+    # goals): "every:3" with a budget of 4 steps per entry is the protocol with which the twin as
+    # the world model grasps (`feelworld-oracle`: chip 10/10, fruit 9/10); "final" is the single
+    # final goal, a myopic trap for a grasp.
+    goal_schedule: str = "every:3"
+    goal_budget: int = 4
     demo_seed: int = 0
     train_seed: int = 1000
     eval_seed: int = 500_000
@@ -362,6 +368,8 @@ class Pipeline:
         delta = json.dumps(list(F.IMETA_Y1_MAX_STEP_DELTA))
         if r.goal == "expert":
             goal = ["--env.goal_from_expert=true"]  # no dataset goal: a missing env goal fails loudly
+            if r.goal_schedule != "final":
+                goal.append(f"--env.goal_schedule={r.goal_schedule}")
         else:
             goal = [
                 f"--policy.goal_dataset_root={self.path('dataset')}", f"--policy.goal_dataset_repo_id={self.repo}",
@@ -372,6 +380,7 @@ class Pipeline:
             f"--policy.path={self.ckpt(ablation)}", f"--policy.planner_cost={cost}",
             f"--policy.cem_samples={r.cem_samples}", f"--policy.cem_iterations={r.cem_iterations}",
             f"--policy.cem_elites={r.cem_elites}", f"--policy.cem_horizon={r.cem_horizon}",
+            f"--policy.goal_schedule={r.goal_schedule}", f"--policy.goal_budget={r.goal_budget}",
             f"--policy.action_max_delta={delta}", f"--policy.plan_trace_path={tmp / 'plan_trace.jsonl'}",
         ]  # fmt: skip
 

@@ -37,7 +37,8 @@ def test_train_commands_share_data_and_seed_and_differ_in_ablation(tmp_path):
 
 
 def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
-    pipe = _pipe(tmp_path, eval_seed=4321, eval_episodes=7, cem_samples=33, episode_length=50)
+    pipe = _pipe(tmp_path, eval_seed=4321, eval_episodes=7, cem_samples=33, episode_length=50, goal_schedule="every:5",
+                 goal_budget=3)  # fmt: skip
     (tmp_path / "raw").mkdir()
     (tmp_path / "raw" / "sim_demos.json").write_text(
         json.dumps({"episodes": [{"episode": 0, "outcome": "missed"}, {"episode": 1, "outcome": "success"}]})
@@ -55,11 +56,15 @@ def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
         assert f["--policy.planner_cost"] == cost
         assert f["--policy.cem_samples"] == "33"
         assert f["--env.goal_from_expert"] == "true" and "--policy.goal_dataset_root" not in f
+        assert f["--env.goal_schedule"] == f["--policy.goal_schedule"] == "every:5" and f["--policy.goal_budget"] == "3"
         assert f["--policy.plan_trace_path"].endswith("plan_trace.jsonl")
     demo = _pipe(tmp_path, goal="demo")
     f = _flags(demo.eval_argv("contact_aware", tmp_path))
     assert f["--policy.goal_episode"] == "1"  # the first successful training demonstration
-    assert "--env.goal_from_expert" not in f
+    assert "--env.goal_from_expert" not in f and "--env.goal_schedule" not in f
+    assert f["--policy.goal_schedule"] == "every:3"  # the recipe's default, from the demo episode
+    final = _flags(_pipe(tmp_path, goal_schedule="final").eval_argv("contact_aware", tmp_path))
+    assert final["--policy.goal_schedule"] == "final" and "--env.goal_schedule" not in final
     assert _flags(pipe.eval_argv("expert", tmp_path))["--policy.type"] == "twin_expert"
     assert _flags(pipe.eval_argv("expert", tmp_path))["--env.expert_action"] == "true"
     assert _flags(pipe.eval_argv("random", tmp_path))["--policy.type"] == "random_actions"
