@@ -93,7 +93,7 @@ print(f"oracle planner on the twin: {oracle['successes']} / {oracle['n']} succes
 names += ["oracle: success", "oracle: other"]
 counts = [*outcomes.values(), wins, n_eval - wins, oracle["successes"], oracle["n"] - oracle["successes"]]
 ax[4].barh(names, counts, color=["tab:gray"] * len(outcomes) + ["tab:green", "tab:red"] * 2)
-ax[4].set(title=f"success: eval {info['pc_success']:.0f}%, oracle {100 * oracle['success_rate']:.0f}%", xlabel="episodes")
+ax[4].set(title=f"success: eval {info['pc_success']:.0f}%\noracle {100 * oracle['success_rate']:.0f}%", xlabel="episodes")
 fig.tight_layout()
 fig.savefig(out / "sim_demo.png", dpi=80)
 PY
