@@ -92,6 +92,7 @@ class ImetaY1SimEnv(gym.Env):
         )
         self.cameras = tuple(cameras)
         self.render_camera = render_camera
+        self._frame: np.ndarray | None = None  # the render camera's frame of the last observation
         self.render_mode = render_mode
         self.task = task
         self.task_description = self.sim.task.description
@@ -128,8 +129,12 @@ class ImetaY1SimEnv(gym.Env):
 
     def _observation(self) -> dict:
         sim = self.sim
+        pixels = {cam: sim.render(cam) for cam in self.cameras}
+        # The frame `render()` (lerobot-eval's video) would draw again: the same camera, the same
+        # physics state; kept until the next reset or step moves the twin.
+        self._frame = pixels.get(self.render_camera)
         obs = {
-            "pixels": {cam: sim.render(cam) for cam in self.cameras},
+            "pixels": pixels,
             "agent_pos": sim.state(),
             "contact": np.array([float(sim.contact())], np.float32),
             "slip": np.array([float(sim.slip())], np.float32),
@@ -186,6 +191,7 @@ class ImetaY1SimEnv(gym.Env):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._frame = None
         # The twin's own seed: from `seed` when given, else drawn from the env's generator.
         self._seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
         if self.goal_from_expert:
@@ -199,6 +205,7 @@ class ImetaY1SimEnv(gym.Env):
         return self._observation(), self._info()
 
     def step(self, action):
+        self._frame = None
         self.sim.step(action)  # raises UnsafeActionError before any tick: the arm holds
         self._step += 1
         info = self._info()
@@ -223,6 +230,8 @@ class ImetaY1SimEnv(gym.Env):
             f.write(json.dumps(line) + "\n")
 
     def render(self):
+        if self._frame is not None:
+            return self._frame.copy()  # rendered for this state's observation (one render saved)
         return self.sim.render(self.render_camera)
 
     def close(self):

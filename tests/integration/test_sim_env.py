@@ -144,3 +144,30 @@ def test_lerobot_eval_runs_a_tiny_policy_trained_on_twin_demos(tmp_path):
     with av.open(str(video)) as c:
         frames = sum(1 for _ in c.decode(video=0))
     assert frames == 6  # LeRobot keeps one frame per step up to the end: --env.episode_length reached it
+
+
+def test_render_is_the_observed_frame_of_the_present_state_rendered_once(monkeypatch):
+    """lerobot-eval's video frame (`render()`) is the render camera's frame of the observation just
+    returned, not a second render of the same state; after a step it is the new state's frame."""
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+    from lerobot_feelworld.sim.expert import Expert
+
+    env = ImetaY1SimEnv("chip", image_height=24, image_width=24, cameras=("cam_right_wrist", "cam_high"), taxels=(4, 4))
+    try:
+        obs, _ = env.reset(seed=2)
+        calls = []
+        real = env.sim.render
+        monkeypatch.setattr(env.sim, "render", lambda cam: calls.append(cam) or real(cam))
+        first = env.render()
+        assert calls == [] and np.array_equal(first, obs["pixels"]["cam_high"])
+        expert = Expert(env.sim, None, np.random.default_rng(2))
+        for _ in range(12):
+            obs, *_ = env.step(expert.act())
+        frame = env.render()
+        assert np.array_equal(frame, obs["pixels"]["cam_high"]) and np.array_equal(frame, real("cam_high"))
+        assert not np.array_equal(frame, first)  # the arm moved: a new frame
+        assert calls.count("cam_high") == 12  # one per step: the observation's
+        frame[:] = 0  # the caller's copy
+        assert np.array_equal(env.render(), obs["pixels"]["cam_high"])
+    finally:
+        env.close()
