@@ -16,7 +16,7 @@ from lerobot_feelworld.goals import SUCCESS
 from lerobot_feelworld.video import video_backend
 
 from .episode import label_totals
-from .journal import Journal
+from .journal import EpisodeCheckError, Journal, RootLockedError, SourcesChangedError
 from .video_check import check_episode_videos
 
 # Keys of each line of meta/feelworld_episodes.jsonl (after `episode_index`), from the journal record.
@@ -105,6 +105,11 @@ def quiet_video_encoder(verbose: bool):
 
 class VerificationError(RuntimeError):
     pass
+
+
+# What a converter's command line turns into one `error: ...` line (the message names the file or
+# field); anything else is a bug and keeps its traceback.
+CONVERSION_ERRORS = (OSError, ValueError, RootLockedError, SourcesChangedError, VerificationError, EpisodeCheckError)
 
 
 def verify(repo_id: str, root: Path, journal: Journal) -> dict:

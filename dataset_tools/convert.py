@@ -49,8 +49,8 @@ from lerobot_feelworld.features import (
 from lerobot_feelworld.video import video_backend
 
 from .conversion import (
+    CONVERSION_ERRORS,
     ConversionReport,
-    VerificationError,
     episode_meta,
     quiet_video_encoder,
     verify,
@@ -59,9 +59,6 @@ from .episode import EpisodeSpec, PreparedEpisode, check_schema, label_totals, p
 from .errors import RawDataError
 from .imeta_hdf5 import COLOUR_ORDERS
 from .journal import (
-    EpisodeCheckError,
-    RootLockedError,
-    SourcesChangedError,
     WriterSession,
     file_identity,
 )
@@ -651,14 +648,7 @@ def main(argv: list[str] | None = None) -> None:
         helps = not cfg.skip_bad and e.field not in ("<file names>", "<all episodes>")
         hint = "\n(pass --skip-bad to skip bad episodes and go on)" if helps else ""
         raise SystemExit(f"error: {e}{hint}") from None
-    except (
-        OSError,
-        ValueError,
-        RootLockedError,
-        SourcesChangedError,
-        VerificationError,
-        EpisodeCheckError,
-    ) as e:
+    except CONVERSION_ERRORS as e:
         raise SystemExit(f"error: {e}") from None
     print(report.summary())
     if cfg.push_to_hub:

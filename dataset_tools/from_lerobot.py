@@ -38,11 +38,11 @@ import numpy as np
 from lerobot_feelworld import features as F
 from lerobot_feelworld.video import video_backend
 
-from .conversion import ConversionReport, VerificationError, episode_meta, quiet_video_encoder, verify
+from .conversion import CONVERSION_ERRORS, ConversionReport, episode_meta, quiet_video_encoder, verify
 from .episode import LabelStats, label_totals
 from .errors import RawDataError
 from .imeta_layout import ORIGINS
-from .journal import EpisodeCheckError, RootLockedError, SourcesChangedError, WriterSession
+from .journal import WriterSession
 from .video_check import check_episode_videos, decode_episode
 
 logger = logging.getLogger(__name__)
@@ -417,14 +417,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         report = convert_from_lerobot(cfg)
-    except (
-        OSError,
-        ValueError,
-        RootLockedError,
-        SourcesChangedError,
-        VerificationError,
-        EpisodeCheckError,
-    ) as e:
+    except CONVERSION_ERRORS as e:
         raise SystemExit(f"error: {e}") from None
     print(report.summary())
 

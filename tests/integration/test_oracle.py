@@ -203,7 +203,7 @@ def test_the_weights_reach_the_imagined_states_and_the_goals(sim, monkeypatch):
     seen = []
     real = O.privileged
 
-    def spy(s, w=O.StateWeights()):
+    def spy(s, w):  # every caller in an episode passes its weights
         seen.append(w)
         return real(s, w)
 

@@ -10,7 +10,8 @@ import pytest
 from lerobot.datasets import video_utils
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from dataset_tools.convert import ConvertConfig, VerificationError, convert, verify
+from dataset_tools.conversion import VerificationError, verify
+from dataset_tools.convert import ConvertConfig, convert
 from dataset_tools.journal import EpisodeCheckError, Journal
 from dataset_tools.video_check import check_episode_videos, compare_frames, episode_window
 from lerobot_feelworld import features as F
