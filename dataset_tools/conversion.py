@@ -26,6 +26,7 @@ EPISODE_RECORD_KEYS = (
     "task",
     "frames",
     "origin",
+    "frame0_aligned",
     "outcome",
     "success",
     "perturbation",

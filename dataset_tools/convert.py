@@ -57,7 +57,7 @@ from .conversion import (
 )
 from .episode import EpisodeSpec, PreparedEpisode, check_schema, label_totals, prepare_episode
 from .errors import RawDataError
-from .imeta_hdf5 import COLOUR_ORDERS
+from .imeta_hdf5 import COLOUR_ORDERS, FRAME0_MODES
 from .journal import (
     WriterSession,
     file_identity,
@@ -101,6 +101,7 @@ class ConvertConfig:
     overwrite: bool = False  # discard an existing conversion at root (changed sources) and start anew
     raw_fps: float = 30.0  # rate of recordings that do not state theirs (the official recorder's)
     colour_order: str = "recorder"  # see imeta_hdf5.COLOUR_ORDERS
+    frame0: str = "auto"  # the recorder's copy of frame 0, see imeta_hdf5.FRAME0_MODES
     refuse_frame_skipping: bool = False  # refuse files that look recorded with skip_static_data
     limit_check: bool = (
         True  # refuse joint / gripper values outside the arm's limits (imeta_hdf5.check_limits)
@@ -129,6 +130,8 @@ class ConvertConfig:
             )
         if self.colour_order not in COLOUR_ORDERS:
             raise ValueError(f"colour_order must be one of {tuple(COLOUR_ORDERS)}, got '{self.colour_order}'")
+        if self.frame0 not in FRAME0_MODES:
+            raise ValueError(f"frame0 must be one of {FRAME0_MODES}, got '{self.frame0}'")
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got '{self.action_mode}'")
         if self.fps <= 0 or self.workers < 1 or self.commit_every < 1:
@@ -166,8 +169,18 @@ class ConvertConfig:
             # Datasets converted before the reader followed the recorder's colour order have no
             # such setting: resuming them is refused rather than mixing two colour orders.
             "colour_order": self.colour_order,
+            "frame0": self.frame0,
             "tactile_storage": self.tactile_storage,
         }
+
+
+def reader_options(cfg: ConvertConfig) -> dict:
+    return {
+        "raw_fps": cfg.raw_fps,
+        "colour_order": cfg.colour_order,
+        "limit_check": cfg.limit_check,
+        "frame0": cfg.frame0,
+    }
 
 
 def _prepare_safe(
@@ -186,7 +199,7 @@ def _prepared(
     cfg: ConvertConfig, spec: EpisodeSpec, paths: list[Path]
 ) -> Iterator[tuple[Path, PreparedEpisode | RawDataError]]:
     """Prepared episodes in order; with workers > 1 up to `workers` episodes are read ahead."""
-    rkw = {"raw_fps": cfg.raw_fps, "colour_order": cfg.colour_order, "limit_check": cfg.limit_check}
+    rkw = reader_options(cfg)
     if cfg.workers == 1:
         for p in paths:
             yield p, _prepare_safe(cfg.reader, rkw, p, spec)
@@ -242,6 +255,7 @@ def _episode_record(path: Path, index: int, pe: PreparedEpisode) -> dict:
         "labels_out": pe.labels_out.as_dict(),
         "time_gaps": {k: {"frames": c, "max_s": g} for k, (c, g) in pe.time_gaps.items()},
         "origin": pe.origin,
+        "frame0_aligned": pe.frame0_aligned,
         **(pe.outcome or {}),  # outcome, perturbation, seed, hidden (raw.RawEpisode.outcome)
     }
 
@@ -440,9 +454,7 @@ def _finish(cfg: ConvertConfig, session: WriterSession, report: ConversionReport
 
 def convert(cfg: ConvertConfig) -> ConversionReport:
     t0 = time.perf_counter()
-    reader = get_reader(
-        cfg.reader, raw_fps=cfg.raw_fps, colour_order=cfg.colour_order, limit_check=cfg.limit_check
-    )
+    reader = get_reader(cfg.reader, **reader_options(cfg))
     _check_root(cfg)
     sources, ignored = _list_sources(cfg, reader)
     report = ConversionReport(root=str(cfg.dataset_root), ignored=ignored)
@@ -553,6 +565,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="refuse files that look recorded with skip_static_data on (default: warn)",
     )
     ap.add_argument(
+        "--frame0",
+        choices=FRAME0_MODES,
+        default="auto",
+        help="the official recorder stores frame 0 twice (action[i] one tick ahead of state[i]). auto: "
+        "align files that show it (frames 0 and 1 byte-identical in the state and every camera, "
+        "every camera's frames 1 and 2 not) by dropping the copy and the last action; align: every file without timestamps; "
+        "keep: the rows as stored",
+    )
+    ap.add_argument(
         "--no-limit-check",
         action="store_true",
         help="accept joint angles / gripper openings outside the Imeta-Y1's limits (default: refuse them, "
@@ -614,6 +635,7 @@ def _config(args: argparse.Namespace) -> ConvertConfig:
         overwrite=args.overwrite,
         raw_fps=args.raw_fps,
         colour_order=args.colour_order,
+        frame0=args.frame0,
         refuse_frame_skipping=args.refuse_frame_skipping,
         limit_check=not args.no_limit_check,
         tactile_storage=args.tactile_storage,

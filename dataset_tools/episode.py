@@ -102,6 +102,7 @@ class PreparedEpisode:
     time_gaps: dict[str, tuple[int, float]] = field(default_factory=dict)  # stream -> (count, max s)
     origin: str = "real"  # see RawEpisode.origin
     outcome: dict | None = None  # see RawEpisode.outcome
+    frame0_aligned: bool = False  # see RawEpisode.frame0_aligned
 
     @property
     def num_frames(self) -> int:
@@ -208,6 +209,7 @@ def prepare_raw_episode(raw: RawEpisode, spec: EpisodeSpec) -> PreparedEpisode:
         time_gaps=pick.gaps,
         origin=raw.origin,
         outcome=raw.outcome,
+        frame0_aligned=raw.frame0_aligned,
     )
 
 

@@ -42,6 +42,17 @@ COLOUR_ORDERS = ("recorder", "standard")
 LIMIT_MARGIN: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 5.0)
 # Timestamps whose median step implies a rate this many times off the raw rate are refused.
 RATE_FACTOR = 10.0
+# The official recorder's frame-0 quirk (DESIGN.md: seen when its own `save_to_hdf5` ran): the
+# first observation (state and every camera's JPEG) is stored twice while the actions are not,
+# so row i >= 1 holds the observation of tick i - 1 beside the action of tick i.
+#   "auto": align when a file shows it (`duplicated_frame0`): rows 0 and 1 identical, byte for
+#           byte, in the state and every camera, and every camera's rows 1 and 2 not (a scene
+#           static for its first frames is not taken for it); real recordings without
+#           timestamps only;
+#   "align": align every file without timestamps; "keep": never (the rows as stored).
+# Aligning drops observation row 0 (the copy) and the last action (it has no observation): the
+# episode loses one raw frame, and state[i] / action[i] / images[i] are then tick i.
+FRAME0_MODES = ("auto", "align", "keep")
 
 
 def decode_jpeg(
@@ -291,14 +302,64 @@ def read_outcome(f: h5py.File, path: Path) -> dict | None:
     }
 
 
+def duplicated_frame0(state: np.ndarray, frames: Sequence[Sequence[np.ndarray]]) -> bool:
+    """The recorder's quirk (`FRAME0_MODES`): rows 0 and 1 identical in the state and in every
+    camera's JPEG bytes, while every camera's rows 1 and 2 differ. Sensor noise makes two real
+    frames differ in their bytes, so only a copy matches; a source without noise (a static
+    render) repeats rows 1 and 2 as well and is left alone."""
+
+    def same_bytes(f, i: int) -> bool:
+        return np.array_equal(np.asarray(f[i]), np.asarray(f[i + 1]))
+
+    if state.shape[0] < 3 or not frames or any(len(f) < 3 for f in frames):
+        return False
+    copy = np.array_equal(state[0], state[1]) and all(same_bytes(f, 0) for f in frames)
+    return copy and not any(same_bytes(f, 1) for f in frames)
+
+
+def _drop_frame0(raw: RawEpisode) -> RawEpisode:
+    """Align a file with the frame-0 copy: observation rows from 1, actions up to the last but one."""
+    cams = {
+        name: CameraStream(
+            num_frames=c.num_frames - 1,
+            decode=functools.partial(_shifted, c.decode),
+            field=c.field,
+            times=None,
+        )
+        for name, c in raw.cameras.items()
+    }
+    tactile = {
+        name: TactileStream(points=t.points[1:], contact=t.contact[1:], slip=t.slip[1:], field=t.field)
+        for name, t in raw.tactile.items()
+    }
+    raw.state, raw.action = raw.state[1:], raw.action[:-1]
+    raw.extra = {k: v[1:] for k, v in raw.extra.items()}
+    raw.cameras, raw.tactile = cams, tactile
+    raw.frame0_aligned = True
+    return raw
+
+
+def _shifted(decode, index: int) -> np.ndarray:
+    return decode(index + 1)
+
+
 class ImetaHdf5Reader:
     """`episode_<i>.hdf5` files of the Imeta-Y1 recorder, with or without the tactile extension."""
 
     name = "imeta-hdf5"
 
-    def __init__(self, raw_fps: float = L.RAW_FPS, colour_order: str = "recorder", limit_check: bool = True):
+    def __init__(
+        self,
+        raw_fps: float = L.RAW_FPS,
+        colour_order: str = "recorder",
+        limit_check: bool = True,
+        frame0: str = "auto",
+    ):
         # limit_check: refuse joint / gripper values outside the arm's limits (`check_limits`).
         self.limit_check = bool(limit_check)
+        if frame0 not in FRAME0_MODES:
+            raise ValueError(f"frame0 must be one of {FRAME0_MODES}, got '{frame0}'")
+        self.frame0 = frame0
         if colour_order not in COLOUR_ORDERS:
             raise ValueError(f"colour_order must be one of {COLOUR_ORDERS}, got '{colour_order}'")
         if not raw_fps > 0:
@@ -385,6 +446,7 @@ class ImetaHdf5Reader:
             available = list(f[L.IMAGES].keys())
             wanted = list(cameras) if cameras else available
             cams: dict[str, CameraStream] = {}
+            all_bytes: list[list[np.ndarray]] = []
             for cam in wanted:
                 field = L.image_path(cam)
                 if cam not in available:
@@ -395,6 +457,7 @@ class ImetaHdf5Reader:
                         path, field, "variable-length uint8 JPEG bytes (T,)", f"{frames.dtype} {frames.shape}"
                     )
                 frames = list(frames)
+                all_bytes.append(frames)
                 times = _times(f, path, L.timestamps_image(cam), len(frames), field, raw_fps)
                 cams[cam] = CameraStream(
                     num_frames=len(frames),
@@ -430,7 +493,10 @@ class ImetaHdf5Reader:
                         field=pfield,
                         times=_times(f, path, L.timestamps_tactile(sensor), n, pfield, raw_fps),
                     )
-        return RawEpisode(
+            if not has_times and self.frame0 == "auto" and origin == "real":
+                # every camera, not only the wanted ones, must show the copy
+                all_bytes += [list(f[L.image_path(c)][()]) for c in available if c not in wanted]
+        raw = RawEpisode(
             source=src,
             task=task,
             raw_fps=raw_fps,
@@ -444,3 +510,16 @@ class ImetaHdf5Reader:
             origin=origin,
             outcome=outcome,
         )
+        if has_times or self.frame0 == "keep" or origin != "real":
+            return raw  # a copy would show as a duplicate timestamp (refused by check_times)
+        if self.frame0 == "align" or duplicated_frame0(state, all_bytes):
+            logger.warning(
+                "%s: frame 0 is stored twice (the official recorder's quirk: action[i] one tick ahead "
+                "of state[i]); aligned by dropping the copy and the last action (%d -> %d frames; "
+                "--frame0 keep leaves the rows as stored)",
+                path,
+                T,
+                T - 1,
+            )
+            return _drop_frame0(raw)
+        return raw

@@ -61,6 +61,8 @@ class RawEpisode:
     # What happened, where the recording says (the twin's demos do, real recordings do not):
     # {"outcome": str, "perturbation": str | None, "seed": int | None, "hidden": dict | None}.
     outcome: dict | None = None
+    # The reader dropped the official recorder's copy of frame 0 (`imeta_hdf5.FRAME0_MODES`).
+    frame0_aligned: bool = False
 
     @property
     def num_frames(self) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from lerobot_feelworld import checkpoint, latent_cache
+from lerobot_feelworld import checkpoint, latent_cache, plan_timing
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.goals import GoalStore
@@ -522,7 +523,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """Add the observation `batch` (B, ...) to the history and plan from it: the first
-        n_action_steps actions (B, n_action_steps, A), normalised."""
+        n_action_steps actions (B, n_action_steps, A), normalised. The wall time is recorded in
+        `plan_timing` (the robot's deadline hint reads it) and logged for the first plan."""
+        t0 = time.perf_counter()
         self.eval()
         if not len(self.history):
             self._goal_from_observation(batch)
@@ -537,6 +540,25 @@ class FeelWorldPolicy(PreTrainedPolicy):
         context, past_actions = self.history.context()
         result = self.plan(context, past_actions, last_action=self.history.last_action)
         executed = result.best if cfg.cem_return == "best" else result.mean
+        timing = plan_timing.PlanTiming(
+            seconds=time.perf_counter() - t0,
+            samples=cfg.cem_samples,
+            iterations=cfg.cem_iterations,
+            elites=cfg.cem_elites,
+            preset=cfg.preset,
+            device=executed.device.type,
+        )
+        plan_timing.record(timing)
+        if first:
+            logger.info(
+                "first plan: %.3f s (preset %s, cem_samples %d, cem_iterations %d, horizon %d, %s)",
+                timing.seconds,
+                cfg.preset,
+                cfg.cem_samples,
+                cfg.cem_iterations,
+                cfg.cem_horizon,
+                timing.device,
+            )
         return executed[:, : cfg.n_action_steps]
 
     @torch.no_grad()

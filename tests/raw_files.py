@@ -144,3 +144,45 @@ nan_points = bad_point("left_finger", (7, 3, 1), np.nan)
 
 def bad_jpeg(f):
     f["observation/images/cam_left_wrist"][5] = np.frombuffer(b"\xff\xd8garbage-not-a-jpeg", np.uint8)
+
+
+# ---------------------------------------------------------------- the recorder's frame-0 copy
+
+
+def vendor_tick_frame(t: int, h: int = 48, w: int = 64) -> np.ndarray:
+    """Camera image of tick t: brightness 40 + 3t with per-tick sensor noise (+-8), so that two
+    ticks never give the same JPEG bytes, as with a real camera. `tick_of_image` reads t back."""
+    rng = np.random.default_rng(1000 + t)
+    base = np.full((h, w, 3), 40 + 3 * t, np.int16)
+    return np.clip(base + rng.integers(-8, 9, size=(h, w, 3)), 0, 255).astype(np.uint8)
+
+
+def tick_of_image(img: np.ndarray) -> int:
+    return int(np.rint((float(np.asarray(img, np.float64).mean()) - 40) / 3))
+
+
+def vendor_tick_state(t: int) -> np.ndarray:
+    """Follower joints at tick t: column j is j / 10 + t / 1000 (within the arm's limits)."""
+    return (np.arange(7, dtype=np.float32) / 10 + np.float32(t / 1000)).astype(np.float32)
+
+
+def write_vendor(path: Path, T: int = 40, cams=("cam_high", "cam_right_wrist")) -> None:
+    """A recording as the official recorder's own `save_to_hdf5` leaves it (DESIGN.md): its
+    control loop grabs the first observation when recording starts and again at the first
+    tick, so observation row 0 is stored twice while the actions are not. Row i >= 1 holds the
+    observation (state, every camera) of tick i - 1 beside the leader's command of tick i.
+    The leader's command at tick t is where the follower is at tick t + 1. No timestamps, no
+    tactile (the official format has none), no attributes but `task`."""
+    obs_ticks = [0] + list(range(T - 1))  # the copy of frame 0, then ticks 0 .. T - 2
+    state = np.stack([vendor_tick_state(t) for t in obs_ticks])
+    action = np.stack([vendor_tick_state(t + 1) for t in range(T)])
+    with h5py.File(path, "w") as f:
+        f.attrs["task"] = "pick up the chip"
+        f.create_dataset("observation/state", data=state)
+        f.create_dataset("action", data=action)
+        vlen = h5py.vlen_dtype(np.dtype("uint8"))
+        for cam in cams:
+            ds = f.create_dataset(f"observation/images/{cam}", (T,), dtype=vlen)
+            jpegs = {t: recorder_jpeg(vendor_tick_frame(t)) for t in range(T)}
+            for i, t in enumerate(obs_ticks):
+                ds[i] = jpegs[t]  # the copy is the same buffer, stored again

@@ -192,6 +192,40 @@ def test_the_first_timed_miss_says_once_what_would_fit(caplog):
         r.disconnect()
 
 
+@pytest.fixture
+def timing_channel():
+    from lerobot_feelworld import plan_timing
+
+    plan_timing.clear()
+    yield plan_timing
+    plan_timing.clear()
+
+
+def test_the_hint_names_the_sample_count_that_fits(caplog, timing_channel):
+    # The policy recorded its replan: 64 samples in 0.8 s on the CPU at preset small.
+    timing_channel.record(timing_channel.PlanTiming(0.78, 64, 4, 8, "small", "cpu"))
+    clock = Clock()
+    r = make(clock, planner_deadline_s=0.2)
+    r.connect()
+    try:
+        r.get_observation()
+        clock.t += 0.8
+        with caplog.at_level("ERROR"):
+            r.send_action(joints(r.backend.sim.command.copy()))
+        hint = [rec.getMessage() for rec in caplog.records if rec.levelname == "ERROR"][0]
+        # 64 x 0.8 (margin) x 0.2 / 0.8 = 12.8: 12 samples, above the 8 elites
+        assert "--policy.cem_samples=12 " in hint and "--policy.preset=small" in hint
+        assert "0.780 s" in hint
+        # Slower still: no count above the elites fits; the faster CPU preset is named.
+        r.get_observation()
+        clock.t += 0.8
+        assert r.n_missed == 1
+        text = timing_channel.advice(late_s=3.2, deadline_s=0.2)
+        assert "No sample count" in text and "--policy.preset=realtime_cpu" in text
+    finally:
+        r.disconnect()
+
+
 def test_no_deadline_when_disabled():
     clock = Clock()
     r = make(clock, planner_deadline_s=None)

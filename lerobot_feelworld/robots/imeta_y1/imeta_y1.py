@@ -38,6 +38,7 @@ import numpy as np
 from lerobot.robots import Robot
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld import plan_timing
 from lerobot_feelworld.sim.safety import ActionSafety, SafetyLimits, UnsafeActionError
 
 from .config_imeta_y1 import ImetaY1Config
@@ -62,7 +63,9 @@ def flat_state_layout(sensors: list[str], n_points: int) -> list[str]:
 
 def deadline_hint(late_s: float, deadline_s: float) -> str:
     """What to do when the first timed action missed the planner deadline: the measured time,
-    the factor a replan must shrink by, and the knobs that scale it. The deadline stays."""
+    the factor a replan must shrink by, the knobs that scale it and, when a FeelWorld policy
+    planned in this process (`plan_timing`), the sample count or preset that would fit. The
+    deadline stays."""
     factor = deadline_s / late_s
     return (
         f"the first timed action came {late_s:.3f} s after its observation, over the planner deadline of "
@@ -71,7 +74,7 @@ def deadline_hint(late_s: float, deadline_s: float) -> str:
         f"is about linear in --policy.cem_samples and --policy.cem_iterations (benchmarks/bench_plan.py "
         f"--sweep-samples measures it), so scale them by {factor:.2f} or below, or use a smaller "
         "--policy.preset (realtime_cpu on a CPU) or a GPU; a longer --robot.planner_deadline_s only if "
-        "the task tolerates acting on older observations"
+        "the task tolerates acting on older observations." + plan_timing.advice(late_s, deadline_s)
     )
 
 
