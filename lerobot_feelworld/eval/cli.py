@@ -51,6 +51,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fvd-weights", type=Path, help=f"TorchScript I3D ({M.FVD_I3D.filename})")
     p.add_argument("--figure-episodes", type=int, default=2, help="episodes with a timeline figure")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--gates",
+        action="store_true",
+        help="report the quality gates before a closed loop: latent L1 below copying the last frame at "
+        f"every horizon 1-{E.GATE_HORIZONS[-1]} (added to --horizons), contact F1 >= {E.GATE_CONTACT_F1}, "
+        f"ranking Spearman >= {E.GATE_SPEARMAN} (from --ranking-report)",
+    )
+    p.add_argument(
+        "--ranking-report",
+        type=Path,
+        nargs="+",
+        help="feelworld-ranking-probe reports for --gates: NAME=PATH (a checkpoint's name, see --names), or one "
+        "path per checkpoint in --policy-path order",
+    )
     args = p.parse_args(argv)
     check_dataset_args(p, args)
     if args.names and len(args.names) != len(args.policy_path):
@@ -141,15 +155,38 @@ def check_decoders(policies, args) -> tuple[Any, dict[str, tuple]]:
     return vdec, tdecs
 
 
+def ranking_reports(args: argparse.Namespace, names: list[str]) -> dict[str, dict]:
+    """The ranking probe's reports by checkpoint name: `NAME=PATH` items, or bare paths one per
+    checkpoint in --policy-path order. A report made for another checkpoint is refused."""
+    items = args.ranking_report or []
+    if items and not args.gates:
+        raise E.EvalInputError("--ranking-report is read for the quality gates: add --gates")
+    named = [str(x).partition("=") for x in items]
+    if all(sep for _, sep, _ in named):
+        pairs = [(n, Path(path)) for n, _, path in named]
+    elif len(items) == len(names) and not any(sep for _, sep, _ in named):
+        pairs = list(zip(names, map(Path, items), strict=True))
+    else:
+        raise E.EvalInputError(
+            f"--ranking-report: NAME=PATH items, or one report per --policy-path ({len(names)}), got {items}"
+        )
+    policy_of = dict(zip(names, args.policy_path, strict=True))
+    out: dict[str, dict] = {}
+    for name, path in pairs:
+        if name not in policy_of:
+            raise E.EvalInputError(f"--ranking-report {name}=...: no checkpoint named {name!r} (names: {names})")
+        try:
+            rep = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise E.EvalInputError(f"--ranking-report {path}: not a readable JSON report ({e})") from None
+        made_for, policy = rep.get("policy_path"), policy_of[name]
+        if made_for is not None and Path(made_for).resolve() != Path(policy).resolve():
+            raise E.EvalInputError(f"--ranking-report {path}: made for checkpoint {made_for}, not for {policy}")
+        out[name] = rep
+    return out
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    settings = E.Settings(
-        horizons=tuple(sorted(set(args.horizons))),
-        table_horizon=args.table_horizon,
-        transition_window=args.transition_window,
-        stride=args.stride,
-        batch_size=args.batch_size,
-        device=args.device,
-    )
     ds_all = D.open_dataset(args.repo_id, args.dataset_root)
     dataset = str(args.dataset_root or args.repo_id)
     lengths = D.episode_lengths(ds_all)
@@ -162,6 +199,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     has_labels = F.CONTACT_KEY in feats
 
     policies = load_policies(args)
+    rankings = ranking_reports(args, [name for name, *_ in policies])
+    horizons = set(args.horizons)
+    if args.gates:  # the gate's horizons that the episodes hold (the rest are reported as not measured)
+        fits = max(lengths.values()) - max(p.config.n_context for _, p, _, _ in policies)
+        horizons |= {h for h in E.GATE_HORIZONS if h <= fits}
+    settings = E.Settings(
+        horizons=tuple(sorted(horizons)),
+        table_horizon=args.table_horizon,
+        transition_window=args.transition_window,
+        stride=args.stride,
+        batch_size=args.batch_size,
+        device=args.device,
+    )
     report: dict[str, Any] = {
         "dataset": dataset,
         "episodes": episodes,
@@ -245,6 +295,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         res = E.evaluate_checkpoint(policy, pre, name, eps, settings, backbones, vd, td)
         results[name] = res
         report["checkpoints"][name]["result"] = res
+        if args.gates:
+            gates = E.quality_gates(res, rankings.get(name))
+            report["checkpoints"][name]["gates"] = gates
+            logger.info("%s: quality gates %s", name, gates["verdict"])
     report["figures"] = figures(results, runnable, args)
     return report
 

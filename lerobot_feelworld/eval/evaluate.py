@@ -35,6 +35,12 @@ TRANSITION_WINDOW = 2
 DEFAULT_HORIZONS = (1, 5, 10, 20, 40, 80)
 # FVD clips: the first this many rollout steps of each window.
 FVD_CLIP = 16
+# Quality gates before any closed loop (`quality_gates`): held-out latent L1 below copying the
+# last context frame at every one of these horizons, one-step contact F1 and the ranking probe's
+# Spearman (model cost against the twin's true latent cost) at least these.
+GATE_HORIZONS = tuple(range(1, 21))
+GATE_CONTACT_F1 = 0.95
+GATE_SPEARMAN = 0.6
 
 
 class EvalInputError(ValueError):
@@ -487,6 +493,52 @@ def _decode(vdec, visual: Tensor, n_views: int) -> Tensor:
     return torch.cat([_decode_view(vdec, visual, v, n_views) for v in range(n_views)])
 
 
+def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The three gates a checkpoint should pass before a closed loop, from one checkpoint's
+    `evaluate_checkpoint` result and, where given, its `feelworld-ranking-probe` report. Each gate
+    is True / False, or None where it was not measured (and why); the verdict is "pass" when all
+    three hold, "fail" when one fails, "incomplete" otherwise."""
+    horizons = result.get("horizons", {})
+    rows, missing = {}, []
+    for h in GATE_HORIZONS:
+        r = horizons.get(str(h), {})
+        model, copy = r.get("latent_l1"), r.get("copy_latent_l1")
+        if model is None or copy is None:
+            missing.append(h)
+            continue
+        rows[str(h)] = {"model": model, "copy_last": copy, "pass": bool(model < copy)}
+    failed = [int(h) for h, r in rows.items() if not r["pass"]]
+    latent = {
+        "pass": False if failed else (None if missing else True),
+        "horizons": rows,
+        "failed_at": failed,
+        "not_measured_at": missing,
+    }
+    f1 = result.get("contact", {}).get("f1")
+    contact = {
+        "pass": None if f1 is None else bool(f1 >= GATE_CONTACT_F1),
+        "f1": f1,
+        "threshold": GATE_CONTACT_F1,
+    }
+    if f1 is None:
+        contact["why"] = result.get("skipped", {}).get("contact", "not measured")
+    rho = None
+    if ranking is not None:
+        rho = ((ranking.get("overall") or {}).get("spearman") or {}).get("mean")
+    rank = {"pass": None if rho is None else bool(rho >= GATE_SPEARMAN), "spearman": rho, "threshold": GATE_SPEARMAN}
+    if ranking is None:
+        rank["why"] = "no --ranking-report given (feelworld-ranking-probe measures it in the twin)"
+    elif rho is None:
+        rank["why"] = "the ranking report has no overall Spearman"
+    else:
+        rank["states"] = ranking.get("states")
+        rank["task"] = ranking.get("task")
+    gates = {"latent_vs_copy_last": latent, "contact_f1": contact, "ranking_spearman": rank}
+    passes = [g["pass"] for g in gates.values()]
+    verdict = "fail" if False in passes else ("pass" if all(passes) else "incomplete")
+    return {"verdict": verdict, **gates}
+
+
 def _rollout_metrics(
     col, pred, frames, ep, st, hs, c, n_views, data_range, policy, vdec, tdec, backbones, dec_hw, h_tab
 ) -> None:
@@ -496,6 +548,9 @@ def _rollout_metrics(
         lat = M.latent_image_metrics(pred.visual[:, h - 1], true_v, n_views, data_range)
         for n, v in lat.items():
             col.add(h, f"latent_{n}", v, ep.index, tgt)
+        # The baseline a model must beat: the last context frame copied h steps ahead.
+        last = frames.visual[0, [s + c - 1 for s in st]]
+        col.add(h, "copy_latent_l1", M.mae(last, true_v), ep.index, tgt)
         if pred.tactile is not None and frames.tactile is not None:
             col.add(
                 h, "tactile_latent_l1", M.mae(pred.tactile[:, h - 1], frames.tactile[0, tgt]), ep.index, tgt

@@ -186,6 +186,7 @@ def main(argv: list[str] | None = None) -> None:
         taxels = tuple(int(x) for x in args.taxels.split("x"))
         steps = [int(s) for s in args.steps.split(",")]
         report = run(policy, pre, args.task, seeds, steps, args.candidates, args.top_k, hw, cams, taxels)
+    report = {"policy_path": str(args.policy_path), **report}  # feelworld-eval --gates checks it
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     logger.info("ranking probe: %s", json.dumps(report["overall"]))

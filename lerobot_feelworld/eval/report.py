@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lerobot_feelworld.eval.evaluate import TRANSITION_WINDOW
+from lerobot_feelworld.eval.evaluate import GATE_HORIZONS, TRANSITION_WINDOW
 
 
 def _f(x: Any, digits: int = 3, pct: bool = False) -> str:
@@ -20,6 +20,51 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
         "| " + " | ".join(header) + " |",
         "| " + " | ".join("---" for _ in header) + " |",
         *("| " + " | ".join(r) + " |" for r in rows),
+    ]
+
+
+def _gate(ok: bool | None) -> str:
+    return {True: "pass", False: "FAIL", None: "not measured"}[ok]
+
+
+def gates_section(gated: dict[str, dict]) -> list[str]:
+    """The quality gates of `evaluate.quality_gates`, one row per checkpoint."""
+    rows = []
+    for n, g in gated.items():
+        lat, con, rank = g["latent_vs_copy_last"], g["contact_f1"], g["ranking_spearman"]
+        lat_note = (
+            f"worse than copying at +{', +'.join(map(str, lat['failed_at']))}"
+            if lat["failed_at"]
+            else (f"not measured at +{lat['not_measured_at'][0]}..." if lat["not_measured_at"] else "every horizon")
+        )
+        rows.append(
+            [
+                n,
+                f"{_gate(lat['pass'])} ({lat_note})",
+                f"{_gate(con['pass'])} ({_f(con['f1'], pct=True)} %)",
+                f"{_gate(rank['pass'])} ({_f(rank['spearman'])})",
+                g["verdict"],
+            ]
+        )
+    first = next(iter(gated.values()))
+    return [
+        "## Quality gates before a closed loop",
+        "",
+        *_table(
+            [
+                "model",
+                f"latent L1 < copy-last, +1..+{GATE_HORIZONS[-1]}",
+                f"contact F1 >= {100 * first['contact_f1']['threshold']:.0f} %",
+                f"ranking Spearman >= {first['ranking_spearman']['threshold']}",
+                "verdict",
+            ],
+            rows,
+        ),
+        "",
+        "Copy-last: the last context frame's latent taken as the prediction at every horizon. Ranking: "
+        "`feelworld-ranking-probe`'s mean Spearman between the model's cost and the twin's true latent cost "
+        "over CEM candidates. Per-horizon values are in report.json (`gates`).",
+        "",
     ]
 
 
@@ -146,6 +191,10 @@ def markdown(report: dict[str, Any]) -> str:
         "same kind in its episode; episodes with none predicted count as missed (see report.json).",
         "",
     ]
+
+    gated = {n: c["gates"] for n, c in ok.items() if "gates" in c}
+    if gated:
+        lines += gates_section(gated)
 
     lines += ["## Fig. 4: metrics against the rollout horizon", ""]
     hs = report["settings"]["horizons"]

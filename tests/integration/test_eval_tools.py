@@ -404,3 +404,86 @@ def test_injected_backbones_reach_lpips_fid_and_fvd(work, tmp_path, monkeypatch)
     assert all(s[1:] == (4, 3, 16, 24) for s in seen["fvd"])  # clips of max(horizons) = 4 steps
     # FID features: predicted and real frames, 2 views, 2 episodes, 12 - 3 - 2 + 1 windows at horizon 2.
     assert sum(s[0] for s in seen["fid"]) == 2 * 2 * 2 * 8
+
+
+# ---------------------------------------------------------------- quality gates
+
+
+def _horizons(model: dict, copy: dict) -> dict:
+    return {str(h): {"latent_l1": model[h], "copy_latent_l1": copy[h]} for h in model}
+
+
+def test_quality_gates_pass_fail_and_incomplete():
+    hs = E.GATE_HORIZONS
+    good = {"horizons": _horizons({h: 0.1 for h in hs}, {h: 0.2 for h in hs}), "contact": {"f1": 0.96}}
+    ranking = {"overall": {"spearman": {"mean": 0.65}}, "states": 8, "task": "chip"}
+    g = E.quality_gates(good, ranking)
+    assert g["verdict"] == "pass" and g["ranking_spearman"]["states"] == 8
+    # One horizon where copying the last frame does better fails the gate, and names it.
+    worse = {**good, "horizons": _horizons({h: 0.3 if h == 5 else 0.1 for h in hs}, {h: 0.2 for h in hs})}
+    g = E.quality_gates(worse, ranking)
+    assert g["verdict"] == "fail" and g["latent_vs_copy_last"]["failed_at"] == [5]
+    # Equal is not below.
+    tie = {**good, "horizons": _horizons({h: 0.2 for h in hs}, {h: 0.2 for h in hs})}
+    assert E.quality_gates(tie, ranking)["latent_vs_copy_last"]["pass"] is False
+    assert E.quality_gates({**good, "contact": {"f1": 0.949}}, ranking)["contact_f1"]["pass"] is False
+    assert E.quality_gates(good, {"overall": {"spearman": {"mean": 0.59}}})["verdict"] == "fail"
+    # Not measured: no ranking report, horizons the episodes do not hold, no contact labels.
+    g = E.quality_gates(good, None)
+    assert g["verdict"] == "incomplete" and g["ranking_spearman"]["pass"] is None
+    short = {"horizons": _horizons({h: 0.1 for h in range(1, 10)}, {h: 0.2 for h in range(1, 10)}),
+             "skipped": {"contact": "no labels"}}  # fmt: skip
+    g = E.quality_gates(short, ranking)
+    assert g["latent_vs_copy_last"]["pass"] is None and g["latent_vs_copy_last"]["not_measured_at"] == list(range(10, 21))
+    assert g["contact_f1"]["pass"] is None and g["contact_f1"]["why"] == "no labels"
+
+
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
+def test_eval_gates_copy_baseline_and_ranking_report(work, tmp_path):
+    ranking = tmp_path / "ranking.json"
+    ranking.write_text(json.dumps({"policy_path": str(work["full"]), "overall": {"spearman": {"mean": 0.7}}}))
+    rep = _eval(work, tmp_path / "out", "--gates", "--ranking-report", f"full={ranking}")
+    assert rep["checkpoints"]["visual_only"]["gates"]["ranking_spearman"]["pass"] is None  # none given
+    full = rep["checkpoints"]["full"]
+    gates, res = full["gates"], full["result"]
+    # 12-frame episodes, n_context 3: horizons 1..9 measured (added to --horizons 1 2 4), 10..20 not.
+    lat = gates["latent_vs_copy_last"]
+    assert sorted(map(int, lat["horizons"])) == list(range(1, 10)) and lat["not_measured_at"] == list(range(10, 21))
+    assert gates["ranking_spearman"]["spearman"] == 0.7 and gates["ranking_spearman"]["pass"] is True
+    assert gates["contact_f1"]["f1"] == res["contact"]["f1"]
+    assert gates["verdict"] in ("fail", "incomplete")
+    # The copy-last baseline, computed here from the encoded episodes: |z[t0 + C - 1] - z[t0 + C + h - 1]|.
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.eval import data as D
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+
+    policy = FeelWorldPolicy.from_pretrained(work["full"]).eval()
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(work["full"]))
+    c = policy.config.n_context
+    for h in (1, 4, 9):
+        errs = []
+        for e in (0, 1):
+            ds = D.open_dataset(REPO, work["ds"], episodes=[e])
+            raw = D.episode_tensors(ds, [k for k in ds.meta.features if ds.meta.features[k]["dtype"] != "string"])
+            frames, _ = E.episode_frames(policy, pre, E.Episode(e, raw, None, None), "cpu")
+            v = frames.visual[0]
+            errs += [float((v[t0 + c - 1] - v[t0 + c + h - 1]).abs().mean()) for t0 in range(12 - c - h + 1)]
+        assert res["horizons"][str(h)]["copy_latent_l1"] == pytest.approx(np.mean(errs), rel=1e-5), h
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "## Quality gates before a closed loop" in md and "0.700" in md
+
+
+def test_ranking_report_needs_gates_and_the_same_checkpoint(work, tmp_path):
+    other = tmp_path / "ranking.json"
+    other.write_text(json.dumps({"policy_path": str(work["visual_only"]), "overall": {}}))
+    base = ["--policy-path", str(work["full"]), "--dataset-root", str(work["ds"]), "--repo-id", REPO,
+            "--out", str(tmp_path / "o")]  # fmt: skip
+    with pytest.raises(SystemExit, match="add --gates"):
+        cli.main([*base, "--ranking-report", str(other)])
+    with pytest.raises(SystemExit, match="made for checkpoint"):
+        cli.main([*base, "--gates", "--ranking-report", str(other)])
+    with pytest.raises(SystemExit, match="one report per --policy-path"):
+        cli.main([*base, "--gates", "--ranking-report", str(other), str(other)])
+    with pytest.raises(SystemExit, match="no checkpoint named 'fulll'"):
+        cli.main([*base, "--gates", "--ranking-report", f"fulll={other}"])
