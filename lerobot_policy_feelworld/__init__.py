@@ -1,6 +1,6 @@
 """Entry point LeRobot discovers: importing it registers the `feelworld` policy, the
 `imeta_y1_sim` environment, the `imeta_y1` robot and its teleoperators, and the closed-loop
-benchmark's reference policies (`twin_expert`, `random_actions`).
+benchmark's reference policies (`twin_expert`, `twin_oracle`, `random_actions`).
 
 LeRobot imports every installed distribution whose name starts with `lerobot_policy_`, by that
 exact name; this module registers the config (`feelworld`) and the processor steps, and makes
@@ -9,7 +9,7 @@ the torchcodec -> PyAV fallback say so once.
 
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.processor_feelworld import FeelWorldBatchStep
-from lerobot_feelworld.reference import RandomActionsConfig, TwinExpertConfig
+from lerobot_feelworld.reference import RandomActionsConfig, TwinExpertConfig, TwinOracleConfig
 from lerobot_feelworld.robots.imeta_y1 import ImetaY1Config
 from lerobot_feelworld.sim.config import ImetaY1SimEnvConfig
 from lerobot_feelworld.teleoperators import ImetaY1ScriptedConfig
@@ -25,4 +25,5 @@ __all__ = [
     "ImetaY1SimEnvConfig",
     "RandomActionsConfig",
     "TwinExpertConfig",
+    "TwinOracleConfig",
 ]

@@ -13,10 +13,15 @@ command succeeds, so a rerun skips every finished stage and redoes an interrupte
     latents          feelworld-cache-latents: frozen-encoder latents (with the pretrained tactile encoder)
     train_<ablation> lerobot-train --policy.type=feelworld for full, no_gate, no_hierarchical, visual_only,
                      on the latent cache, same training episodes and seed
-    offline          feelworld-eval on the held-out demonstrations: Tables I, II, IV, Fig. 4
+    ranking          feelworld-ranking-probe on the full model: its cost against the twin's true latent
+                     cost over CEM candidates, at states of the first `probe_seeds` evaluation seeds
+                     (a measurement, nothing is tuned on it)
+    offline          feelworld-eval on the held-out demonstrations: Tables I, II, IV, Fig. 4, and the
+                     quality gates (`--gates`, the ranking stage's report for the full model)
     eval_<planner>   lerobot-eval --env.type=imeta_y1_sim, fixed seeds, 50 control steps, for
                      contact_aware and naive on the full model, visual_only on the visual_only
-                     ablation, the scripted expert (twin_expert) and random actions (random_actions);
+                     ablation, the twin as the world model (twin_oracle, the protocol's ceiling), the
+                     scripted expert (twin_expert) and random actions (random_actions);
                      the goal of each episode is the scripted expert's final observation on its seed
                      (`--goal expert`, the default) or one demonstration's last frame (`--goal demo`)
     report           report.md / report.json / report.png (`closed_loop_report`)
@@ -57,6 +62,7 @@ PLANNERS = {
     "naive": ("full", "naive"),
     "visual_only": ("visual_only", "visual_only"),
     "expert": (None, None),
+    "oracle": (None, None),
     "random": (None, None),
 }
 # Training cost of each ablation's checkpoint config (no_hierarchical has no contact head).
@@ -104,6 +110,18 @@ class Recipe:
     # final goal, a myopic trap for a grasp.
     goal_schedule: str = "every:3"
     goal_budget: int = 4
+    # The ranking probe (`ranking` stage): seeds (the first evaluation seeds), control steps of
+    # each probed episode, CEM-like candidates per state and the top-K of the overlap.
+    probe_seeds: int = 2
+    probe_steps: str = "5,15,25,30"
+    probe_candidates: int = 56
+    probe_top_k: int = 8
+    # The twin_oracle planner (the twin as the world model, `eval.oracle`): its own CEM size, the
+    # protocol `feelworld-oracle` measured (N 48, I 4, H 4; one imagined step costs 3-6 ms of
+    # physics, so the learned planners' N 400 / I 8 / H 6 would take about 30 min per episode).
+    oracle_samples: int = 48
+    oracle_iterations: int = 4
+    oracle_horizon: int = 4
     demo_seed: int = 0
     train_seed: int = 1000
     eval_seed: int = 500_000
@@ -146,6 +164,13 @@ RECIPES = {
         cem_iterations=1,
         cem_elites=2,
         cem_horizon=2,
+        probe_seeds=1,
+        probe_steps="2",
+        probe_candidates=6,
+        probe_top_k=2,
+        oracle_samples=6,
+        oracle_iterations=1,
+        oracle_horizon=2,
     ),
 }
 
@@ -295,6 +320,7 @@ class Pipeline:
         self.stages([(f"train_{a}", lambda tmp, a=a: self.train_argv(a, tmp)) for a in ABLATIONS])
         # The slow model planners first, so that the quick references fill the lanes at the end.
         evals = [(f"eval_{p}", lambda tmp, p=p: self.eval_argv(p, tmp)) for p in self.planners]
+        self.stage("ranking", self.ranking_argv)
         self.stages([("offline", self.offline_argv), *evals])
         self.report()
 
@@ -332,6 +358,15 @@ class Pipeline:
             argv.append(f"--policy.tactile_encoder={self.tactile_encoder}")
         return argv
 
+    def ranking_argv(self, tmp: Path) -> list:
+        r = self.r
+        return [
+            sys.executable, "-m", "lerobot_feelworld.eval.ranking", "--policy-path", self.ckpt("full"),
+            "--task", self.task, "--seeds", f"{r.eval_seed}:{r.eval_seed + r.probe_seeds}",
+            "--steps", r.probe_steps, "--candidates", r.probe_candidates, "--top-k", r.probe_top_k,
+            "--out", tmp / "report.json",
+        ]  # fmt: skip
+
     def offline_argv(self, tmp: Path) -> list:
         return [
             sys.executable, "-m", "lerobot_feelworld.eval.cli",
@@ -340,6 +375,7 @@ class Pipeline:
             "--episodes", *self.val_eps, "--horizons", 1, max(2, self.r.rollout_steps),
             "--table-horizon", max(2, self.r.rollout_steps),
             "--tactile-decoder", self.path("tactile") / "tactile_decoder.safetensors", "--device", self.r.device,
+            "--gates", "--ranking-report", f"full={self.path('ranking') / 'report.json'}",
         ]  # fmt: skip
 
     def goal_episode(self) -> int:
@@ -365,6 +401,13 @@ class Pipeline:
             return [*argv, "--policy.type=twin_expert", "--env.expert_action=true"]
         if planner == "random":
             return [*argv, "--policy.type=random_actions", f"--policy.seed={r.eval_seed}"]
+        if planner == "oracle":
+            return [
+                *argv, "--policy.type=twin_oracle", "--env.twin_state=true", f"--policy.task={self.task}",
+                f"--policy.cem_samples={r.oracle_samples}", f"--policy.cem_iterations={r.oracle_iterations}",
+                f"--policy.cem_horizon={r.oracle_horizon}", f"--policy.cem_elites={min(r.cem_elites, r.oracle_samples)}",
+                f"--policy.goal_schedule={r.goal_schedule}", f"--policy.goal_budget={r.goal_budget}",
+            ]  # fmt: skip
         delta = json.dumps(list(F.IMETA_Y1_MAX_STEP_DELTA))
         if r.goal == "expert":
             goal = ["--env.goal_from_expert=true"]  # no dataset goal: a missing env goal fails loudly

@@ -41,6 +41,7 @@ PLANNER_LABELS = {
     "contact_aware": "contact-aware (ours), full model",
     "naive": "naive visuo-tactile, full model",
     "visual_only": "visual only (V-JEPA 2), visual_only ablation",
+    "oracle": "twin as the world model (twin_oracle, state cost): the protocol's ceiling",
     "expert": "scripted expert (privileged state)",
     "random": "uniformly random actions",
 }
@@ -274,7 +275,7 @@ def encoder_note(enc: dict[str, Any] | None) -> str:
     return f"{v}; {t}"
 
 
-STAGE_ORDER = ("raw", "dataset", "tactile", "latents", "train_", "offline", "eval_")
+STAGE_ORDER = ("raw", "dataset", "tactile", "latents", "train_", "ranking", "offline", "eval_")
 
 
 def stage_timings(run: Path) -> dict[str, float]:
@@ -350,6 +351,12 @@ def verdict(planners: dict[str, dict]) -> list[str]:
             "not resolve the ordering of those planners."
         )
     out += gate_findings(planners)
+    orc = planners.get("oracle")
+    if orc is not None:
+        out.append(
+            f"With the twin itself as the world model (twin_oracle, privileged state cost, the same goal "
+            f"schedule) the planner succeeds in {100 * orc['success_rate']:.0f}%: the ceiling of this protocol."
+        )
     ex = planners.get("expert")
     if ex is not None:
         out.append(

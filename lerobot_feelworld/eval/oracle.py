@@ -26,14 +26,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import json
 import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import torch
 from torch import Tensor
@@ -48,6 +46,7 @@ from lerobot_feelworld.cli_common import (
 from lerobot_feelworld.goals import GoalStore, parse_schedule, schedule_frames
 from lerobot_feelworld.planning.costs import planning_cost
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
+from lerobot_feelworld.sim.snapshot import TwinSnapshot
 from lerobot_feelworld.world import Goal
 from lerobot_feelworld.world_model.model import Frames
 
@@ -81,7 +80,6 @@ class StateWeights:
         if len(values) != 3 or any(v <= 0 for v in values):
             raise ValueError(f"--weights takes three positive numbers TOOL,OPENING,ORIENTATION, got {text!r}")
         return cls(*values)
-SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 TERMINAL = ("success", "broken", "bruised", "jammed")
 
 
@@ -94,43 +92,6 @@ def privileged(sim, w: StateWeights = StateWeights()) -> np.ndarray:
     return np.concatenate([100.0 * w.tool * tcp, [opening_cm], 100.0 * np.asarray(obj), axes]).astype(
         np.float32
     )
-
-
-@dataclass
-class TwinSnapshot:
-    """Everything a control step of the twin reads or changes: the integration state (qpos, qvel,
-    controls, warm start, active welds), the model fields tasks change at run time (weld poses,
-    colours), the task's latched events, the held command and the tick count."""
-
-    state: np.ndarray
-    eq_data: np.ndarray
-    geom_rgba: np.ndarray
-    events: dict
-    command: np.ndarray
-    time_ticks: int
-
-    @classmethod
-    def take(cls, sim) -> TwinSnapshot:
-        state = np.empty(mujoco.mj_stateSize(sim.model, SIG))
-        mujoco.mj_getState(sim.model, sim.data, state, SIG)
-        return cls(
-            state=state,
-            eq_data=sim.model.eq_data.copy(),
-            geom_rgba=sim.model.geom_rgba.copy(),
-            events=copy.deepcopy(sim.task.events),
-            command=sim.command.copy(),
-            time_ticks=sim.time_ticks,
-        )
-
-    def restore(self, sim) -> None:
-        mujoco.mj_setState(sim.model, sim.data, self.state, SIG)
-        sim.model.eq_data[:] = self.eq_data
-        sim.model.geom_rgba[:] = self.geom_rgba
-        sim.task.events = copy.deepcopy(self.events)
-        sim.command = self.command.copy()
-        sim.time_ticks = self.time_ticks
-        sim._readings = None
-        mujoco.mj_forward(sim.model, sim.data)
 
 
 @dataclass
@@ -256,6 +217,85 @@ class Protocol:
     episode_length: int = 50
 
 
+class OraclePlanner:
+    """The receding-horizon loop of the oracle on one episode of `sim`: the goal schedule from the
+    scripted expert's run on the episode's `seed`, then one CEM plan through `TwinOracle` every
+    `n_action_steps` control steps. Building it runs the expert on `sim` and resets `sim` to the
+    episode's start. `act()` gives the next action (twin units) from the twin's state as it is
+    now. `feelworld-oracle` and the `twin_oracle` policy both drive it."""
+
+    def __init__(
+        self,
+        sim,
+        seed: int,
+        p: Protocol,
+        stats: tuple[Tensor, Tensor] | None = None,
+        weights: StateWeights = StateWeights(),
+    ):
+        self.sim, self.p, self.weights = sim, p, weights
+        self.expert_states, self.expert_outcome = expert_states(sim, seed, weights=weights)
+        sim.reset(seed)  # after the expert's private run: the episode's start
+        self.frames = schedule_frames(p.goal_schedule, len(self.expert_states))
+        self.store = GoalStore((1, STATE_DIM), [], 0, capacity=len(self.frames))
+        self.store.set_schedule(
+            [Goal(torch.from_numpy(self.expert_states[f]).view(1, STATE_DIM)) for f in self.frames]
+        )
+        self.oracle = TwinOracle(sim, *(stats or (None, None)), weights=weights)
+        self.settings = PlannerSettings(
+            cem_samples=p.cem_samples, cem_horizon=p.cem_horizon, cem_elites=p.cem_elites,
+            cem_iterations=p.cem_iterations, cem_init_std=p.cem_init_std, cem_min_std=p.cem_min_std,
+            planner_cost="visual_only", w_tactile=0.0, w_slip=0.0, gate_threshold=0.5,
+        )  # fmt: skip
+        oracle = self.oracle
+        self.step_bound = torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA, dtype=torch.float32) / oracle.action_std
+        self.low = oracle.to_normalised(torch.tensor(F.IMETA_Y1_ACTION_LOW, dtype=torch.float32))
+        self.high = oracle.to_normalised(torch.tensor(F.IMETA_Y1_ACTION_HIGH, dtype=torch.float32))
+        unit = self.step_bound if p.cem_init_std_unit == "step" else torch.ones_like(oracle.action_std)
+        self.init_std = p.cem_init_std * unit
+        self.generator = torch.Generator().manual_seed(seed)
+        self.queue: list[Tensor] = []
+        self.warm: Tensor | None = None
+        self.last: Tensor | None = None
+        self.steps = 0
+        self.goal_index: list[int] = []
+        # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
+        self.tracking: list[list[float]] = []
+
+    def replan(self) -> None:
+        p, sim, weights, oracle = self.p, self.sim, self.weights, self.oracle
+        if self.steps:
+            now = torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM)
+            self.store.advance(now, p.n_action_steps, p.goal_budget, p.goal_reach)
+        self.goal_index.append(self.store.index)
+        now, target = privileged(sim, weights), self.store.get().visual.view(-1).numpy()
+        self.tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / weights.tool), 2),
+                              round(float(now[3] - target[3]) / weights.opening, 2),
+                              round(float(np.linalg.norm(now[4:7] - target[4:7])), 2)])  # fmt: skip
+        hold = oracle.to_normalised(torch.from_numpy(sim.command.astype(np.float32))).view(1, 7)
+        start = hold if self.last is None else self.last
+        mean = self.warm if self.warm is not None else start.unsqueeze(1).expand(1, p.cem_horizon, 7)
+        dummy = Frames(visual=torch.zeros(1, 1, 1, 1), tactile=None, state=torch.zeros(1, 1, 7), contact=None)
+        result = plan(
+            oracle, dummy, torch.zeros(1, 0, 7), self.store.get(), self.settings, low=self.low, high=self.high,
+            generator=self.generator, init_mean=mean, start=start, max_delta=self.step_bound,
+            init_std=self.init_std,
+        )  # fmt: skip
+        chosen = result.best if p.cem_return == "best" else result.mean
+        if p.cem_warm_start:
+            tail = result.mean[:, -1:].expand(-1, p.n_action_steps, -1)
+            self.warm = torch.cat([result.mean[:, p.n_action_steps :], tail], dim=1)
+        self.queue = [a for a in chosen[0, : p.n_action_steps]]
+
+    def act(self) -> np.ndarray:
+        """The next action (7,) float64 in the twin's units; the caller steps the twin with it."""
+        if not self.queue:
+            self.replan()
+        action = self.queue.pop(0)
+        self.last = action.view(1, 7)
+        self.steps += 1
+        return self.oracle.to_twin(action).double().numpy()
+
+
 def run_episode(
     task: str,
     seed: int,
@@ -271,69 +311,28 @@ def run_episode(
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = sim or TwinSim(task)
-    states, expert_outcome = expert_states(sim, seed, weights=weights)
-    frames = schedule_frames(p.goal_schedule, len(states))
-    store = GoalStore((1, STATE_DIM), [], 0, capacity=len(frames))
-    store.set_schedule([Goal(torch.from_numpy(states[f]).view(1, STATE_DIM)) for f in frames])
-    sim.reset(seed)
-    oracle = TwinOracle(sim, *(stats or (None, None)), weights=weights)
-    settings = PlannerSettings(
-        cem_samples=p.cem_samples, cem_horizon=p.cem_horizon, cem_elites=p.cem_elites,
-        cem_iterations=p.cem_iterations, cem_init_std=p.cem_init_std, cem_min_std=p.cem_min_std,
-        planner_cost="visual_only", w_tactile=0.0, w_slip=0.0, gate_threshold=0.5,
-    )  # fmt: skip
-    scale = oracle.action_std
-    step_bound = torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA, dtype=torch.float32) / scale
-    low = oracle.to_normalised(torch.tensor(F.IMETA_Y1_ACTION_LOW, dtype=torch.float32))
-    high = oracle.to_normalised(torch.tensor(F.IMETA_Y1_ACTION_HIGH, dtype=torch.float32))
-    init_std = p.cem_init_std * (step_bound if p.cem_init_std_unit == "step" else torch.ones_like(scale))
-    dummy = Frames(visual=torch.zeros(1, 1, 1, 1), tactile=None, state=torch.zeros(1, 1, 7), contact=None)
-    generator = torch.Generator().manual_seed(seed)
-    queue: list[Tensor] = []
-    warm, last, outcome, steps, goal_index, t0 = None, None, "running", 0, [], time.perf_counter()
-    tracking: list[
-        list[float]
-    ] = []  # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
-    for step in range(p.episode_length):
-        if not queue:
-            if step:
-                store.advance(torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM), p.n_action_steps,
-                              p.goal_budget, p.goal_reach)  # fmt: skip
-            goal_index.append(store.index)
-            now, target = privileged(sim, weights), store.get().visual.view(-1).numpy()
-            tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / weights.tool), 2), round(float(now[3] - target[3]) / weights.opening, 2),
-                             round(float(np.linalg.norm(now[4:7] - target[4:7])), 2)])  # fmt: skip
-            hold = oracle.to_normalised(torch.from_numpy(sim.command.astype(np.float32))).view(1, 7)
-            start = hold if last is None else last
-            mean = warm if warm is not None else start.unsqueeze(1).expand(1, p.cem_horizon, 7)
-            result = plan(
-                oracle, dummy, torch.zeros(1, 0, 7), store.get(), settings, low=low, high=high,
-                generator=generator, init_mean=mean, start=start, max_delta=step_bound, init_std=init_std,
-            )  # fmt: skip
-            chosen = result.best if p.cem_return == "best" else result.mean
-            if p.cem_warm_start:
-                tail = result.mean[:, -1:].expand(-1, p.n_action_steps, -1)
-                warm = torch.cat([result.mean[:, p.n_action_steps :], tail], dim=1)
-            queue = [a for a in chosen[0, : p.n_action_steps]]
-        action = queue.pop(0)
-        sim.step(oracle.to_twin(action).double().numpy())
-        last = action.view(1, 7)
-        steps = step + 1
+    planner = OraclePlanner(sim, seed, p, stats, weights)
+    t0 = time.perf_counter()
+    outcome, actions = "running", []
+    for _ in range(p.episode_length):
+        actions.append(planner.act())
+        sim.step(actions[-1])
         outcome = sim.outcome()
         if outcome in TERMINAL:
             break
     return {
         "seed": seed,
         "outcome": outcome,
-        "steps": steps,
-        "expert_outcome": expert_outcome,
-        "expert_steps": len(states),
-        "schedule_frames": frames,
-        "goal_index_per_replan": goal_index,
-        "tracking_per_replan": tracking,
+        "steps": planner.steps,
+        "expert_outcome": planner.expert_outcome,
+        "expert_steps": len(planner.expert_states),
+        "schedule_frames": planner.frames,
+        "goal_index_per_replan": planner.goal_index,
+        "tracking_per_replan": planner.tracking,
         "peak_grip_n": float(sim.task.events.get("peak_grip_n", 0.0)),
-        "imagined_steps": oracle.n_imagined,
+        "imagined_steps": planner.oracle.n_imagined,
         "seconds": time.perf_counter() - t0,
+        "actions": [a.tolist() for a in actions],
     }
 
 

@@ -1,4 +1,5 @@
-"""Configs of the reference policies (`twin_expert`, `random_actions`), registered with LeRobot.
+"""Configs of the reference policies (`twin_expert`, `twin_oracle`, `random_actions`), registered
+with LeRobot.
 
 The module names follow LeRobot's convention (`configuration_*` -> `modeling_*`, `processor_*`),
 by which `make_policy` finds the policy class and its processors.
@@ -15,6 +16,8 @@ from lerobot_feelworld import features as F
 
 # The observation key of the env's privileged expert action (`sim.config.EXPERT_ACTION_KEY`).
 EXPERT_ACTION_KEY = "observation.expert_action"
+# The observation key of the env's full physics state (`sim.config.TWIN_STATE_KEY`).
+TWIN_STATE_KEY = "observation.twin_state"
 
 
 @dataclass
@@ -52,6 +55,64 @@ class TwinExpertConfig(_ReferenceConfig):
             raise ValueError(
                 f"twin_expert needs '{EXPERT_ACTION_KEY}' among the input features: run it on "
                 "--env.type=imeta_y1_sim with --env.expert_action=true"
+            )
+
+
+@PreTrainedConfig.register_subclass("twin_oracle")
+@dataclass
+class TwinOracleConfig(_ReferenceConfig):
+    """The twin as a perfect world model: the project's CEM planner (`eval.oracle.OraclePlanner`,
+    the same `cem`, bounds, per-step limit and goal schedule as `feelworld-oracle`) plans through a
+    private copy of the twin restored from the env's `observation.twin_state`
+    (`--env.twin_state=true`) at every step, with the privileged `state` cost against the
+    scripted expert's states on the episode's own seed. The upper bound of a planning protocol
+    in Table III. The defaults are `feelworld-oracle`'s measured protocol (eval.oracle.Protocol)."""
+
+    task: str = "chip"  # the env's task (checked against the channel)
+    cost: str = "state"  # the privileged state cost (a `latent` cost is not built yet)
+    goal_schedule: str = "every:3"
+    goal_budget: int = 4
+    goal_reach: float = 0.25
+    cem_samples: int = 48
+    cem_horizon: int = 4
+    cem_elites: int = 8
+    cem_iterations: int = 4
+    cem_init_std: float = 0.3
+    cem_init_std_unit: str = "normalised"
+    cem_min_std: float = 0.05
+    cem_return: str = "best"
+    cem_warm_start: bool = False
+    n_action_steps: int = 2
+    # The state cost's weights per cm of tool point and opening and per rad of the tool's axes.
+    state_weights: list[float] = field(default_factory=lambda: [3.0, 10.0, 3.0])
+    # Seeds of the scripted expert's runs whose action statistics normalise the plan (as a
+    # demonstration dataset's statistics do the learned policy's); keep them apart from eval seeds.
+    stats_seeds: list[int] = field(default_factory=lambda: list(range(8)))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from lerobot_feelworld.goals import parse_schedule
+        from lerobot_feelworld.sim.tasks import TASKS
+
+        if self.task not in TASKS:
+            raise ValueError(f"twin_oracle: task must be one of {sorted(TASKS)}, got {self.task!r}")
+        if self.cost != "state":
+            raise ValueError(f"twin_oracle: cost must be 'state' (the latent cost is not built yet), got {self.cost!r}")
+        parse_schedule(self.goal_schedule)
+        if self.cem_init_std_unit not in ("normalised", "step"):
+            raise ValueError(f"twin_oracle: cem_init_std_unit must be normalised or step, got {self.cem_init_std_unit!r}")
+        if self.cem_return not in ("best", "mean"):
+            raise ValueError(f"twin_oracle: cem_return must be best or mean, got {self.cem_return!r}")
+        if len(self.state_weights) != 3 or min(self.state_weights) <= 0:
+            raise ValueError(f"twin_oracle: state_weights takes three positive numbers, got {self.state_weights}")
+        if not self.stats_seeds:
+            raise ValueError("twin_oracle: stats_seeds must name at least one seed")
+
+    def validate_features(self) -> None:
+        if TWIN_STATE_KEY not in self.input_features:
+            raise ValueError(
+                f"twin_oracle needs '{TWIN_STATE_KEY}' among the input features: run it on "
+                "--env.type=imeta_y1_sim with --env.twin_state=true"
             )
 
 

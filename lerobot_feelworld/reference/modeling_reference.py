@@ -11,7 +11,13 @@ from torch import Tensor
 
 from lerobot_feelworld import features as F
 
-from .configuration_reference import EXPERT_ACTION_KEY, RandomActionsConfig, TwinExpertConfig
+from .configuration_reference import (
+    EXPERT_ACTION_KEY,
+    TWIN_STATE_KEY,
+    RandomActionsConfig,
+    TwinExpertConfig,
+    TwinOracleConfig,
+)
 
 
 class _ReferencePolicy(PreTrainedPolicy):
@@ -55,6 +61,52 @@ class TwinExpertPolicy(_ReferencePolicy):
         if not torch.isfinite(action).all():
             raise ValueError(f"'{EXPERT_ACTION_KEY}' holds non-finite values; refusing to act")
         return action.reshape(action.shape[0], -1)
+
+
+class TwinOraclePolicy(_ReferencePolicy):
+    """See `TwinOracleConfig`. Acts in the env's units (rad, mm); one episode at a time."""
+
+    config_class = TwinOracleConfig
+    name = "twin_oracle"
+
+    def __init__(self, config: TwinOracleConfig, **kwargs: Any):
+        super().__init__(config, **kwargs)
+        from lerobot_feelworld.eval import oracle as O
+        from lerobot_feelworld.sim.core import TwinSim
+
+        self.protocol = O.Protocol(
+            **{f: getattr(config, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"}
+        )
+        self.weights = O.StateWeights(*config.state_weights)
+        self.sim = TwinSim(config.task)  # the private twin the planner steps (no rendering)
+        self.stats = O.action_stats(self.sim, list(config.stats_seeds))
+        self.planner = None
+        self._seed: int | None = None
+
+    def reset(self) -> None:
+        self.planner = None  # the next observation starts an episode: a new goal schedule
+        self._seed = None
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        from lerobot_feelworld.eval.oracle import OraclePlanner
+        from lerobot_feelworld.sim.snapshot import decode_channel
+
+        if TWIN_STATE_KEY not in batch:
+            raise KeyError(
+                f"observation has no '{TWIN_STATE_KEY}' (have {sorted(batch)}): run the env with --env.twin_state=true"
+            )
+        words = batch[TWIN_STATE_KEY]
+        if words.shape[0] != 1:
+            raise ValueError(f"twin_oracle plans one episode at a time: --eval.batch_size=1, got a batch of {words.shape[0]}")
+        seed, snapshot = decode_channel(words[0].cpu().numpy(), self.sim)
+        if self.planner is None or seed != self._seed:
+            self.sim.reset(seed)
+            self.planner = OraclePlanner(self.sim, seed, self.protocol, self.stats, self.weights)
+            self._seed = seed
+        snapshot.restore(self.sim)  # the env's twin, bit for bit
+        action = torch.from_numpy(self.planner.act()).float().view(1, -1)
+        return action.to(self._anchor.device)
 
 
 class RandomActionsPolicy(_ReferencePolicy):

@@ -14,7 +14,7 @@ from lerobot.processor import (
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
 
-from .configuration_reference import RandomActionsConfig, TwinExpertConfig
+from .configuration_reference import RandomActionsConfig, TwinExpertConfig, TwinOracleConfig
 
 
 def _pipelines(
@@ -34,6 +34,10 @@ def _pipelines(
 
 
 def make_twin_expert_pre_post_processors(config: TwinExpertConfig, dataset_stats: Any = None):
+    return _pipelines(config)
+
+
+def make_twin_oracle_pre_post_processors(config: TwinOracleConfig, dataset_stats: Any = None):
     return _pipelines(config)
 
 

@@ -25,6 +25,8 @@ from .tasks import TASKS
 ENV_TYPE = "imeta_y1_sim"
 # The scripted expert's next action (privileged state), only with `expert_action=True`.
 EXPERT_ACTION_KEY = "observation.expert_action"
+# The twin's full physics state (`sim.snapshot`), only with `twin_state=True`.
+TWIN_STATE_KEY = "observation.twin_state"
 GYM_NAMESPACE = "feelworld"
 
 
@@ -66,6 +68,8 @@ class ImetaY1SimEnvConfig(EnvConfig):
     # (seed, step, outcome, contact), and the scripted expert's next action as an observation.
     episode_log: str | None = None
     expert_action: bool = False
+    # The twin's full physics state as an observation, for the `twin_oracle` reference policy.
+    twin_state: bool = False
     # Each episode's planning goal: the scripted expert's final observation on the same seed.
     goal_from_expert: bool = False
     # With goal_from_expert: "final" or "every:K", the expert's observations every K control steps
@@ -103,6 +107,17 @@ class ImetaY1SimEnvConfig(EnvConfig):
         if self.expert_action:
             self.features["expert_action"] = PolicyFeature(type=FeatureType.STATE, shape=(F.ACTION_DIM,))
             self.features_map["expert_action"] = EXPERT_ACTION_KEY
+        if self.twin_state:
+            from .core import TwinSim
+            from .snapshot import channel_size
+
+            # The channel's length is the task's model's; one twin is built here to measure it.
+            sim = TwinSim(self.task, taxels=tuple(self.taxels))
+            try:
+                self.features["twin_state"] = PolicyFeature(type=FeatureType.STATE, shape=(channel_size(sim),))
+            finally:
+                sim.close()
+            self.features_map["twin_state"] = TWIN_STATE_KEY
         for cam in self.cameras:
             self.features[f"pixels/{cam}"] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(self.image_height, self.image_width, 3)
@@ -136,6 +151,7 @@ class ImetaY1SimEnvConfig(EnvConfig):
             "expert_action": self.expert_action,
             "goal_from_expert": self.goal_from_expert,
             "goal_schedule": self.goal_schedule,
+            "twin_state": self.twin_state,
         }
 
 

@@ -25,6 +25,10 @@ Two options serve the closed-loop benchmark (both off by default):
                     expert's next action, computed from the privileged simulation state (poses,
                     contact forces). Only the `twin_expert` reference policy reads it; a learned
                     policy's features never include it.
+    twin_state      adds `twin_state` float32 (L,) -> observation.twin_state: the twin's full physics
+                    state with the episode's seed and task (`sim.snapshot`, 16-bit words that survive
+                    LeRobot's float32 cast exactly). Only the `twin_oracle` reference policy reads it
+                    (the twin as its world model).
     goal_from_expert  the task subgoal of each episode: at reset, the scripted expert runs the
                     episode's own seed privately until it succeeds (at most GOAL_MAX_STEPS), its
                     last observation becomes the goal, and the twin is reset to the same seed.
@@ -57,6 +61,7 @@ from lerobot_feelworld.features import (
 from .core import TwinSim
 from .model import TWIN_CAMERAS, TWIN_IMAGE_HEIGHT, TWIN_IMAGE_WIDTH, RenderSize, expert_schedule_step
 from .safety import SafetyLimits
+from .snapshot import channel_size, encode_channel
 from .tasks import BROKEN, BRUISED, JAMMED, SUCCESS
 
 TERMINAL = (SUCCESS, BROKEN, BRUISED, JAMMED)
@@ -82,6 +87,7 @@ class ImetaY1SimEnv(gym.Env):
         expert_action: bool = False,
         goal_from_expert: bool = False,
         goal_schedule: str = "final",
+        twin_state: bool = False,
     ):
         self.goal_every = expert_schedule_step(goal_schedule)
         limits = SafetyLimits(
@@ -99,6 +105,7 @@ class ImetaY1SimEnv(gym.Env):
         self.episode_log = episode_log
         self.expert_action = bool(expert_action)
         self.goal_from_expert = bool(goal_from_expert)
+        self.twin_state = bool(twin_state)
         self._expert = None
         self._goal: dict[str, np.ndarray] = {}
         self._goal_outcome: str | None = None
@@ -116,6 +123,8 @@ class ImetaY1SimEnv(gym.Env):
             obs[f"tactile.{sensor}"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
         if self.expert_action:
             obs["expert_action"] = spaces.Box(-np.inf, np.inf, (7,), np.float32)
+        if self.twin_state:
+            obs["twin_state"] = spaces.Box(0, 65535, (channel_size(self.sim),), np.float32)
         if self.goal_from_expert:
             lead = () if not self.goal_every else (GOAL_MAX_STEPS // self.goal_every + 1,)
             for cam in self.cameras:
@@ -144,6 +153,8 @@ class ImetaY1SimEnv(gym.Env):
         if self._expert is not None:
             # The expert plans its next command from the state it sees now (as in feelworld-sim-demos).
             obs["expert_action"] = np.asarray(self._expert.act(), np.float32)
+        if self.twin_state:
+            obs["twin_state"] = encode_channel(sim, self._seed)
         obs.update(self._goal)
         return obs
 

@@ -24,10 +24,12 @@ STAGES = (
     "train_no_gate",
     "train_no_hierarchical",
     "train_visual_only",
+    "ranking",
     "offline",
     "eval_contact_aware",
     "eval_naive",
     "eval_visual_only",
+    "eval_oracle",
     "eval_expert",
     "eval_random",
 )
@@ -42,7 +44,7 @@ def test_closed_loop_smoke_recipe_writes_the_report_and_resumes(tmp_path):
     for stage in STAGES:
         assert (out / stage / "stage.json").is_file(), stage
     rep = json.loads((out / "report.json").read_text())
-    assert list(rep["planners"]) == ["contact_aware", "naive", "visual_only", "expert", "random"]
+    assert list(rep["planners"]) == ["contact_aware", "naive", "visual_only", "oracle", "expert", "random"]
     for name, res in rep["planners"].items():
         assert res["n"] == 2, name
         assert [e["seed"] for e in res["episodes"]] == [777000, 777001]  # --eval-seed reached lerobot-eval
@@ -57,6 +59,14 @@ def test_closed_loop_smoke_recipe_writes_the_report_and_resumes(tmp_path):
     md = (out / "report.md").read_text()
     assert "## Table III" in md and "no pretrained features" in md and "## Failure modes by kind" in md
     assert "Table I" in md  # feelworld-eval's tables are included
+    # The quality gates, with the ranking stage's Spearman for the full model.
+    offline = json.loads((out / "offline" / "report.json").read_text())["checkpoints"]
+    ranking = json.loads((out / "ranking" / "report.json").read_text())
+    assert ranking["states"] == 1 and [r["seed"] for r in ranking["per_state"]] == [777000]
+    rho = offline["full"]["gates"]["ranking_spearman"]["spearman"]
+    assert rho == ranking["overall"]["spearman"]["mean"]
+    assert offline["visual_only"]["gates"]["ranking_spearman"]["pass"] is None
+    assert "## Quality gates before a closed loop" in md
     # The tactile decoder belongs to the checkpoints' tactile encoder (same file): Chamfer is computed.
     assert "belongs to tactile encoder" not in (out / "offline" / "report.md").read_text()
     assert (out / "report.png").stat().st_size > 10_000

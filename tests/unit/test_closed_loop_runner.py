@@ -68,6 +68,23 @@ def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
     assert _flags(pipe.eval_argv("expert", tmp_path))["--policy.type"] == "twin_expert"
     assert _flags(pipe.eval_argv("expert", tmp_path))["--env.expert_action"] == "true"
     assert _flags(pipe.eval_argv("random", tmp_path))["--policy.type"] == "random_actions"
+    orc = _flags(_pipe(tmp_path, oracle_samples=10, oracle_iterations=3, oracle_horizon=5).eval_argv("oracle", tmp_path))
+    assert orc["--policy.type"] == "twin_oracle" and orc["--env.twin_state"] == "true" and orc["--policy.task"] == "chip"
+    assert (orc["--policy.cem_samples"], orc["--policy.cem_iterations"], orc["--policy.cem_horizon"]) == ("10", "3", "5")
+    assert orc["--policy.goal_schedule"] == "every:3" and "--policy.path" not in orc
+
+
+def test_ranking_stage_and_gates_reach_their_commands(tmp_path):
+    pipe = _pipe(tmp_path, eval_seed=900, probe_seeds=3, probe_steps="4,9", probe_candidates=12, probe_top_k=3)
+    argv = [str(a) for a in pipe.ranking_argv(tmp_path / "ranking.tmp")]
+    assert argv[:3] == [sys.executable, "-m", "lerobot_feelworld.eval.ranking"]
+    opt = dict(zip(argv[3::2], argv[4::2], strict=True))
+    assert opt["--policy-path"] == str(pipe.ckpt("full")) and opt["--seeds"] == "900:903"
+    assert opt["--steps"] == "4,9" and opt["--candidates"] == "12" and opt["--top-k"] == "3"
+    assert opt["--out"] == str(tmp_path / "ranking.tmp" / "report.json")
+    off = [str(a) for a in pipe.offline_argv(tmp_path / "offline.tmp")]
+    assert "--gates" in off
+    assert off[off.index("--ranking-report") + 1] == f"full={tmp_path / 'ranking' / 'report.json'}"
 
 
 def test_stage_runs_once_and_a_failed_stage_leaves_no_marker(tmp_path):
