@@ -13,6 +13,8 @@ from typing import Any
 
 LATENT_CACHE_INFO = "feelworld_latents.json"
 FINGERPRINT_PARTS = ("visual", "tactile", "cameras", "sensors")
+# Fields of an encoder's fingerprint that say where it came from, not which encoder it is.
+PROVENANCE = ("source", "pretraining")
 
 
 def info_path(root: str | Path) -> Path:
@@ -36,14 +38,15 @@ def write_info(root: str | Path, info: dict[str, Any]) -> None:
 
 def same_encoder(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
     """Whether two encoder fingerprints (`VisionEncoder.fingerprint()`, `TactileEncoder.fingerprint()`)
-    name the same encoder: every field but `source` must match, the weights' hash included.
-    `source` is where the weights were loaded from (provenance, not identity), so a cache or a
+    name the same encoder: every field but the provenance ones (`PROVENANCE`) must match, the
+    weights' hash included. `source` is where the weights were loaded from and `pretraining` how
+    they were made (both provenance, not identity: the hash is the identity), so a cache or a
     decoder still applies after its encoder's file has moved."""
     if a is None or b is None:
         return a is None and b is None
 
     def identity(fp: dict[str, Any]) -> dict[str, Any]:
-        return {k: v for k, v in fp.items() if k != "source"}
+        return {k: v for k, v in fp.items() if k not in PROVENANCE}
 
     return identity(a) == identity(b)
 

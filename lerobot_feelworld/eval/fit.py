@@ -17,8 +17,10 @@ def fit(
     lr: float,
     seed: int,
     desc: str,
+    after_step: Callable[[int], None] | None = None,
 ) -> list[float]:
     """Minimise `batch_loss(g)` for `steps` steps; `g` (seeded with `seed`) draws the batches.
+    `after_step(step)` runs after each optimiser step (the visual pretraining's EMA update).
 
     Returns the loss of every step. The progress bar shows the latest loss every 50 steps.
     """
@@ -34,6 +36,8 @@ def fit(
         loss.backward()
         opt.step()
         sched.step()
+        if after_step is not None:
+            after_step(step)
         losses.append(loss.item())
         if step % 50 == 0:
             bar.set_postfix(loss=f"{losses[-1]:.4g}", refresh=False)

@@ -42,6 +42,37 @@ def state_fingerprint(module: nn.Module) -> str:
     return h.hexdigest()[:16]
 
 
+# Written by `feelworld-pretrain-visual` beside the weights it saves (`save_pretrained`).
+PRETRAINING_RECORD = "feelworld_pretraining.json"
+
+
+def pixel_values(images: Tensor, image_size: int, mean: Tensor, std: Tensor) -> Tensor:
+    """images (B, 3, H, W) in [0, 1] -> V-JEPA 2's input (B, 1, 3, S, S): resized to S, ImageNet
+    normalised, one frame (V-JEPA 2 repeats it to fill its tubelet of 2 frames)."""
+    x = images
+    if x.shape[-2:] != (image_size, image_size):
+        x = F.interpolate(x, size=(image_size, image_size), mode="bilinear", antialias=True)
+    return ((x - mean) / std).unsqueeze(1)
+
+
+def read_pretraining_record(source: str | None, backbone: nn.Module) -> dict[str, Any] | None:
+    """The pretraining record beside a local checkpoint (None for a Hub id, a random init or a
+    checkpoint without one). Refuses a record whose weights' hash is not the loaded weights'."""
+    if source is None or not (Path(source) / PRETRAINING_RECORD).is_file():
+        return None
+    import json
+
+    path = Path(source) / PRETRAINING_RECORD
+    record = json.loads(path.read_text())
+    loaded = state_fingerprint(backbone)
+    if record.get("weights_sha256_16") != loaded:
+        raise ValueError(
+            f"{path} records encoder weights {record.get('weights_sha256_16')}, but {source} holds "
+            f"weights {loaded}: the weights were changed after pretraining"
+        )
+    return record
+
+
 class VisionEncoder(nn.Module):
     """Frozen V-JEPA 2 encoder applied to each camera view separately (Sec. IV-A).
 
@@ -87,6 +118,7 @@ class VisionEncoder(nn.Module):
         if self.grid % pool_grid != 0:
             raise ValueError(f"token grid {self.grid} is not divisible by visual_pool_grid={pool_grid}")
         self.dim = model.config.hidden_size
+        self.pretraining = read_pretraining_record(source, self.backbone)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -100,11 +132,8 @@ class VisionEncoder(nn.Module):
     @torch.no_grad()
     def forward(self, images: Tensor) -> Tensor:
         """images (B, 3, H, W) in [0, 1] -> tokens (B, G*G, D)."""
-        x = images.to(self.mean.dtype)
-        if x.shape[-2:] != (self.image_size, self.image_size):
-            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True)
-        x = (x - self.mean) / self.std
-        tokens = self.backbone(pixel_values_videos=x.unsqueeze(1)).last_hidden_state  # (B, grid^2, D)
+        x = pixel_values(images.to(self.mean.dtype), self.image_size, self.mean, self.std)
+        tokens = self.backbone(pixel_values_videos=x).last_hidden_state  # (B, grid^2, D)
         tokens = F.layer_norm(tokens, tokens.shape[-1:])
         b = tokens.shape[0]
         grid = tokens.transpose(1, 2).reshape(b, self.dim, self.grid, self.grid)
@@ -112,13 +141,19 @@ class VisionEncoder(nn.Module):
         return pooled.flatten(2).transpose(1, 2)
 
     def fingerprint(self) -> dict[str, Any]:
-        return {
+        """Identity (weights' hash and sizes) and provenance (`source`; `pretraining`, the record
+        `feelworld-pretrain-visual` writes beside its weights, only where there is one: other
+        encoders' fingerprints are as before it existed) of the encoder."""
+        fp = {
             "name": "vjepa2",
             "source": self.source,
             "image_size": self.image_size,
             "pool_grid": self.pool_grid,
             "weights_sha256_16": state_fingerprint(self.backbone),
         }
+        if self.pretraining is not None:
+            fp["pretraining"] = self.pretraining
+        return fp
 
 
 class TactileEncoder(nn.Module):
