@@ -276,7 +276,8 @@ def pretrain(
     else:
         if len(pairs) < 2:
             raise ValueError(f"the sigreg objective needs consecutive frames; got {len(pairs)} pairs")
-        objective = NextFramePrediction(model, settings).to(device).train()
+        with seeded(settings.seed + 1):  # the predictor's initialisation, not the caller's RNG
+            objective = NextFramePrediction(model, settings).to(device).train()
 
         def batch_loss(g: torch.Generator) -> Tensor:
             pick = pairs[torch.randint(len(pairs), (min(settings.batch_size, len(pairs)),), generator=g)]
