@@ -15,6 +15,18 @@ scored on `--heldout-episodes`: R^2 per target group (mean over its coordinates)
 
     python benchmarks/probe_visual.py --raw-dir RAW --dataset-root DATASET --repo-id ID \\
         --train-episodes 0:36 --heldout-episodes 36:48 --encoder sigreg=ENC_DIR [--json out.json]
+
+Measured (2-core CPU, one thread; chip, 48 episodes x 48 frames at 96 px, failure share 0.3,
+seed 0; cameras cam_high + cam_right_wrist; realtime_cpu encoder at 64 px, 2x2 pool; encoders
+pretrained on episodes 0-35 for 1000 steps, batch 64: sigreg lr 1e-3 in 138 s, vjepa lr 5e-4 in
+93 s; probes fitted on episodes 0-35, held-out R^2 on 36-47):
+
+| features | tool point | gripper opening | object position |
+| --- | --- | --- | --- |
+| random init (768) | 0.977 | 0.958 | 0.953 |
+| vjepa (768) | 0.976 | 0.990 | 0.951 |
+| sigreg (768) | 0.944 | 0.932 | 0.923 |
+| raw pixels 32 px (6144) | 0.981 | 0.996 | 0.950 |
 """
 
 from __future__ import annotations
