@@ -45,10 +45,9 @@ from lerobot_feelworld.features import (
     tactile_points_of,
 )
 from lerobot_feelworld.latent_cache import LATENT_CACHE_INFO
-from lerobot_feelworld.video import video_backend
+from lerobot_feelworld.video import decode_episode, video_backend
 
 from .journal import Journal, WriterSession
-from .video_check import decode_episode
 
 logger = logging.getLogger(__name__)
 

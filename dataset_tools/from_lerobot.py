@@ -36,14 +36,14 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_feelworld import features as F
-from lerobot_feelworld.video import video_backend
+from lerobot_feelworld.video import decode_episode, video_backend
 
 from .conversion import CONVERSION_ERRORS, ConversionReport, episode_meta, quiet_video_encoder, verify
 from .episode import LabelStats, label_totals
 from .errors import RawDataError
 from .imeta_layout import ORIGINS
 from .journal import WriterSession
-from .video_check import check_episode_videos, decode_episode
+from .video_check import check_episode_videos
 
 logger = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import av
@@ -123,32 +123,3 @@ def check_episode_videos(root: Path, episodes: Sequence[int] | None = None) -> l
     return problems
 
 
-def decode_episode(path: Path, from_s: float, times: np.ndarray, fps: float) -> Iterator[np.ndarray]:
-    """(H, W, 3) uint8 RGB frames of one episode, in order, decoded once from `from_s`: frame k is
-    the one at `from_s + times[k]` within half a frame period. A missing frame raises `ValueError`
-    naming the file and the time."""
-    half = 0.5 / fps
-    targets = list(np.asarray(times, np.float64) + from_s)
-    if not targets:
-        return
-    k = 0
-    with av.open(str(path)) as container:
-        stream = container.streams.video[0]
-        base = float(stream.time_base)
-        container.seek(max(int((targets[0] - half) / base), 0), stream=stream, backward=True, any_frame=False)
-        for frame in container.decode(stream):
-            if frame.pts is None:
-                continue
-            t = frame.pts * base
-            if t < targets[k] - half:
-                continue
-            if t > targets[k] + half:
-                break
-            yield frame.to_ndarray(format="rgb24")
-            k += 1
-            if k == len(targets):
-                return
-    raise ValueError(
-        f"{path}: expected a video frame at {targets[k]:.4f} s (frame {k} of the episode from {from_s:.4f} s), "
-        "found none within half a frame period"
-    )

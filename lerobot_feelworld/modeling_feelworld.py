@@ -68,6 +68,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
         action_dim = self.action_mean.shape[0]
         self.history = History(config.n_context, action_dim, self.state_as_action)
         self._world: WorldModel | None = None
+        # What the planner plans through, when not the model: an object with the world model's
+        # planning verbs (prepare_context, imagine, imagine_reference, cost, chunk), e.g. the twin
+        # in the checkpoint's latent space (`eval.oracle.LatentTwinOracle`). Evaluation only.
+        self.planning_world = None
         if dataset_stats is not None:
             self._set_stats(dataset_stats)
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
@@ -465,7 +469,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             )
             max_delta = None
         low, high = self.action_bounds
-        world, goal, settings = self.world, self.goal.get(), self.planner_settings()
+        world, goal, settings = self.planning_world or self.world, self.goal.get(), self.planner_settings()
         init_std = None
         if cfg.cem_init_std_unit == "step":  # sigma_0 in units of what one step can do
             init_std = cfg.cem_init_std * self.max_delta

@@ -5,6 +5,7 @@
 #   -> stock lerobot-train --policy.type=feelworld (tiny preset, random-initialised encoders)
 #   -> feelworld-plan: contact-aware CEM from a dataset frame toward the episode's last frame
 #   -> stock lerobot-eval on the twin (imeta_y1_sim, chip): one closed-loop episode, success rate, video
+#   -> stock lerobot-eval with the twin as the world model (twin_oracle): the protocol's ceiling
 #   -> pictures of a demonstration (cameras and tactile indentation at the grasp).
 # Each run writes into a new folder demo_out/run-<time>/ (or the folder given as $1).
 set -euo pipefail
@@ -44,10 +45,13 @@ lerobot-eval --policy.path="$CKPT" \
   '--policy.action_max_delta=[0.25,0.25,0.25,0.25,0.25,0.25,16.0]' \
   --env.type=imeta_y1_sim --env.task=chip --env.image_height=$SIZE --env.image_width=$SIZE \
   --eval.n_episodes=1 --eval.batch_size=1 --output_dir="$OUT/eval" 2>&1 | grep -v "per-step change bound" | tail -3
-echo "== 6/7 the same CEM with the twin as the world model (feelworld-oracle): one chip episode -> $OUT/oracle_chip.json"
+echo "== 6/7 the same CEM with the twin as the world model, under lerobot-eval (--policy.type=twin_oracle) -> $OUT/oracle"
 # What a perfect model would do under the planning protocol (every:3 goals from the scripted
-# expert's run on the seed, the state cost); about two minutes on a 2-core CPU.
-feelworld-oracle --task chip --seeds 500000 --out "$OUT/oracle_chip.json" 2>&1 | grep "chip:"
+# expert's run on the seed, the privileged state cost); about two minutes on a 2-core CPU.
+lerobot-eval --policy.type=twin_oracle --policy.device=cpu \
+  --env.type=imeta_y1_sim --env.task=chip --env.twin_state=true --env.image_height=$SIZE --env.image_width=$SIZE \
+  --env.episode_log="$OUT/oracle_episodes.jsonl" --eval.n_episodes=1 --eval.batch_size=1 --seed=500000 \
+  --output_dir="$OUT/oracle" 2>&1 | grep -v "per-step change bound" | tail -2
 echo "== 7/7 success figure and pictures -> $OUT/sim_demo.png"
 python - "$OUT" <<'PY'
 import json, sys
@@ -87,13 +91,18 @@ for s in summary:
 n_eval = info["n_episodes"]
 names = [f"demos: {k}" for k in outcomes] + ["eval: success", "eval: other"]
 wins = round(info["pc_success"] * n_eval / 100)
-oracle = json.loads((out / "oracle_chip.json").read_text())
-runs = ", ".join(f"seed {e['seed']}: {e['outcome']} in {e['steps']} steps" for e in oracle["episodes"])
-print(f"oracle planner on the twin: {oracle['successes']} / {oracle['n']} success ({runs})")
+oracle = json.loads((out / "oracle" / "eval_info.json").read_text())["overall"]
+last = {}
+for line in (out / "oracle_episodes.jsonl").read_text().splitlines():
+    row = json.loads(line)
+    last[row["seed"]] = row  # the last step logged of each episode
+runs = ", ".join(f"seed {r['seed']}: {r['outcome']} in {r['step']} steps" for r in last.values())
+o_wins = round(oracle["pc_success"] * oracle["n_episodes"] / 100)
+print(f"twin_oracle under lerobot-eval: {o_wins} / {oracle['n_episodes']} success ({runs})")
 names += ["oracle: success", "oracle: other"]
-counts = [*outcomes.values(), wins, n_eval - wins, oracle["successes"], oracle["n"] - oracle["successes"]]
+counts = [*outcomes.values(), wins, n_eval - wins, o_wins, oracle["n_episodes"] - o_wins]
 ax[4].barh(names, counts, color=["tab:gray"] * len(outcomes) + ["tab:green", "tab:red"] * 2)
-ax[4].set(title=f"success: eval {info['pc_success']:.0f}%\noracle {100 * oracle['success_rate']:.0f}%", xlabel="episodes")
+ax[4].set(title=f"success: eval {info['pc_success']:.0f}%\noracle {oracle['pc_success']:.0f}%", xlabel="episodes")
 fig.tight_layout()
 fig.savefig(out / "sim_demo.png", dpi=80)
 PY

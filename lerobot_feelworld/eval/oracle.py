@@ -159,6 +159,110 @@ class TwinOracle:
         return samples
 
 
+@dataclass
+class LatentPrediction:
+    """What the twin shows for each candidate, in a checkpoint's latent space: visual latents
+    (N, H, S, D), tactile latents (N, H, M, d) or None, true contact and slip (N, H) in {0, 1}."""
+
+    visual: Tensor
+    tactile: Tensor | None
+    contact: Tensor
+    slip: Tensor
+
+
+class LatentTwinOracle:
+    """The twin as the dynamics of a checkpoint's latent space: each candidate (normalised actions)
+    is stepped in the env's twin from a snapshot, its true observations rendered and encoded by the
+    checkpoint's own frozen encoders (`world.encode`, the pre-processor `pre` first, as the policy
+    sees them), and costed by the checkpoint's Eq. 15 with the true contact as the gate and the
+    true slip. A perfect model of the twin in those latents: set as `policy.planning_world`, the
+    policy's own planner (goal schedule, bounds, sampling) plans through it."""
+
+    def __init__(self, world, env, pre, action_mean: Tensor, action_std: Tensor):
+        self.world, self.env, self.pre = world, env, pre
+        self.action_mean, self.action_std = action_mean.float(), action_std.float()
+        self.n_imagined = 0
+
+    def prepare_context(self, context: Frames, past_actions: Tensor) -> TwinSnapshot:
+        return TwinSnapshot.take(self.env.sim)
+
+    @torch.no_grad()
+    def imagine(self, snapshot: TwinSnapshot, plan: Tensor) -> LatentPrediction:
+        from lerobot_feelworld.eval.ranking import env_batch
+
+        sim = self.env.sim
+        actions = plan.detach().cpu().float() * self.action_std + self.action_mean  # dataset units
+        visual, tactile, contact, slip = [], [], [], []
+        for seq in actions:
+            snapshot.restore(sim)
+            frames = []
+            for action in seq:
+                sim.step(action.double().numpy())
+                frames.append(env_batch(self.env._observation(), self.pre))
+            batch = {k: torch.cat([f[k] for f in frames]).unsqueeze(0) for k in frames[0] if isinstance(frames[0][k], Tensor)}
+            enc = self.world.encode(batch)
+            visual.append(enc.visual[0])
+            tactile.append(None if enc.tactile is None else enc.tactile[0])
+            contact.append(batch[F.CONTACT_KEY].reshape(-1).float())
+            slip.append(batch[F.SLIP_KEY].reshape(-1).float() if F.SLIP_KEY in batch else torch.zeros(len(seq)))
+        snapshot.restore(sim)
+        self.n_imagined += actions.shape[0] * actions.shape[1]
+        return LatentPrediction(
+            visual=torch.stack(visual),
+            tactile=None if tactile[0] is None else torch.stack(tactile),
+            contact=torch.stack(contact),
+            slip=torch.stack(slip),
+        )
+
+    def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> LatentPrediction:
+        return self.imagine(self.prepare_context(context, past_actions), plan)
+
+    def cost(self, pred: LatentPrediction, rows: int, goal: Goal, settings) -> tuple[Tensor, dict[str, Tensor]]:
+        """The checkpoint's Eq. 15 on the true latents, gated by the true contact."""
+
+        def view(x):
+            return None if x is None else x.view(rows, -1, *x.shape[1:])
+
+        return planning_cost(
+            view(pred.visual), goal.visual, mode=settings.planner_cost, tactile=view(pred.tactile),
+            goal_tactile=goal.tactile, contact_prob=view(pred.contact), slip_prob=view(pred.slip),
+            w_tactile=settings.w_tactile, w_slip=settings.w_slip, threshold=settings.gate_threshold,
+        )  # fmt: skip
+
+    def chunk(self, samples: int, device_type: str) -> int:
+        return samples
+
+
+def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 50) -> dict:
+    """One closed-loop episode of `policy`'s own planner with the twin as its dynamics in the
+    checkpoint's latent space (`LatentTwinOracle`): the policy encodes the env's observations and
+    its goal (the env's `goal_from_expert` schedule) and plans as under `lerobot-eval`."""
+    from lerobot_feelworld.eval.ranking import env_batch
+
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    oracle = LatentTwinOracle(policy.world, env, pre, policy.action_mean, policy.action_std)
+    policy.planning_world = oracle
+    t0, outcome, steps = time.perf_counter(), "running", 0
+    try:
+        for step in range(episode_length):
+            action = post(policy.select_action(env_batch(obs, pre))).reshape(-1).double().numpy()
+            obs, _, terminated, _, info = env.step(action)
+            steps, outcome = step + 1, info["outcome"]
+            if terminated:
+                break
+    finally:
+        policy.planning_world = None
+    return {
+        "seed": seed,
+        "outcome": outcome,
+        "steps": steps,
+        "imagined_steps": oracle.n_imagined,
+        "seconds": time.perf_counter() - t0,
+        "peak_grip_n": float(env.sim.task.events.get("peak_grip_n", 0.0)),
+    }
+
+
 def expert_run(
     sim, seed: int, max_steps: int = 80, weights: StateWeights = StateWeights()
 ) -> tuple[list[np.ndarray], list[np.ndarray], str]:
@@ -364,10 +468,48 @@ def _seeds(spec: str) -> list[int]:
     return [int(x) for x in spec.split(",")]
 
 
+def latent_episodes(args, extra: list[str], seeds: list[int]) -> tuple[dict, list[dict]]:
+    """`--cost latent`: the checkpoint `--policy-path` plans with its own planner (its settings,
+    overridden by `--policy.<field>=<value>`) through the twin in its latent space, toward the
+    scripted expert's goal schedule on each seed (the env's `goal_from_expert`)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+
+    if args.policy_path is None:
+        raise ValueError("--cost latent needs --policy-path (the checkpoint whose encoders and cost to use)")
+    policy = FeelWorldPolicy.from_pretrained(args.policy_path).eval()
+    for name, value in policy_overrides(extra, policy.config).items():
+        setattr(policy.config, name, value)
+    cfg = policy.config
+    if cfg.goal_schedule not in ("final",) and not cfg.goal_schedule.startswith("every:"):
+        raise ValueError(f"--cost latent takes the expert's goals: goal_schedule final or every:K, got {cfg.goal_schedule!r}")
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(args.policy_path))
+    key = policy.camera_keys[0]
+    hw = tuple(cfg.input_features[key].shape[-2:])
+    n = next(iter(policy.world.tactile_points.values()), 256)  # points per pad: the twin's taxels
+    side = int(round(np.sqrt(n)))
+    env = ImetaY1SimEnv(
+        args.task, image_height=hw[0], image_width=hw[1], cameras=tuple(F.camera_of(k) for k in policy.camera_keys),
+        taxels=(side, side), goal_from_expert=True, goal_schedule=cfg.goal_schedule,
+    )  # fmt: skip
+    settings = {f: getattr(cfg, f) for f in Protocol.__dataclass_fields__ if hasattr(cfg, f)}
+    settings |= {"planner_cost": cfg.planner_cost, "policy_path": str(args.policy_path)}
+    rows = []
+    try:
+        for seed in seeds:
+            rows.append(run_latent_episode(policy, pre, post, env, seed, args.episode_length))
+            r = rows[-1]
+            logger.info("seed %d: %s in %d steps (%.0f s)", seed, r["outcome"], r["steps"], r["seconds"])
+    finally:
+        env.close()
+    return settings, rows
+
+
 def main(argv: list[str] | None = None) -> None:
     from tqdm import tqdm
 
-    from lerobot_feelworld.eval.closed_loop_report import wilson_interval
 
     log_to_console()
     torch.set_num_threads(1)  # the work is the twin's stepping; tiny tensor ops only contend
@@ -385,8 +527,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--weights", default=None, metavar="TOOL,OPENING,ORIENTATION",
                     help="the state cost's weights per cm of tool point and opening and per rad of tool axes "
                          "(default 3,10,3)")  # fmt: skip
+    ap.add_argument("--cost", choices=("state", "latent"), default="state",
+                    help="state: the privileged state (default); latent: a checkpoint's own Eq. 15 on the twin's "
+                         "true frames encoded by its frozen encoders, with the true contact as the gate "
+                         "(needs --policy-path; its planner settings apply)")  # fmt: skip
+    ap.add_argument("--policy-path", default=None, help="checkpoint for --cost latent")
+    ap.add_argument("--episode-length", type=int, default=50, help="control steps per episode (--cost latent)")
     add_policy_override_help(ap)
     args, extra = ap.parse_known_args(argv)
+    if args.cost == "latent":
+        with one_line_errors("feelworld-oracle: error", ValueError, FileNotFoundError):
+            settings, rows = latent_episodes(args, extra, _seeds(args.seeds))
+        write_report(args, "latent", settings, None, None, rows)
+        return
     with one_line_errors("feelworld-oracle: error", ValueError):
         weights = StateWeights.parse(args.weights) if args.weights else StateWeights()
         if args.jobs < 1:
@@ -413,6 +566,13 @@ def main(argv: list[str] | None = None) -> None:
             logger.info(
                 "seed %d: %s in %d steps (%.0f s)", row["seed"], row["outcome"], row["steps"], row["seconds"]
             )
+    stats_record = {"seeds": args.stats_seeds, "mean": stats[0].tolist(), "std": stats[1].tolist()}
+    write_report(args, "state", protocol.__dict__, weights.__dict__, stats_record, rows)
+
+
+def write_report(args, cost: str, protocol: dict, weights: dict | None, stats: dict | None, rows: list[dict]) -> None:
+    from lerobot_feelworld.eval.closed_loop_report import wilson_interval
+
     wins = sum(r["outcome"] == "success" for r in rows)
     lo, hi = wilson_interval(wins, len(rows))
     outcomes: dict[str, int] = {}
@@ -420,10 +580,10 @@ def main(argv: list[str] | None = None) -> None:
         outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
     report = {
         "task": args.task,
-        "cost": "state",
-        "state_weights": weights.__dict__,
-        "protocol": protocol.__dict__,
-        "action_stats": {"seeds": args.stats_seeds, "mean": stats[0].tolist(), "std": stats[1].tolist()},
+        "cost": cost,
+        "state_weights": weights,
+        "protocol": protocol,
+        "action_stats": stats,
         "n": len(rows),
         "successes": wins,
         "success_rate": wins / len(rows),

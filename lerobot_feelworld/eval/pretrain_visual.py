@@ -338,12 +338,12 @@ def load_frames(
     frames (N, 3, S, S) uint8, episode by episode, the cameras of a frame in turn, and pairs
     (P, 2): the indices of each camera's frame t and t + 1 within an episode.
 
-    Each camera's video is decoded once per episode, forward (`dataset_tools.video_check.
+    Each camera's video is decoded once per episode, forward (`lerobot_feelworld.video.
     decode_episode`, as `feelworld-cache-latents`: no per-frame seeking)."""
     import numpy as np
     from tqdm import tqdm
 
-    from dataset_tools.video_check import decode_episode
+    from lerobot_feelworld.video import decode_episode
 
     out, pairs, offset = [], [], 0
     for ep in tqdm(episodes, desc="decode frames", disable=not progress):

@@ -29,9 +29,7 @@ from torch import Tensor
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.cli_common import log_to_console, one_line_errors
-from lerobot_feelworld.eval.oracle import TwinSnapshot
 from lerobot_feelworld.planning.cem import clip_sequences
-from lerobot_feelworld.planning.costs import planning_cost
 
 logger = logging.getLogger(__name__)
 
@@ -74,36 +72,19 @@ def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor,
 
 @torch.no_grad()
 def probe_state(policy, pre, env, cand: Tensor, context, past, settings, k: int) -> dict:
+    from lerobot_feelworld.eval.oracle import LatentTwinOracle
+
     world, goal = policy.world, policy.goal.get()
     pred = world.imagine(world.prepare_context(context, past), cand[0])
     model_cost, _ = world.cost(pred, 1, goal, settings)
-    snap = TwinSnapshot.take(env.sim)
-    true_visual, true_tactile, true_contact, true_slip = [], [], [], []
-    actions = cand[0] * policy.action_std + policy.action_mean  # dataset units
-    for seq in actions:
-        snap.restore(env.sim)
-        frames = []
-        for action in seq:
-            env.sim.step(action.double().numpy())
-            frames.append(env_batch(env._observation(), pre))
-        batch = {key: torch.cat([f[key] for f in frames]).unsqueeze(0) for key in frames[0] if isinstance(frames[0][key], Tensor)}
-        enc = world.encode(batch)
-        true_visual.append(enc.visual[0])
-        true_tactile.append(None if enc.tactile is None else enc.tactile[0])
-        true_contact.append(batch[F.CONTACT_KEY].reshape(-1).float())
-        true_slip.append(batch[F.SLIP_KEY].reshape(-1).float() if F.SLIP_KEY in batch else torch.zeros(len(seq)))
-    snap.restore(env.sim)
-    tactile = None if true_tactile[0] is None else torch.stack(true_tactile)[None]
-    true_cost, _ = planning_cost(
-        torch.stack(true_visual)[None], goal.visual, mode=settings.planner_cost, tactile=tactile,
-        goal_tactile=goal.tactile, contact_prob=torch.stack(true_contact)[None], slip_prob=torch.stack(true_slip)[None],
-        w_tactile=settings.w_tactile, w_slip=settings.w_slip, threshold=settings.gate_threshold,
-    )  # fmt: skip
+    twin = LatentTwinOracle(world, env, pre, policy.action_mean, policy.action_std)
+    truth_pred = twin.imagine(twin.prepare_context(context, past), cand[0])
+    true_cost, _ = twin.cost(truth_pred, 1, goal, settings)
     m, t = model_cost[0].numpy(), true_cost[0].numpy()
     row = {"spearman": spearman(m, t), "top_k_overlap": top_k_overlap(m, t, k)}
     if pred.contact_logit is not None:
         gate = torch.sigmoid(pred.contact_logit.float()) >= settings.gate_threshold
-        truth = torch.stack(true_contact) >= 0.5
+        truth = truth_pred.contact >= 0.5
         row["gate_agreement"] = float((gate == truth).float().mean())
         row["model_gate_on"] = float(gate.float().mean())
         row["true_contact"] = float(truth.float().mean())

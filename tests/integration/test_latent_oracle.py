@@ -1,0 +1,92 @@
+"""The latent-cost oracle (`eval.oracle.LatentTwinOracle`): the twin as a perfect model in a
+checkpoint's latent space. Its imagined latents must be the checkpoint's encoding of the twin's
+true frames after each candidate's actions, its cost the checkpoint's Eq. 15 with the true contact
+as the gate, and the policy's own planner must plan through it when it is set as
+`policy.planning_world`. A tiny random-initialised checkpoint: mechanics, not features."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import lerobot_feelworld.sim  # noqa: F401  (chooses the GL backend before mujoco loads)
+
+pytest.importorskip("mujoco")
+
+from lerobot_feelworld import features as F  # noqa: E402
+from lerobot_feelworld.eval import oracle as O  # noqa: E402
+from lerobot_feelworld.eval.ranking import env_batch  # noqa: E402
+from lerobot_feelworld.planning.costs import planning_cost  # noqa: E402
+from lerobot_feelworld.sim.snapshot import TwinSnapshot  # noqa: E402
+
+from helpers import tiny_config, tiny_policy  # noqa: E402
+
+
+@pytest.fixture
+def setup():
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+
+    inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
+    kw = dict(cem_horizon=2, cem_samples=6, cem_elites=2, cem_iterations=1, input_features=inputs,
+              output_features=outputs, goal_schedule="every:3")  # fmt: skip
+    pol = tiny_policy(**kw)
+    pre, post = make_pre_post_processors(tiny_config(**kw), dataset_stats=None)
+    env = ImetaY1SimEnv("chip", image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4),
+                        goal_from_expert=True, goal_schedule="every:3")  # fmt: skip
+    obs, _ = env.reset(seed=500000)
+    for _ in range(3):
+        obs, *_ = env.step(env.sim.command.copy())
+    yield pol, pre, post, env, obs
+    env.close()
+
+
+def test_imagined_latents_are_the_encoded_true_frames_and_the_twin_is_left_as_it_was(setup):
+    pol, pre, _, env, _ = setup
+    twin = O.LatentTwinOracle(pol.world, env, pre, pol.action_mean, pol.action_std)
+    plan = torch.randn(2, 2, 7, generator=torch.Generator().manual_seed(0)) * 0.3
+    before = TwinSnapshot.take(env.sim)
+    pred = twin.imagine(twin.prepare_context(None, None), plan)
+    after = TwinSnapshot.take(env.sim)
+    assert np.array_equal(before.state, after.state) and twin.n_imagined == 4
+    for i in range(2):
+        before.restore(env.sim)
+        frames = []
+        for a in plan[i] * pol.action_std + pol.action_mean:
+            env.sim.step(a.double().numpy())
+            frames.append(env_batch(env._observation(), pre))
+        batch = {k: torch.cat([f[k] for f in frames]).unsqueeze(0) for k in frames[0] if isinstance(frames[0][k], torch.Tensor)}
+        enc = pol.world.encode(batch)
+        assert torch.equal(pred.visual[i], enc.visual[0]) and torch.equal(pred.tactile[i], enc.tactile[0])
+        assert torch.equal(pred.contact[i], batch[F.CONTACT_KEY].reshape(-1).float())
+    before.restore(env.sim)
+    # The cost is Eq. 15 on those latents, gated by the true contact.
+    pol.set_goal({k: v for k, v in env_batch(env._observation(), pre).items()})
+    goal, settings = pol.goal.get(), pol.planner_settings()
+    cost, _ = twin.cost(pred, 1, goal, settings)
+    want, _ = planning_cost(pred.visual[None], goal.visual, mode=settings.planner_cost, tactile=pred.tactile[None],
+                            goal_tactile=goal.tactile, contact_prob=pred.contact[None], slip_prob=pred.slip[None],
+                            w_tactile=settings.w_tactile, w_slip=settings.w_slip, threshold=settings.gate_threshold)  # fmt: skip
+    assert torch.equal(cost, want)
+
+
+def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypatch):
+    pol, pre, post, env, _ = setup
+    calls = []
+    imagine = O.LatentTwinOracle.imagine
+
+    def spy(self, snapshot, plan):
+        calls.append(plan.shape)
+        return imagine(self, snapshot, plan)
+
+    monkeypatch.setattr(O.LatentTwinOracle, "imagine", spy)
+    model_calls = []
+    world_imagine = type(pol.world).imagine
+    monkeypatch.setattr(type(pol.world), "imagine", lambda self, *a, **k: model_calls.append(1) or world_imagine(self, *a, **k))
+    row = O.run_latent_episode(pol, pre, post, env, seed=500001, episode_length=3)
+    assert row["steps"] == 3 and row["imagined_steps"] == 2 * 6 * 2  # 2 replans x N 6 x H 2 (I 1)
+    assert calls and all(s == (6, 2, 7) for s in calls)
+    assert not model_calls  # the model's dynamics were not used
+    assert pol.planning_world is None  # and the policy plans with its model again
