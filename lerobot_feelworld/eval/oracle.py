@@ -490,6 +490,8 @@ def latent_episodes(args, extra: list[str], seeds: list[int]) -> tuple[dict, lis
     hw = tuple(cfg.input_features[key].shape[-2:])
     n = next(iter(policy.world.tactile_points.values()), 256)  # points per pad: the twin's taxels
     side = int(round(np.sqrt(n)))
+    if side * side != n:
+        raise ValueError(f"--cost latent: the twin's pads are square taxel grids; checkpoint {args.policy_path} has {n} points per pad")
     env = ImetaY1SimEnv(
         args.task, image_height=hw[0], image_width=hw[1], cameras=tuple(F.camera_of(k) for k in policy.camera_keys),
         taxels=(side, side), goal_from_expert=True, goal_schedule=cfg.goal_schedule,

@@ -90,3 +90,28 @@ def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypa
     assert calls and all(s == (6, 2, 7) for s in calls)
     assert not model_calls  # the model's dynamics were not used
     assert pol.planning_world is None  # and the policy plans with its model again
+
+
+def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
+    import json
+
+    from lerobot.policies.factory import make_pre_post_processors
+
+    inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
+    kw = dict(cem_horizon=2, cem_samples=6, cem_elites=2, cem_iterations=1, input_features=inputs,
+              output_features=outputs, goal_schedule="every:3")  # fmt: skip
+    pol = tiny_policy(**kw)
+    pre, post = make_pre_post_processors(tiny_config(**kw), dataset_stats=None)
+    ck = tmp_path / "ck"
+    pol.save_pretrained(ck)
+    pre.save_pretrained(ck)
+    post.save_pretrained(ck)
+    out = tmp_path / "oracle.json"
+    O.main(["--task", "chip", "--seeds", "500000", "--cost", "latent", "--policy-path", str(ck),
+            "--episode-length", "2", "--out", str(out), "--policy.cem_samples=4", "--policy.cem_elites=2"])  # fmt: skip
+    rep = json.loads(out.read_text())
+    assert rep["cost"] == "latent" and rep["n"] == 1 and rep["episodes"][0]["steps"] == 2
+    assert rep["protocol"]["cem_samples"] == 4 and rep["protocol"]["policy_path"] == str(ck)
+    assert rep["episodes"][0]["imagined_steps"] == 4 * 2  # one replan (2 actions executed) x N 4 x H 2
+    with pytest.raises(SystemExit, match="needs --policy-path"):
+        O.main(["--task", "chip", "--seeds", "500000", "--cost", "latent", "--out", str(out)])
