@@ -12,6 +12,21 @@ two cameras rendered, the tactile read). Each part is timed; the CEM is `FeelWor
 replan cycle the CEM's time, the policy's time outside it (encoding, guard, history, goal
 schedule), LeRobot's conversion and the processors, the env's step, and their ratios to the
 CEM. Random weights (speed does not depend on them).
+
+Seen on this 2-core CPU, one torch thread, 96 x 96 px, chip seed 500000, every:3 goals, with a
+closed-loop run sharing the machine (per replan cycle of 2 control steps; the first cycle dropped):
+
+| preset, N / H / K / I | CEM | policy outside the CEM | + processors | env steps (physics, render) |
+| --- | --- | --- | --- | --- |
+| tiny, 32 / 6 / 8 / 2 (the demo's) | 74 ms | 30 ms (41%) | 44% | 100 ms (135%) |
+| realtime_cpu, 64 / 6 / 8 / 4 | 228 ms | 34 ms (15%) | 16% | 93 ms (41%) |
+| realtime_cpu, 400 / 6 / 8 / 8 (the closed-loop recipe's) | 2386 ms | 39 ms (2%) | 2% | 99 ms (4%) |
+
+`bench_plan.py --presets realtime_cpu --samples 400 --iterations 8 --threads 1` measured 2178 ms
+per replan in the same minutes: inside `lerobot-eval`'s loop a replan cycle takes 1.16x that
+(2524 ms), not the 3x seen at the tiny preset. The policy's time outside the CEM is one encoder
+pass per control step (the history needs every frame) and the goal schedule's check; it is a
+fixed 30-40 ms, so its share falls as the CEM grows.
 """
 
 from __future__ import annotations
