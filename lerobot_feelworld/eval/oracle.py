@@ -487,7 +487,12 @@ def latent_episodes(args, extra: list[str], seeds: list[int]) -> tuple[dict, lis
         raise ValueError(f"--cost latent takes the expert's goals: goal_schedule final or every:K, got {cfg.goal_schedule!r}")
     pre, post = make_pre_post_processors(cfg, pretrained_path=str(args.policy_path))
     key = policy.camera_keys[0]
-    hw = tuple(cfg.input_features[key].shape[-2:])
+    if args.image_size:
+        hw = (args.image_size, args.image_size)
+    elif key in cfg.input_features:  # trained on images: their size
+        hw = tuple(cfg.input_features[key].shape[-2:])
+    else:  # trained on a latent cache: the encoder's input size (give --image-size for the data's)
+        hw = (cfg.sizes.image_size, cfg.sizes.image_size)
     n = next(iter(policy.world.tactile_points.values()), 256)  # points per pad: the twin's taxels
     side = int(round(np.sqrt(n)))
     if side * side != n:
@@ -535,10 +540,13 @@ def main(argv: list[str] | None = None) -> None:
                          "(needs --policy-path; its planner settings apply)")  # fmt: skip
     ap.add_argument("--policy-path", default=None, help="checkpoint for --cost latent")
     ap.add_argument("--episode-length", type=int, default=50, help="control steps per episode (--cost latent)")
+    ap.add_argument("--image-size", type=int, default=0,
+                    help="--cost latent: the twin's camera size in px (default: the checkpoint's image features, or "
+                         "its encoder's input size for a checkpoint trained on a latent cache)")  # fmt: skip
     add_policy_override_help(ap)
     args, extra = ap.parse_known_args(argv)
     if args.cost == "latent":
-        with one_line_errors("feelworld-oracle: error", ValueError, FileNotFoundError):
+        with one_line_errors("feelworld-oracle: error", ValueError, KeyError, FileNotFoundError):
             settings, rows = latent_episodes(args, extra, _seeds(args.seeds))
         write_report(args, "latent", settings, None, None, rows)
         return
