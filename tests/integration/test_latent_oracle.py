@@ -64,12 +64,22 @@ def test_imagined_latents_are_the_encoded_true_frames_and_the_twin_is_left_as_it
     before.restore(env.sim)
     # The cost is Eq. 15 on those latents, gated by the true contact.
     pol.set_goal({k: v for k, v in env_batch(env._observation(), pre).items()})
+    from lerobot_feelworld.world import Goal
+
     goal, settings = pol.goal.get(), pol.planner_settings()
+    goal = Goal(goal.visual, goal.tactile + 1.0)  # a touch goal other than the free pads
+    assert settings.planner_cost == "contact_aware"
+    # Contact on some imagined steps (the twin's are all free space here), slip on none: the
+    # gate must follow the contact.
+    pred.contact = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    pred.slip = torch.zeros(2, 2)
     cost, _ = twin.cost(pred, 1, goal, settings)
     want, _ = planning_cost(pred.visual[None], goal.visual, mode=settings.planner_cost, tactile=pred.tactile[None],
                             goal_tactile=goal.tactile, contact_prob=pred.contact[None], slip_prob=pred.slip[None],
                             w_tactile=settings.w_tactile, w_slip=settings.w_slip, threshold=settings.gate_threshold)  # fmt: skip
     assert torch.equal(cost, want)
+    ungated, _ = planning_cost(pred.visual[None], goal.visual, mode="visual_only")
+    assert not torch.equal(cost, ungated)  # the gated tactile term counts where contact is on
 
 
 def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypatch):

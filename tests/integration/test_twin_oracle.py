@@ -105,6 +105,8 @@ def test_twin_oracle_under_lerobots_factory_plans_as_feelworld_oracle():
         for _ in range(steps):
             batch = pre(preprocess_observation(obs))
             action = post(policy.select_action(batch))
+            # The policy planned from the env's own twin, restored from the channel.
+            assert _states_equal(policy.sim, vec.envs[0].unwrapped.sim)
             got.append(action.numpy()[0].astype(np.float64))
             obs, *_ = vec.step(action.numpy())
     finally:
