@@ -23,7 +23,7 @@ from lerobot_feelworld.world_model.kernels import PRECISIONS
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
 # Settings of one deployment, not of the model: left out of saved checkpoints (`for_checkpoint`).
 DEPLOYMENT_FIELDS = ("plan_trace_path", "planner_fast_paths", "planner_precision", "planner_compile", "planner_chunk")
-GOAL_SOURCE_FIELDS = ("goal_dataset_root", "goal_dataset_repo_id", "goal_episode", "goal_frame")
+GOAL_SOURCE_FIELDS = ("goal_dataset_root", "goal_dataset_repo_id", "goal_episode", "goal_frame", "goal_image_dir")
 IMAGINED_PROPRIO = ("action", "hold")
 CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 CEM_RETURNS = ("best", "mean")
@@ -180,6 +180,11 @@ class FeelWorldConfig(PreTrainedConfig):
     goal_dataset_repo_id: str | None = None
     goal_episode: int | None = None
     goal_frame: int = -1
+    # Or a goal from files (`goals.goal_observations_from_files`), instead of a dataset: a folder
+    # with `<camera>.png` per camera (and `<sensor>.npy`, the (N, 3) cloud in mm, per tactile
+    # sensor) for one goal, or numbered sub-folders `0/`, `1/`, ... of those for a schedule,
+    # planned through in order like any schedule (`goal_budget`, `goal_reach`).
+    goal_image_dir: str | None = None
     # Goal schedule taken from the goal episode (`goals.schedule_frames`): "final" (its frame
     # `goal_frame` only, the paper's single task subgoal), "every:K" (frames K, 2K, ... and the
     # last) or "phases" (pre-grasp, first contact, grasp closed, last, from its contact and
@@ -257,6 +262,10 @@ class FeelWorldConfig(PreTrainedConfig):
                 f"offsets teacher forcing trains), got {self.temporal_window}"
             )
         parse_schedule(self.goal_schedule)  # names the field on a bad value
+        if self.goal_image_dir is not None and (self.goal_dataset_root or self.goal_dataset_repo_id):
+            raise ValueError(
+                "give one goal source: goal_image_dir or goal_dataset_root / goal_dataset_repo_id, not both"
+            )
         if self.goal_budget < 1 or self.goal_capacity < 1:
             raise ValueError(f"goal_budget and goal_capacity must be >= 1, got {self.goal_budget}, {self.goal_capacity}")
         if self.cem_return not in CEM_RETURNS:

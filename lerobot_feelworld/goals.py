@@ -113,6 +113,44 @@ def _goal_episode(repo_id: str | None, root: str | Path | None, episode: int | N
     return LeRobotDataset(name, root=root, episodes=[episode]), episode, why
 
 
+GOAL_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def _goal_entry_from_files(folder: Path, camera_keys: list[str], sensors: list[str]) -> dict[str, Tensor]:
+    """One entry of `goal_observations_from_files`: the paths it needs, each refused by name when
+    missing, read by `goal_from_files`."""
+    images = {}
+    for key in camera_keys:
+        cam = F.camera_of(key)
+        found = [folder / f"{cam}{ext}" for ext in GOAL_IMAGE_SUFFIXES if (folder / f"{cam}{ext}").is_file()]
+        if not found:
+            raise FileNotFoundError(
+                f"goal_image_dir: {folder} has no image of camera '{cam}' (expected {cam}.png or .jpg, an RGB image)"
+            )
+        images[cam] = found[0]
+    clouds = {s: folder / f"{s}.npy" for s in sensors}
+    for sensor, path in clouds.items():
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"goal_image_dir: {path} is missing: a tactile policy's goal needs sensor '{sensor}''s cloud "
+                "(N, 3) in mm, saved with numpy.save"
+            )
+    return goal_from_files(images, clouds)
+
+
+def goal_observations_from_files(root: str | Path, camera_keys: list[str], sensors: list[str]) -> list[dict[str, Tensor]]:
+    """Goal observations from a folder (`FeelWorldConfig.goal_image_dir`): one entry from
+    `<camera>.png` files (and `<sensor>.npy` clouds) in the folder itself, or one per numbered
+    sub-folder `0/`, `1/`, ... in numeric order (a schedule). Images are RGB at any size (the
+    encoder resizes them), as the cameras see the goal."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"goal_image_dir: {root} is not a folder")
+    entries = sorted((p for p in root.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    folders = entries or [root]
+    return [_goal_entry_from_files(folder, camera_keys, sensors) for folder in folders]
+
+
 def goal_from_dataset(
     *, repo_id: str | None, root: str | Path | None, episode: int | None, frame: int, keys: list[str]
 ) -> dict[str, Tensor]:

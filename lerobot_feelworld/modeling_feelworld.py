@@ -359,11 +359,22 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if self.goal.is_set:
             return
         cfg = self.config
+        if cfg.goal_image_dir is not None:
+            from lerobot_feelworld.goals import goal_observations_from_files
+
+            entries = goal_observations_from_files(cfg.goal_image_dir, self.camera_keys, self.sensors)
+            if len(entries) == 1:
+                self.set_goal(entries[0])
+            else:
+                self.set_goal_schedule(entries)
+            logger.info("planning goal from %s: %d entr%s", cfg.goal_image_dir, len(entries), "y" if len(entries) == 1 else "ies")
+            return
         if cfg.goal_dataset_root is None and cfg.goal_dataset_repo_id is None:
             raise RuntimeError(
                 "FeelWorld has no planning goal: call policy.set_goal(observation), or set "
                 "--policy.goal_dataset_root / --policy.goal_dataset_repo_id (with goal_episode, goal_frame; "
-                "without goal_episode the first successful episode, or episode 0, is chosen)"
+                "without goal_episode the first successful episode, or episode 0, is chosen), or "
+                "--policy.goal_image_dir (goal images and clouds from files)"
             )
         from lerobot_feelworld.goals import goal_from_dataset, goal_schedule_from_dataset
 
