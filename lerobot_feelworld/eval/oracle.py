@@ -162,12 +162,14 @@ class TwinOracle:
 @dataclass
 class LatentPrediction:
     """What the twin shows for each candidate, in a checkpoint's latent space: visual latents
-    (N, H, S, D), tactile latents (N, H, M, d) or None, true contact and slip (N, H) in {0, 1}."""
+    (N, H, S, D), tactile latents (N, H, M, d) or None, true contact and slip (N, H) in {0, 1},
+    and the privileged state after each step (N, H, STATE_DIM; `privileged`, default weights)."""
 
     visual: Tensor
     tactile: Tensor | None
     contact: Tensor
     slip: Tensor
+    privileged: Tensor | None = None
 
 
 class LatentTwinOracle:
@@ -192,12 +194,13 @@ class LatentTwinOracle:
 
         sim = self.env.sim
         actions = plan.detach().cpu().float() * self.action_std + self.action_mean  # dataset units
-        visual, tactile, contact, slip = [], [], [], []
+        visual, tactile, contact, slip, states = [], [], [], [], []
         for seq in actions:
             snapshot.restore(sim)
             frames = []
             for action in seq:
                 sim.step(action.double().numpy())
+                states.append(privileged(sim))
                 frames.append(env_batch(self.env._observation(), self.pre))
             batch = {k: torch.cat([f[k] for f in frames]).unsqueeze(0) for k in frames[0] if isinstance(frames[0][k], Tensor)}
             enc = self.world.encode(batch)
@@ -212,6 +215,7 @@ class LatentTwinOracle:
             tactile=None if tactile[0] is None else torch.stack(tactile),
             contact=torch.stack(contact),
             slip=torch.stack(slip),
+            privileged=torch.from_numpy(np.stack(states)).view(actions.shape[0], actions.shape[1], STATE_DIM),
         )
 
     def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> LatentPrediction:

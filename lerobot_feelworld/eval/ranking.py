@@ -30,6 +30,7 @@ from torch import Tensor
 from lerobot_feelworld import features as F
 from lerobot_feelworld.cli_common import log_to_console, one_line_errors
 from lerobot_feelworld.planning.cem import clip_sequences
+from lerobot_feelworld.planning.costs import planning_cost
 
 logger = logging.getLogger(__name__)
 
@@ -38,7 +39,10 @@ def env_batch(obs: dict, pre) -> dict[str, Tensor]:
     """One env observation -> the policy's pre-processed batch of one (as `lerobot-eval`)."""
     from lerobot.envs.utils import preprocess_observation
 
-    batched = {k: (np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()}) for k, v in obs.items()}
+    batched = {
+        k: (np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()})
+        for k, v in obs.items()
+    }
     return pre(preprocess_observation(batched))
 
 
@@ -62,16 +66,25 @@ def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor,
     context, past, last = policy.observed_context()
     pose = policy.state_as_action(context.state[:, -1])
     mean = policy.initial_mean(pose, last, 1).unsqueeze(1).expand(1, cfg.cem_horizon, -1)
-    std = cfg.cem_init_std * (policy.max_delta if cfg.cem_init_std_unit == "step" else torch.ones_like(policy.action_std))
+    std = cfg.cem_init_std * (
+        policy.max_delta if cfg.cem_init_std_unit == "step" else torch.ones_like(policy.action_std)
+    )
     noise = torch.randn(1, n, cfg.cem_horizon, mean.shape[-1], generator=generator)
     low, high = policy.action_bounds
     start = last if last is not None else pose
-    cand = clip_sequences(mean.unsqueeze(1) + std * noise, low=low, high=high, start=start, max_delta=policy.max_delta)
+    cand = clip_sequences(
+        mean.unsqueeze(1) + std * noise, low=low, high=high, start=start, max_delta=policy.max_delta
+    )
     return cand, context, past
 
 
 @torch.no_grad()
-def probe_state(policy, pre, env, cand: Tensor, context, past, settings, k: int) -> dict:
+def probe_state(
+    policy, pre, env, cand: Tensor, context, past, settings, k: int, goal_state: Tensor | None = None
+) -> dict:
+    """One state's ranks. With `goal_state` (STATE_DIM,), the privileged state the goal shows,
+    also the task progress of each candidate (the oracle's state cost toward it) against the
+    true latent cost ("perfect model": can these latents rank at all?) and the model's."""
     from lerobot_feelworld.eval.oracle import LatentTwinOracle
 
     world, goal = policy.world, policy.goal.get()
@@ -82,6 +95,13 @@ def probe_state(policy, pre, env, cand: Tensor, context, past, settings, k: int)
     true_cost, _ = twin.cost(truth_pred, 1, goal, settings)
     m, t = model_cost[0].numpy(), true_cost[0].numpy()
     row = {"spearman": spearman(m, t), "top_k_overlap": top_k_overlap(m, t, k)}
+    if goal_state is not None:
+        progress, _ = planning_cost(
+            truth_pred.privileged[None].unsqueeze(-2), goal_state.view(1, -1), mode="visual_only"
+        )
+        p = progress[0].numpy()
+        row["true_vs_progress"] = spearman(t, p)
+        row["model_vs_progress"] = spearman(m, p)
     if pred.contact_logit is not None:
         gate = torch.sigmoid(pred.contact_logit.float()) >= settings.gate_threshold
         truth = truth_pred.contact >= 0.5
@@ -92,8 +112,18 @@ def probe_state(policy, pre, env, cand: Tensor, context, past, settings, k: int)
 
 
 def run(
-    policy, pre, task: str, seeds: list[int], steps_at: list[int], n: int, k: int, image_hw, cameras, taxels=(16, 16)
+    policy,
+    pre,
+    task: str,
+    seeds: list[int],
+    steps_at: list[int],
+    n: int,
+    k: int,
+    image_hw,
+    cameras,
+    taxels=(16, 16),
 ) -> dict:
+    from lerobot_feelworld.eval.oracle import expert_states
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
     from lerobot_feelworld.sim.expert import Expert
 
@@ -106,6 +136,8 @@ def run(
     rows = []
     try:
         for seed in seeds:
+            # The goal's privileged state: the scripted expert's last on this seed (the env's goal).
+            goal_state = torch.from_numpy(expert_states(env.sim, seed)[0][-1])
             obs, _ = env.reset(seed=seed)
             policy.reset()
             policy._goal_from_observation(env_batch(obs, pre))
@@ -114,11 +146,14 @@ def run(
                 policy.observe(env_batch(obs, pre))
                 if t in steps_at:
                     cand, context, past = draw_candidates(policy, n, generator)
-                    row = probe_state(policy, pre, env, cand, context, past, settings, k)
+                    row = probe_state(policy, pre, env, cand, context, past, settings, k, goal_state)
                     rows.append({"seed": seed, "step": t, **row})
                     logger.info("seed %d step %d: %s", seed, t, {a: round(b, 3) for a, b in row.items()})
                 action = expert.act()
-                policy.record_action((torch.as_tensor(action, dtype=torch.float32)[None] - policy.action_mean) / policy.action_std)
+                policy.record_action(
+                    (torch.as_tensor(action, dtype=torch.float32)[None] - policy.action_mean)
+                    / policy.action_std
+                )
                 obs, _, terminated, _, _ = env.step(action)
                 if terminated:
                     break
@@ -127,7 +162,11 @@ def run(
 
     def mean(key):
         vals = [r[key] for r in rows if key in r and np.isfinite(r[key])]
-        return {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))} if vals else None
+        return (
+            {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
+            if vals
+            else None
+        )
 
     return {
         "task": task,
@@ -135,7 +174,18 @@ def run(
         "candidates": n,
         "top_k": k,
         "chance_top_k_overlap": k / n,
-        "overall": {key: mean(key) for key in ("spearman", "top_k_overlap", "gate_agreement", "model_gate_on", "true_contact")},
+        "overall": {
+            key: mean(key)
+            for key in (
+                "spearman",
+                "top_k_overlap",
+                "gate_agreement",
+                "model_gate_on",
+                "true_contact",
+                "true_vs_progress",
+                "model_vs_progress",
+            )
+        },
         "per_state": rows,
     }
 
@@ -161,7 +211,11 @@ def main(argv: list[str] | None = None) -> None:
         policy = FeelWorldPolicy.from_pretrained(args.policy_path).eval()
         pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(args.policy_path))
         cams = [F.camera_of(k) for k in policy.camera_keys]
-        hw = tuple(policy.config.input_features[policy.camera_keys[0]].shape[-2:]) if policy.camera_keys[0] in policy.config.input_features else (policy.config.sizes.image_size,) * 2
+        hw = (
+            tuple(policy.config.input_features[policy.camera_keys[0]].shape[-2:])
+            if policy.camera_keys[0] in policy.config.input_features
+            else (policy.config.sizes.image_size,) * 2
+        )
         a, _, b = args.seeds.partition(":")
         seeds = list(range(int(a), int(b))) if b else [int(x) for x in args.seeds.split(",")]
         taxels = tuple(int(x) for x in args.taxels.split("x"))

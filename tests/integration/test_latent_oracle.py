@@ -54,8 +54,9 @@ def test_imagined_latents_are_the_encoded_true_frames_and_the_twin_is_left_as_it
     for i in range(2):
         before.restore(env.sim)
         frames = []
-        for a in plan[i] * pol.action_std + pol.action_mean:
+        for k, a in enumerate(plan[i] * pol.action_std + pol.action_mean):
             env.sim.step(a.double().numpy())
+            assert np.array_equal(pred.privileged[i, k].numpy(), O.privileged(env.sim))  # the task progress read
             frames.append(env_batch(env._observation(), pre))
         batch = {k: torch.cat([f[k] for f in frames]).unsqueeze(0) for k in frames[0] if isinstance(frames[0][k], torch.Tensor)}
         enc = pol.world.encode(batch)

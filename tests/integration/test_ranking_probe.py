@@ -66,3 +66,7 @@ def test_one_probed_state_in_the_twin():
     row = report["per_state"][0]
     assert -1.0 <= row["spearman"] <= 1.0 and 0.0 <= row["top_k_overlap"] <= 1.0
     assert 0.0 <= row["gate_agreement"] <= 1.0
+    # The "perfect model" row: the true latent cost against the task progress toward the goal.
+    for key in ("true_vs_progress", "model_vs_progress"):
+        assert np.isnan(row[key]) or -1.0 <= row[key] <= 1.0
+    assert "true_vs_progress" in report["overall"]

@@ -1,0 +1,80 @@
+"""Can a visual encoder's latents rank a planner's candidates at all? The "perfect model" row.
+
+    python benchmarks/probe_latent_cost.py --dataset-root runs/chip/dataset --repo-id local/feelworld_closed_loop_chip \
+        --tactile-encoder runs/chip/tactile/tactile_encoder.safetensors --vision-encoder random enc_vjepa
+
+For each visual encoder (`random` = the preset's random initialisation, or a `feelworld-pretrain-
+visual` folder), a policy of the preset with that encoder and the given tactile encoder (raw
+latents, `normalize_latents=False`, so that no fitted statistics enter; the dataset gives the
+action statistics and features) goes through `feelworld-ranking-probe`'s states: candidates drawn
+as the CEM's first iteration, each rolled out in the twin, its true frames encoded, its true
+latent cost (Eq. 15, true contact as the gate) against the task progress (the oracle's privileged
+state cost toward the goal's state). Reported: the mean Spearman of true latent cost vs progress
+(`true_vs_progress`; a perfect model of the twin ranks as well as this, no better). The model's
+own ranks are of an untrained dynamics here and are not reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+import numpy as np
+import torch
+
+import lerobot_policy_feelworld  # noqa: F401
+from lerobot_feelworld import features as F
+from lerobot_feelworld.eval import ranking as R
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset-root", required=True)
+    ap.add_argument("--repo-id", required=True)
+    ap.add_argument("--tactile-encoder", required=True)
+    ap.add_argument("--vision-encoder", nargs="+", default=["random"], help="random or feelworld-pretrain-visual folders")
+    ap.add_argument("--preset", default="realtime_cpu")
+    ap.add_argument("--task", default="chip")
+    ap.add_argument("--seeds", default="500000,500001")
+    ap.add_argument("--steps", default="5,15,25,30")
+    ap.add_argument("--candidates", type=int, default=56)
+    ap.add_argument("--top-k", type=int, default=8)
+    ap.add_argument("--image-size", type=int, default=96)
+    ap.add_argument("--taxels", default="16x16")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    logging.basicConfig(level=logging.WARNING)
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+
+    meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
+    cams = [F.camera_of(k) for k in meta.features if k.startswith("observation.images.")]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    steps = [int(s) for s in args.steps.split(",")]
+    taxels = tuple(int(x) for x in args.taxels.split("x"))
+    out = {}
+    for enc in args.vision_encoder:
+        torch.manual_seed(0)
+        cfg = FeelWorldConfig(
+            preset=args.preset, device="cpu", cameras=cams, tactile_encoder=args.tactile_encoder,
+            vision_encoder=None if enc == "random" else enc, normalize_latents=False,
+        )  # fmt: skip
+        policy = make_policy(cfg, ds_meta=meta).eval()
+        pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+        rep = R.run(policy, pre, args.task, seeds, steps, args.candidates, args.top_k,
+                    (args.image_size, args.image_size), cams, taxels)  # fmt: skip
+        rows = [r["true_vs_progress"] for r in rep["per_state"] if np.isfinite(r["true_vs_progress"])]
+        out[enc] = {"true_vs_progress": rep["overall"]["true_vs_progress"], "per_state": [round(x, 3) for x in rows]}
+        print(enc, json.dumps(out[enc]), flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
