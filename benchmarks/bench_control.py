@@ -26,11 +26,9 @@ import lerobot_policy_feelworld  # noqa: F401
 from dataset_tools.record import contract_observation, policy_batch
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
-from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
-from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
 from lerobot_feelworld.robots.imeta_y1 import ImetaY1, ImetaY1Config
 
-from common import describe_device
+from common import describe_device, random_policy
 
 DEADLINE_S = 1 / 6
 
@@ -55,12 +53,7 @@ def build(args, preset: str, robot: ImetaY1):
     if args.cem_iterations:
         kw["cem_iterations"] = args.cem_iterations
     cfg = FeelWorldConfig(**kw)
-    unit = {"mean": torch.zeros(7), "std": torch.ones(7), "min": -torch.ones(7), "max": torch.ones(7)}
-    stats = {F.STATE_KEY: unit, F.ACTION_KEY: dict(unit)}
-    torch.manual_seed(0)
-    policy = FeelWorldPolicy(cfg, dataset_stats=stats).eval()
-    pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
-    return cfg, policy, pre, post
+    return (cfg, *random_policy(cfg))
 
 
 def run(args, preset: str) -> dict:

@@ -40,10 +40,8 @@ import torch
 import lerobot_policy_feelworld  # noqa: F401  (registers the env)
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
-from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
-from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
 
-from common import describe_device
+from common import describe_device, random_policy
 
 
 def build(args, env_cfg):
@@ -56,12 +54,7 @@ def build(args, env_cfg):
     if args.cem_horizon:
         kw["cem_horizon"] = args.cem_horizon
     cfg = FeelWorldConfig(**kw)
-    unit = {"mean": torch.zeros(7), "std": torch.ones(7), "min": -torch.ones(7), "max": torch.ones(7)}
-    stats = {F.STATE_KEY: unit, F.ACTION_KEY: dict(unit)}
-    torch.manual_seed(0)
-    policy = FeelWorldPolicy(cfg, dataset_stats=stats).eval()
-    pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
-    return cfg, policy, pre, post
+    return (cfg, *random_policy(cfg))
 
 
 def run(args) -> dict:

@@ -84,3 +84,17 @@ def hold_freed_memory() -> bool:
     return bool(mallopt(M_MMAP_THRESHOLD, HOLD_MMAP_THRESHOLD)) and bool(
         mallopt(M_TRIM_THRESHOLD, HOLD_TRIM_THRESHOLD)
     )
+
+
+def random_policy(cfg):
+    """A random-initialised (seed 0) policy of `cfg` in eval mode, with its processors, on unit
+    state and action statistics (speed does not depend on the weights or the statistics)."""
+    from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
+    from lerobot_feelworld.processor_feelworld import make_feelworld_pre_post_processors
+
+    unit = {"mean": torch.zeros(7), "std": torch.ones(7), "min": -torch.ones(7), "max": torch.ones(7)}
+    stats = {F.STATE_KEY: unit, F.ACTION_KEY: dict(unit)}
+    torch.manual_seed(0)
+    policy = FeelWorldPolicy(cfg, dataset_stats=stats).eval()
+    pre, post = make_feelworld_pre_post_processors(cfg, dataset_stats=stats)
+    return policy, pre, post

@@ -8,6 +8,7 @@ under bf16 autocast. Tiny random-initialised models: these check the arithmetic,
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -329,3 +330,19 @@ def test_mixed_multi_and_single_frame_steps_equal_the_plain_path():
                 assert cache.held() <= window - 1
         out[fast] = torch.cat(preds, dim=1)
     assert torch.allclose(out[True], out[False], atol=1e-5)
+
+
+@pytest.mark.e2e  # seconds: an env, a policy and four control steps
+def test_bench_eval_overhead_splits_the_loop():
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}", "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run(
+        [sys.executable, "bench_eval_overhead.py", "--steps", "6", "--size", "32", "--cem-samples", "8",
+         "--cem-iterations", "1", "--threads", "1"],
+        cwd=ROOT / "benchmarks", env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    start = proc.stdout.index("{")
+    report = json.loads(proc.stdout[start : proc.stdout.rindex("}") + 1])
+    assert report["cem"] == [8, 6, 8, 1] and report["steps"] == 6 and report["replans_timed"] == 2
+    per = report["per_replan_ms"]
+    assert per["cem"] > 0 and per["env_step"] > 0 and per["policy_outside_cem"] >= 0

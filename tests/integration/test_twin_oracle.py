@@ -123,6 +123,15 @@ def test_twin_oracle_under_lerobots_factory_plans_as_feelworld_oracle():
     np.testing.assert_array_equal(np.stack(got), np.float32(np.stack(ref["actions"])))
 
 
+def test_twin_oracle_defaults_are_feelworld_oracles_measured_protocol():
+    cfg = lerobot_policy_feelworld.TwinOracleConfig()
+    p = O.Protocol()
+    for name in O.Protocol.__dataclass_fields__:
+        if name != "episode_length":  # the env's, under lerobot-eval
+            assert getattr(cfg, name) == getattr(p, name), name
+    assert cfg.state_weights == list(O.StateWeights().__dict__.values())
+
+
 def test_twin_oracle_refuses_what_it_cannot_plan_with():
     from lerobot.policies.factory import make_policy
 
