@@ -12,6 +12,19 @@ latent cost (Eq. 15, true contact as the gate) against the task progress (the or
 state cost toward the goal's state). Reported: the mean Spearman of true latent cost vs progress
 (`true_vs_progress`; a perfect model of the twin ranks as well as this, no better). The model's
 own ranks are of an untrained dynamics here and are not reported.
+
+Seen on this 2-core CPU (chip; the closed-loop CPU recipe's dataset, 24 demos at 96 px, for the
+action statistics and its pretrained tactile encoder; realtime_cpu preset, 64 px encoder input,
+2 x 2 pooled tokens; seeds 500000-500001 at control steps 5, 15, 25, 30; 56 candidates, H 6):
+
+| visual encoder | true latent cost vs progress, mean Spearman [min, max] | per state (seed 500000 steps 5-30, then 500001) |
+| --- | --- | --- |
+| random-initialised | 0.358 [-0.122, 0.735] | 0.708 0.545 -0.122 -0.056 / 0.735 0.719 -0.114 0.449 |
+| feelworld-pretrain-visual, vjepa, 1000 steps on 36 chip demos | 0.315 [-0.121, 0.781] | 0.481 0.568 -0.121 -0.054 / 0.491 0.781 -0.081 0.453 |
+| feelworld-pretrain-visual, sigreg, 1000 steps | 0.096 [-0.297, 0.525] | 0.220 0.310 -0.217 -0.142 / -0.297 0.490 -0.120 0.525 |
+
+Neither pretraining raises the row (the issue's target is 0.7). The states where every encoder
+ranks against progress are those near the grasp (steps 25 and 30).
 """
 
 from __future__ import annotations
