@@ -45,7 +45,7 @@ def test_one_goal_from_files_equals_set_goal(tmp_path):
 
 def test_numbered_folders_are_a_schedule_in_numeric_order(tmp_path):
     batch = training_batch(tiny_policy().config, batch=1)
-    frames = {0: 2, 1: 3, 10: 4}  # "10" after "1" (numeric, not text, order)
+    frames = {0: 2, 2: 3, 10: 4}  # "10" after "2" (numeric order; as text it would come first)
     for k, t in frames.items():
         _write_entry(tmp_path / "goal" / str(k), observation(batch, t))
     pol = tiny_policy(goal_image_dir=str(tmp_path / "goal"), goal_schedule="every:1", goal_budget=1)
