@@ -553,9 +553,12 @@ def figure(rep: dict[str, Any], path: Path, n_timelines: int = 3) -> Path:
     fig, ax = plt.subplots(2, 3, figsize=(16, 8))
     names = list(P)
     rates = [P[p]["success_rate"] for p in names]
-    err = np.array(
-        [[P[p]["success_rate"] - P[p]["ci95"][0], P[p]["ci95"][1] - P[p]["success_rate"]] for p in names]
-    ).T
+    # Clipped at 0: at 10 / 10 the Wilson upper bound can round to just below the rate.
+    err = np.clip(
+        np.array([[P[p]["success_rate"] - P[p]["ci95"][0], P[p]["ci95"][1] - P[p]["success_rate"]] for p in names]).T,
+        0.0,
+        None,
+    )
     ax[0, 0].bar(names, rates, yerr=err, capsize=4, color="tab:blue", label="twin")
     paper = [PAPER_TABLE_III.get(p, {}).get(rep["task"], np.nan) for p in names]
     ax[0, 0].scatter(names, paper, color="tab:red", zorder=3, label="paper (real robot)")

@@ -275,3 +275,11 @@ def test_verdict_says_when_the_gate_was_always_on_and_plans_matched_naive(tmp_pa
     )
     rep = R.build_report(run)
     assert not any("every imagined step" in v or "same costs" in v for v in rep["verdict"])
+
+
+def test_figure_draws_a_planner_at_ten_of_ten(tmp_path):
+    # Wilson's upper bound for 10 / 10 rounds to 0.9999999999999999, below the rate itself.
+    assert R.wilson_interval(10, 10)[1] < 1.0
+    run = _run_folder(tmp_path, ["success"] * 10, ["timeout"] * 10)
+    R.write_report(run)
+    assert (run / "report.png").stat().st_size > 0
