@@ -159,6 +159,17 @@ class TwinOracle:
         return samples
 
 
+def env_batch(obs: dict, pre) -> dict[str, Tensor]:
+    """One env observation -> the policy's pre-processed batch of one (as `lerobot-eval`)."""
+    from lerobot.envs.utils import preprocess_observation
+
+    batched = {
+        k: (np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()})
+        for k, v in obs.items()
+    }
+    return pre(preprocess_observation(batched))
+
+
 @dataclass
 class LatentPrediction:
     """What the twin shows for each candidate, in a checkpoint's latent space: visual latents
@@ -190,8 +201,6 @@ class LatentTwinOracle:
 
     @torch.no_grad()
     def imagine(self, snapshot: TwinSnapshot, plan: Tensor) -> LatentPrediction:
-        from lerobot_feelworld.eval.ranking import env_batch
-
         sim = self.env.sim
         actions = plan.detach().cpu().float() * self.action_std + self.action_mean  # dataset units
         visual, tactile, contact, slip, states = [], [], [], [], []
@@ -241,8 +250,6 @@ def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 
     """One closed-loop episode of `policy`'s own planner with the twin as its dynamics in the
     checkpoint's latent space (`LatentTwinOracle`): the policy encodes the env's observations and
     its goal (the env's `goal_from_expert` schedule) and plans as under `lerobot-eval`."""
-    from lerobot_feelworld.eval.ranking import env_batch
-
     obs, _ = env.reset(seed=seed)
     policy.reset()
     oracle = LatentTwinOracle(policy.world, env, pre, policy.action_mean, policy.action_std)

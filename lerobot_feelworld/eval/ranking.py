@@ -29,21 +29,11 @@ from torch import Tensor
 
 from lerobot_feelworld import features as F
 from lerobot_feelworld.cli_common import log_to_console, one_line_errors
+from lerobot_feelworld.eval.oracle import env_batch
 from lerobot_feelworld.planning.cem import clip_sequences
 from lerobot_feelworld.planning.costs import planning_cost
 
 logger = logging.getLogger(__name__)
-
-
-def env_batch(obs: dict, pre) -> dict[str, Tensor]:
-    """One env observation -> the policy's pre-processed batch of one (as `lerobot-eval`)."""
-    from lerobot.envs.utils import preprocess_observation
-
-    batched = {
-        k: (np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()})
-        for k, v in obs.items()
-    }
-    return pre(preprocess_observation(batched))
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
