@@ -494,8 +494,9 @@ class ImetaHdf5Reader:
                         times=_times(f, path, L.timestamps_tactile(sensor), n, pfield, raw_fps),
                     )
             if not has_times and self.frame0 == "auto" and origin == "real":
-                # every camera, not only the wanted ones, must show the copy
-                all_bytes += [list(f[L.image_path(c)][()]) for c in available if c not in wanted]
+                # every camera, not only the wanted ones, must show the copy: the rule reads
+                # rows 0-2 only, so only those are read of the cameras not converted
+                all_bytes += [list(f[L.image_path(c)][:3]) for c in available if c not in wanted]
         raw = RawEpisode(
             source=src,
             task=task,

@@ -43,6 +43,7 @@ from lerobot_feelworld.cli_common import (
     one_line_errors,
     policy_overrides,
 )
+from lerobot_feelworld.eval.protocol import Protocol, StateWeights
 from lerobot_feelworld.goals import GoalStore, parse_schedule, schedule_frames
 from lerobot_feelworld.planning.costs import planning_cost
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
@@ -59,31 +60,11 @@ logger = logging.getLogger(__name__)
 # (the arm's noise in the tool and orientation terms picks the elites; the gripper dimension
 # drifts; see the project notes); opening 10 succeeded on the five seeds where 3 had failed.
 STATE_DIM = 13
-
-
-@dataclass(frozen=True)
-class StateWeights:
-    """Weights of the state cost's parts: per cm of the tool point and of the opening, per rad of
-    the tool's axes (the object's position weighs 1 per cm)."""
-
-    tool: float = 3.0
-    opening: float = 10.0
-    orientation: float = 3.0
-
-    @classmethod
-    def parse(cls, text: str) -> StateWeights:
-        parts = text.split(",")
-        try:
-            values = [float(v) for v in parts]
-        except ValueError:
-            values = []
-        if len(values) != 3 or any(v <= 0 for v in values):
-            raise ValueError(f"--weights takes three positive numbers TOOL,OPENING,ORIENTATION, got {text!r}")
-        return cls(*values)
 TERMINAL = ("success", "broken", "bruised", "jammed")
+DEFAULT_WEIGHTS = StateWeights()  # the measured weights (`StateWeights`'s defaults)
 
 
-def privileged(sim, w: StateWeights = StateWeights()) -> np.ndarray:
+def privileged(sim, w: StateWeights = DEFAULT_WEIGHTS) -> np.ndarray:
     """s = (tool point, gripper opening, object position, the tool's orientation), weighted (13,)."""
     tcp, rot = sim.tcp()
     opening_cm = 0.1 * w.opening * float(sim.state()[-1])
@@ -115,7 +96,7 @@ class TwinOracle:
         sim,
         action_mean: Tensor | None = None,
         action_std: Tensor | None = None,
-        weights: StateWeights = StateWeights(),
+        weights: StateWeights = DEFAULT_WEIGHTS,
     ):
         self.sim = sim
         self.weights = weights
@@ -275,7 +256,7 @@ def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 
 
 
 def expert_run(
-    sim, seed: int, max_steps: int = 80, weights: StateWeights = StateWeights()
+    sim, seed: int, max_steps: int = 80, weights: StateWeights = DEFAULT_WEIGHTS
 ) -> tuple[list[np.ndarray], list[np.ndarray], str]:
     """The privileged state after each control step of the scripted expert on `seed`, its actions
     and its outcome."""
@@ -294,7 +275,7 @@ def expert_run(
 
 
 def expert_states(
-    sim, seed: int, max_steps: int = 80, weights: StateWeights = StateWeights()
+    sim, seed: int, max_steps: int = 80, weights: StateWeights = DEFAULT_WEIGHTS
 ) -> tuple[list[np.ndarray], str]:
     """The privileged state after each control step of the scripted expert on `seed`."""
     states, _, outcome = expert_run(sim, seed, max_steps, weights)
@@ -310,28 +291,6 @@ def action_stats(sim, seeds: list[int]) -> tuple[Tensor, Tensor]:
     return mean, std.clamp(min=1e-8)
 
 
-@dataclass
-class Protocol:
-    """The planning protocol measured: the policy's knobs, by the config's names."""
-
-    goal_schedule: str = "every:3"
-    goal_budget: int = 4
-    goal_reach: float = 0.25  # mean |s - g| of the weighted state
-    cem_samples: int = 48
-    cem_horizon: int = 4
-    cem_elites: int = 8
-    cem_iterations: int = 4
-    cem_init_std: float = 0.3  # in `cem_init_std_unit`s
-    cem_init_std_unit: str = (
-        "normalised"  # of the expert demonstrations' action std, or "step" (the per-step bound)
-    )
-    cem_min_std: float = 0.05  # normalised
-    cem_return: str = "best"
-    cem_warm_start: bool = False
-    n_action_steps: int = 2
-    episode_length: int = 50
-
-
 class OraclePlanner:
     """The receding-horizon loop of the oracle on one episode of `sim`: the goal schedule from the
     scripted expert's run on the episode's `seed`, then one CEM plan through `TwinOracle` every
@@ -345,7 +304,7 @@ class OraclePlanner:
         seed: int,
         p: Protocol,
         stats: tuple[Tensor, Tensor] | None = None,
-        weights: StateWeights = StateWeights(),
+        weights: StateWeights = DEFAULT_WEIGHTS,
     ):
         self.sim, self.p, self.weights = sim, p, weights
         self.expert_states, self.expert_outcome = expert_states(sim, seed, weights=weights)
@@ -417,7 +376,7 @@ def run_episode(
     p: Protocol,
     sim=None,
     stats: tuple[Tensor, Tensor] | None = None,
-    weights: StateWeights = StateWeights(),
+    weights: StateWeights = DEFAULT_WEIGHTS,
 ) -> dict:
     """One closed-loop episode of the oracle planner on the twin's `seed`.
 

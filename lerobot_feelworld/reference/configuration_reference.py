@@ -7,12 +7,13 @@ by which `make_policy` finds the policy class and its processors.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 
 from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.eval.protocol import Protocol, StateWeights
 
 # The observation key of the env's privileged expert action (`sim.config.EXPERT_ACTION_KEY`).
 EXPERT_ACTION_KEY = "observation.expert_action"
@@ -66,25 +67,26 @@ class TwinOracleConfig(_ReferenceConfig):
     private copy of the twin restored from the env's `observation.twin_state`
     (`--env.twin_state=true`) at every step, with the privileged `state` cost against the
     scripted expert's states on the episode's own seed. The upper bound of a planning protocol
-    in Table III. The defaults are `feelworld-oracle`'s measured protocol (eval.oracle.Protocol)."""
+    in Table III. The defaults are `feelworld-oracle`'s measured protocol (`eval.protocol.Protocol`)."""
 
     task: str = "chip"  # the env's task (checked against the channel)
     cost: str = "state"  # the privileged state cost (a `latent` cost is not built yet)
-    goal_schedule: str = "every:3"
-    goal_budget: int = 4
-    goal_reach: float = 0.25
-    cem_samples: int = 48
-    cem_horizon: int = 4
-    cem_elites: int = 8
-    cem_iterations: int = 4
-    cem_init_std: float = 0.3
-    cem_init_std_unit: str = "normalised"
-    cem_min_std: float = 0.05
-    cem_return: str = "best"
-    cem_warm_start: bool = False
-    n_action_steps: int = 2
+    # The protocol's knobs, by the policy config's names; defaults from `eval.protocol.Protocol`.
+    goal_schedule: str = Protocol.goal_schedule
+    goal_budget: int = Protocol.goal_budget
+    goal_reach: float = Protocol.goal_reach
+    cem_samples: int = Protocol.cem_samples
+    cem_horizon: int = Protocol.cem_horizon
+    cem_elites: int = Protocol.cem_elites
+    cem_iterations: int = Protocol.cem_iterations
+    cem_init_std: float = Protocol.cem_init_std
+    cem_init_std_unit: str = Protocol.cem_init_std_unit
+    cem_min_std: float = Protocol.cem_min_std
+    cem_return: str = Protocol.cem_return
+    cem_warm_start: bool = Protocol.cem_warm_start
+    n_action_steps: int = Protocol.n_action_steps
     # The state cost's weights per cm of tool point and opening and per rad of the tool's axes.
-    state_weights: list[float] = field(default_factory=lambda: [3.0, 10.0, 3.0])
+    state_weights: list[float] = field(default_factory=lambda: list(astuple(StateWeights())))
     # Seeds of the scripted expert's runs whose action statistics normalise the plan (as a
     # demonstration dataset's statistics do the learned policy's); keep them apart from eval seeds.
     stats_seeds: list[int] = field(default_factory=lambda: list(range(8)))
