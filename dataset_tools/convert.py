@@ -59,6 +59,7 @@ from .episode import EpisodeSpec, PreparedEpisode, check_schema, label_totals, p
 from .errors import RawDataError
 from .imeta_hdf5 import COLOUR_ORDERS, FRAME0_MODES
 from .journal import (
+    EpisodeCheckError,
     WriterSession,
     file_identity,
 )
@@ -460,12 +461,38 @@ def convert(cfg: ConvertConfig) -> ConversionReport:
     report = ConversionReport(root=str(cfg.dataset_root), ignored=ignored)
     identities = {p.name: file_identity(p) for p in sources}
     with quiet_video_encoder(cfg.verbose):  # the writer's encoders and the v2.1 export's
-        with _session(cfg, identities) as session:
-            todo = _pending(session, sources, report)
-            _write_episodes(cfg, session, sources, todo, report)
+        try:
+            session = _write_session(cfg, identities, sources, report)
+        except EpisodeCheckError as e:
+            if not cfg.streaming_encoding:
+                raise
+            # The streaming encoder dropped a frame (it does under CPU load); the episodes since
+            # the last commit were rolled back. Encoding at save_episode drops nothing.
+            logger.warning("%s; writing them again without streaming encoding", e)
+            cfg = dataclasses.replace(cfg, streaming_encoding=False)
+            session = _write_session(cfg, identities, sources, report)
         report.seconds = time.perf_counter() - t0
         _finish(cfg, session, report)
     return report
+
+
+def _write_session(
+    cfg: ConvertConfig, identities: dict[str, str], sources: list[Path], report: ConversionReport
+) -> WriterSession:
+    """One writing run: every source not yet committed. On `EpisodeCheckError` the report keeps
+    only the episodes that stayed committed, so a second run adds the rolled-back ones again."""
+    before = len(report.converted)  # committed by an earlier run of this call
+    try:
+        with _session(cfg, identities) as session:
+            todo = _pending(session, sources, report)
+            report.already_done = len(sources) - len(todo) - before
+            _write_episodes(cfg, session, sources, todo, report)
+    except EpisodeCheckError:
+        kept = session.done
+        report.converted = [r for r in report.converted if r["name"] in kept]
+        report.raw_frames_converted = sum(r["raw_frames"] for r in report.converted)
+        raise
+    return session
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -1,7 +1,8 @@
 """Every video frame is checked against the table before an episode is committed
 (`video_check.check_episode_videos` through `WriterSession(check_episodes=...)`): a frame dropped
 by LeRobot's streaming encoder (its queue full under CPU load) stops the run with the episode
-rolled back, and a rerun writes it again instead of skipping it as converted."""
+rolled back; the converter writes it again without streaming encoding, and where that fails too a
+rerun writes it again instead of skipping it as converted."""
 
 from __future__ import annotations
 
@@ -71,21 +72,63 @@ def test_window_and_compare_by_hand():
     assert compare_frames(late, 4 / fps, table, fps) is None
 
 
-def test_a_dropped_frame_is_not_committed_and_a_rerun_repairs_it(tmp_path, drop_frame):
+def _frames_are_their_own(ds, episode):
+    """Every frame of `episode` shows its own raw frame (colour 10 * t in red): none shifted."""
+    for k in range(FRAMES):
+        item = ds[episode * FRAMES + k]
+        t = int(frame_of(item[F.STATE_KEY].numpy()))
+        assert t == 5 * k
+        red = float(item[F.image_key("cam_high")][0].mean()) * 255
+        assert abs(red - min(10 * t, 255)) < 12, f"frame {k}: red {red:.0f}, expected {10 * t}"
+
+
+def test_a_dropped_frame_is_rolled_back_and_written_again_without_streaming(tmp_path, drop_frame, caplog):
+    """The converter does not stop on a dropped frame: the episodes since the last commit are
+    rolled back and written again with encoding at save_episode, which drops nothing."""
     raw, root = _raw(tmp_path), tmp_path / "ds"
     drop_frame["drop"] = FRAMES + 3  # episode 1, frame 3
+    with caplog.at_level("WARNING"):
+        report = convert(_cfg(raw, root))
+    warned = [r.getMessage() for r in caplog.records if "without streaming encoding" in r.getMessage()]
+    assert len(warned) == 1 and "episode 1 'observation.images.cam_high'" in warned[0]
+    assert f"expected {FRAMES} frames (one per table row), found {FRAMES - 1}" in warned[0]
+    # Episodes 0 and 1 went through the streaming encoder; the second run fed it nothing.
+    assert drop_frame["n"] == 2 * FRAMES
+    assert report.already_done == 0 and [c["name"] for c in report.converted] == [
+        "episode_0.hdf5",
+        "episode_1.hdf5",
+        "episode_2.hdf5",
+    ]
+    assert report.raw_frames_converted == 3 * T and report.episodes == 3
+    assert [ep["name"] for ep in Journal.load(root).episodes] == [f"episode_{i}.hdf5" for i in range(3)]
+    assert check_episode_videos(root) == []
+    ds = LeRobotDataset("t/vc", root=root)
+    assert ds.num_episodes == 3 and ds.num_frames == 3 * FRAMES
+    _frames_are_their_own(ds, 1)
+
+
+def test_episodes_failing_the_check_twice_are_not_committed_and_a_rerun_repairs_them(tmp_path, monkeypatch):
+    raw, root = _raw(tmp_path), tmp_path / "ds"
+    import dataset_tools.convert as conv
+
+    calls = []
+
+    def always_episode_1(root_, episodes):
+        calls.append(list(episodes))
+        return ["episode 1 'observation.images.cam_high': expected 8 frames, found 7"] if 1 in episodes else []
+
+    monkeypatch.setattr(conv, "check_episode_videos", always_episode_1)
     with pytest.raises(EpisodeCheckError) as e:
         convert(_cfg(raw, root))
+    assert calls == [[0], [1], [1]]  # the second run starts at the rolled-back episode
     msg = str(e.value)
-    assert "episode_1.hdf5" in msg and "episode 1 'observation.images.cam_high'" in msg
-    assert f"expected {FRAMES} frames (one per table row), found {FRAMES - 1}" in msg
-    assert "Rerun" in msg and "\n" not in msg
+    assert "episode_1.hdf5" in msg and "Rerun" in msg and "\n" not in msg
     # Only episode 0 was committed; the dataset on disk is episode 0 alone.
     assert [ep["name"] for ep in Journal.load(root).episodes] == ["episode_0.hdf5"]
     assert check_episode_videos(root) == []
     assert LeRobotDataset("t/vc", root=root).num_episodes == 1
 
-    drop_frame["drop"] = None
+    monkeypatch.setattr(conv, "check_episode_videos", check_episode_videos)
     report = convert(_cfg(raw, root))
     assert report.already_done == 1 and [c["name"] for c in report.converted] == [
         "episode_1.hdf5",
@@ -94,13 +137,7 @@ def test_a_dropped_frame_is_not_committed_and_a_rerun_repairs_it(tmp_path, drop_
     assert check_episode_videos(root) == []
     ds = LeRobotDataset("t/vc", root=root)
     assert ds.num_episodes == 3 and ds.num_frames == 3 * FRAMES
-    # Every frame of episode 1 shows its own raw frame (colour 10 * t in red): none shifted.
-    for k in range(FRAMES):
-        item = ds[FRAMES + k]
-        t = int(frame_of(item[F.STATE_KEY].numpy()))
-        assert t == 5 * k
-        red = float(item[F.image_key("cam_high")][0].mean()) * 255
-        assert abs(red - min(10 * t, 255)) < 12, f"frame {k}: red {red:.0f}, expected {10 * t}"
+    _frames_are_their_own(ds, 1)
 
 
 def test_verify_checks_every_frame_of_committed_episodes(tmp_path, drop_frame):
