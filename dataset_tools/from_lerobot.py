@@ -27,7 +27,6 @@ import argparse
 import hashlib
 import json
 import logging
-import re
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -36,6 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld import folded
+from lerobot_feelworld.folded import FoldedLayout
 from lerobot_feelworld.video import decode_episode, video_backend
 
 from .conversion import CONVERSION_ERRORS, ConversionReport, episode_meta, quiet_video_encoder, verify
@@ -51,82 +52,15 @@ TOOL = "feelworld-convert --from-lerobot"
 INFO = "meta/info.json"
 # LeRobot's own per-frame columns (lerobot.utils.constants.DEFAULT_FEATURES): written by the writer.
 DEFAULT_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
-_TACTILE_NAME = re.compile(
-    re.escape(F.FOLDED_TACTILE_PREFIX) + r"(?P<sensor>.+)\.p(?P<point>\d+)\.(?P<axis>[xyz])\.pos$"
-)
-
-
-@dataclass
-class FoldedLayout:
-    """Where each contract value sits in a folded `observation.state` (column indices)."""
-
-    joints: np.ndarray  # (7,)
-    tactile: dict[str, np.ndarray]  # sensor -> (3N,), point-major x, y, z
-    contact: int
-    slip: int
-
-    @property
-    def points(self) -> dict[str, int]:
-        return {s: len(idx) // 3 for s, idx in self.tactile.items()}
 
 
 def parse_folded_state(names: list[str], source: str | Path) -> FoldedLayout:
-    """The layout of a folded state from its per-value names (`features.folded_state_names`), in
+    """The layout of a folded state from its per-value names (`folded.parse_folded_state`), in
     any order; `RawDataError` naming `source` and the field where a name is missing or unknown."""
-    fld = f"features['{F.STATE_KEY}'].names"
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise RawDataError(source, fld, "a list of per-value names", f"{names!r:.80}")
-    pos = {n: i for i, n in enumerate(names)}
-    if len(pos) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise RawDataError(source, fld, "distinct names", f"'{dup}' more than once")
-    missing = [n for n in (*F.JOINT_NAMES, F.FOLDED_CONTACT_NAME, F.FOLDED_SLIP_NAME) if n not in pos]
-    if missing:
-        raise RawDataError(
-            source,
-            fld,
-            f"the imeta_y1 robot's folded names ({', '.join(F.JOINT_NAMES[:2])} ..., "
-            f"{F.FOLDED_TACTILE_PREFIX}<sensor>.p000.x.pos ..., {F.FOLDED_CONTACT_NAME}, {F.FOLDED_SLIP_NAME})",
-            f"no {', '.join(missing[:3])}",
-        )
-    points: dict[str, dict[tuple[int, str], int]] = {}
-    for n, i in pos.items():
-        m = _TACTILE_NAME.match(n)
-        if m:
-            points.setdefault(m["sensor"], {})[(int(m["point"]), m["axis"])] = i
-        elif n not in F.JOINT_NAMES and n not in (F.FOLDED_CONTACT_NAME, F.FOLDED_SLIP_NAME):
-            raise RawDataError(
-                source,
-                fld,
-                f"joint, '{F.FOLDED_TACTILE_PREFIX}<sensor>.pNNN.<x|y|z>.pos', contact or slip names",
-                f"'{n}'",
-            )
-    if not points:
-        raise RawDataError(
-            source,
-            fld,
-            f"tactile values '{F.FOLDED_TACTILE_PREFIX}<sensor>.pNNN.<x|y|z>.pos' (the robot's tactile sensors)",
-            f"none among {len(names)} names",
-        )
-    tactile = {}
-    for sensor, got in points.items():
-        n_points = max(p for p, _ in got) + 1
-        want = F.folded_tactile_names(sensor, n_points)
-        absent = [w for w in want if w not in pos]
-        if absent or len(got) != 3 * n_points:
-            raise RawDataError(
-                source,
-                fld,
-                f"{3 * n_points} values of sensor '{sensor}' (x, y, z of points 0..{n_points - 1})",
-                f"no {absent[0]}" if absent else f"{len(got)} values",
-            )
-        tactile[sensor] = np.array([pos[w] for w in want], np.int64)
-    return FoldedLayout(
-        joints=np.array([pos[n] for n in F.JOINT_NAMES], np.int64),
-        tactile=tactile,
-        contact=pos[F.FOLDED_CONTACT_NAME],
-        slip=pos[F.FOLDED_SLIP_NAME],
-    )
+    try:
+        return folded.parse_folded_state(names)
+    except folded.FoldedStateError as e:
+        raise RawDataError(source, e.field, e.expected, e.found) from None
 
 
 @dataclass

@@ -8,17 +8,21 @@ config is never rewritten at run time.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, fields, replace
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld import folded
 from lerobot_feelworld.goals import parse_schedule
 from lerobot_feelworld.planning.costs import COSTS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
 from lerobot_feelworld.world_model.kernels import PRECISIONS
+
+logger = logging.getLogger(__name__)
 
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
 # Settings of one deployment, not of the model: left out of saved checkpoints (`for_checkpoint`).
@@ -419,6 +423,34 @@ class FeelWorldConfig(PreTrainedConfig):
 
     def get_scheduler_preset(self) -> None:
         return None
+
+    def set_dataset_feature_metadata(self, dataset_features: dict) -> None:
+        """LeRobot's `make_policy` calls this with the dataset's features, names included, after it
+        set `input_features` from their shapes. A dataset recorded by stock `lerobot-record` /
+        `lerobot-rollout` (tactile, contact and slip folded into `observation.state`) is recognised
+        by those names and trains as it is: the inputs become the contract's (`folded`), and the
+        pre-processor splits each batch's state into them."""
+        try:
+            layout = folded.dataset_layout(dataset_features)
+        except folded.FoldedStateError as e:
+            raise ValueError(f"dataset {e}") from None
+        if layout is None:
+            return
+        state = self.input_features.get(F.STATE_KEY)
+        if state is not None and tuple(state.shape) not in ((layout.width,), (len(layout.joints),)):
+            raise ValueError(
+                f"the dataset's folded '{F.STATE_KEY}' has {layout.width} values, the policy's inputs say "
+                f"{tuple(state.shape)}"
+            )
+        self.input_features = folded.unfolded_input_features(self.input_features, layout)
+        logger.info(
+            "'%s' holds the tactile data folded in (%d values, stock lerobot-record layout): training on "
+            "the joints (%d), %s and the contact and slip labels, split by the pre-processor",
+            F.STATE_KEY,
+            layout.width,
+            len(layout.joints),
+            ", ".join(f"{s} ({n} points)" for s, n in layout.points.items()),
+        )
 
     def validate_features(self) -> None:
         images = [k for k in self.input_features if k.startswith(F.IMAGE_PREFIX)]

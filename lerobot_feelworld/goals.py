@@ -20,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld import folded
 from lerobot_feelworld.observation_guard import check_finite
 from lerobot_feelworld.world import Goal
 
@@ -164,7 +165,7 @@ def goal_from_dataset(
     n = ds.num_frames
     if not -n <= frame < n:
         raise IndexError(f"goal frame {frame} is outside episode {episode} of {root or repo_id} ({n} frames)")
-    item = ds[frame % n]
+    item = folded.unfold_item(ds[frame % n], folded.dataset_layout(ds.meta.features))
     missing = [k for k in keys if k not in item]
     if missing:
         raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
@@ -241,13 +242,16 @@ def goal_schedule_from_dataset(
     """The observations `keys` of the frames `schedule_frames` picks from an episode of a LeRobot
     dataset (`episode=None`: chosen as `goal_from_dataset` does)."""
     ds, episode, why = _goal_episode(repo_id, root, episode)
+    layout = folded.dataset_layout(ds.meta.features)  # a stock-recorded dataset: split its state
     table = ds.hf_dataset.with_format("numpy")
-    contact = table[F.CONTACT_KEY] if F.CONTACT_KEY in ds.meta.features else None
-    gripper = np.asarray(table[F.STATE_KEY])[:, GRIPPER_INDEX] if F.STATE_KEY in ds.meta.features else None
+    columns = {k: table[k] for k in (F.CONTACT_KEY, F.STATE_KEY) if k in ds.meta.features}
+    columns = folded.unfold_item({k: np.asarray(v) for k, v in columns.items()}, layout)
+    contact = columns.get(F.CONTACT_KEY)
+    gripper = columns[F.STATE_KEY][:, GRIPPER_INDEX] if F.STATE_KEY in columns else None
     frames = schedule_frames(schedule, ds.num_frames, contact, gripper)
     out = []
     for frame in frames:
-        item = ds[frame]
+        item = folded.unfold_item(ds[frame], layout)
         missing = [k for k in keys if k not in item]
         if missing:
             raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")

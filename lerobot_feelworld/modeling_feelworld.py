@@ -20,7 +20,7 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from lerobot_feelworld import checkpoint, latent_cache, plan_timing
+from lerobot_feelworld import checkpoint, folded, latent_cache, plan_timing
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.goals import GoalStore
@@ -73,7 +73,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         # in the checkpoint's latent space (`eval.oracle.LatentTwinOracle`). Evaluation only.
         self.planning_world = None
         if dataset_stats is not None:
-            self._set_stats(dataset_stats)
+            self._set_stats(folded.contract_stats(dataset_stats, self.config.input_features[F.STATE_KEY].shape[0]))
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
             self.check_latent_cache(Path(dataset_meta.root))
         self.reset()

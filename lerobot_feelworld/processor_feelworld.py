@@ -24,6 +24,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 from torch import Tensor
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld import folded
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.features import is_normalised_key
 
@@ -156,6 +157,9 @@ def make_feelworld_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
+    state = config.input_features.get(F.STATE_KEY)
+    # A folded state (stock-recorded datasets) is split before normalising: the joints' statistics.
+    dataset_stats = folded.contract_stats(dataset_stats, state.shape[0] if state is not None else F.STATE_DIM)
     steps = make_default_policy_processor_steps(config, dataset_stats)
     normalised = {
         k: ft for k, ft in {**config.input_features, **config.output_features}.items() if is_normalised_key(k)

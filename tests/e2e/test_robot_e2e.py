@@ -2,7 +2,8 @@
 
 1. `feelworld-record` and stock `lerobot-record` record two demonstrations each with the scripted
    teleoperator;
-2. stock `lerobot-train --policy.type=feelworld` trains a `tiny` policy for two steps on the first;
+2. stock `lerobot-train --policy.type=feelworld` trains a `tiny` policy for two steps on the first,
+   and on the stock recorder's dataset as it is (the folded state split by the pre-processor);
 3. stock `lerobot-rollout --strategy.type=episodic` runs one short episode with it (the folded
    state is split back by the pre-processor), and `feelworld-record --policy.path` records one
    rollout with the planner fields;
@@ -189,7 +190,9 @@ def test_feelworld_record_demos_reopen_equal_to_the_twin(demos):
     assert any(float(f[F.CONTACT_KEY].reshape(-1)[0]) == 1.0 for f in (ds[i] for i in range(len(ds))))
 
 
-def test_stock_lerobot_record_with_the_scripted_teleop(work):
+@pytest.fixture(scope="module")
+def stock_demos(work):
+    """Two demonstrations recorded by stock `lerobot-record` (tactile folded into the state)."""
     root = work / "stock_demos"
     run_logged(
         [
@@ -205,13 +208,53 @@ def test_stock_lerobot_record_with_the_scripted_teleop(work):
         ],
         work / "stock_demos.log",
     )
-    ds = _reopen("stock_demos", root)
+    return root
+
+
+def test_stock_lerobot_record_with_the_scripted_teleop(stock_demos):
+    ds = _reopen("stock_demos", stock_demos)
     assert ds.meta.total_episodes == 2
     names = ds.features[F.STATE_KEY]["names"]
     assert names == flat_state_layout(list(F.DEFAULT_TACTILE_SENSORS), N)
     frames = _episodes(ds)[0]
 
     _replay(frames, 0, _check_folded(names))
+
+
+def test_stock_recorded_dataset_trains_as_it_is(work, stock_demos):
+    """Stock `lerobot-train --policy.type=feelworld` on the stock recorder's folded dataset: the
+    checkpoint's inputs are the contract's, its normaliser holds the joints' statistics, and its
+    pre-processor splits a folded state again (what `lerobot-rollout` sends)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+
+    out = work / "train_stock"
+    flags = tiny_train_flags("local/stock_demos", stock_demos, out)
+    log = run_logged(
+        [str(BIN / "lerobot-train"), *flags, f"--policy.cameras={json.dumps(CAMS)}"], work / "train_stock.log"
+    )
+    assert "holds the tactile data folded in" in log
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    cfg = FeelWorldConfig.from_pretrained(ckpt)
+    assert tuple(cfg.input_features[F.STATE_KEY].shape) == (7,)
+    assert {k for k in cfg.input_features if F.is_tactile_key(k)} == {
+        F.tactile_key(s) for s in F.DEFAULT_TACTILE_SENSORS
+    }
+    pre, _ = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
+    ds = _reopen("stock_demos", stock_demos)
+    mean = np.asarray(ds.meta.stats[F.STATE_KEY]["mean"], np.float32)
+    norm = next(s for s in pre.steps if type(s).__name__ == "NormalizerProcessorStep")
+    np.testing.assert_allclose(norm.state_dict()[f"{F.STATE_KEY}.mean"].numpy(), mean[:7], rtol=1e-6)
+    item = ds[5]
+    got = pre({k: v for k, v in item.items() if k.startswith("observation.")})
+    names = ds.features[F.STATE_KEY]["names"]
+    s = F.DEFAULT_TACTILE_SENSORS[1]
+    idx = [names.index(n) for n in F.folded_tactile_names(s, N)]
+    np.testing.assert_array_equal(
+        got[F.tactile_key(s)].reshape(N, 3).numpy(), item[F.STATE_KEY][idx].reshape(N, 3).numpy()
+    )
+    assert got[F.CONTACT_KEY].item() == item[F.STATE_KEY][names.index("contact.pos")].item()
 
 
 def test_lerobot_rollout_one_episode(work, demos, checkpoint):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import torch
 import pytest
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -212,3 +213,95 @@ def test_parse_names_the_missing_value():
         parse_folded_state(names[:-1], "info.json")
     with pytest.raises(RawDataError, match=r"'wrist.vel'"):
         parse_folded_state([*names, "wrist.vel"], "info.json")
+
+
+# ------------------------------------------------------------ training on the stock layout as it is
+
+
+def _stock_policy(stock, **overrides):
+    """The policy as stock `lerobot-train` builds it: LeRobot's `make_policy` on the dataset's metadata."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    _, src, _, _ = stock
+    meta = LeRobotDatasetMetadata("local/stock", root=src)
+    kw = dict(preset="tiny", device="cpu", n_context=3, rollout_steps=2, cameras=["cam_high"], push_to_hub=False)
+    torch.manual_seed(0)
+    return make_policy(FeelWorldConfig(**{**kw, **overrides}), ds_meta=meta), meta
+
+
+def test_make_policy_unfolds_a_stock_recorded_dataset(stock):
+    policy, meta = _stock_policy(stock)
+    ins = policy.config.input_features
+    assert tuple(ins[F.STATE_KEY].shape) == (7,)
+    for s in F.DEFAULT_TACTILE_SENSORS:
+        assert tuple(ins[F.tactile_key(s)].shape) == (N, 3)
+    assert tuple(ins[F.CONTACT_KEY].shape) == (1,) and tuple(ins[F.SLIP_KEY].shape) == (1,)
+    assert policy.sensors == list(F.DEFAULT_TACTILE_SENSORS)
+    # The joints' statistics reach the model: q_{t+1} = a_t mapped between the two normalisations.
+    q, a = meta.stats[F.STATE_KEY], meta.stats[F.ACTION_KEY]
+    scale = np.maximum(a["std"], 1e-8) / np.maximum(q["std"][:7], 1e-8)
+    np.testing.assert_allclose(policy.model.action_to_state_scale.numpy(), scale, rtol=1e-5)
+
+
+def test_the_pre_processor_splits_a_stock_batch_before_normalising_and_the_policy_trains(stock):
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.policies.factory import make_pre_post_processors
+
+    robot, src, _, obs_all = stock
+    policy, meta = _stock_policy(stock)
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    ds = LeRobotDataset("local/stock", root=src, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+    batch = torch.utils.data.default_collate([ds[2], ds[6]])  # episode 0 frame 2, episode 1 frame 1
+    out = pre(batch)
+    q = meta.stats[F.STATE_KEY]
+    ctx = policy.config.n_context - 1  # the current frame's position in the window
+    for b, (ep, t) in enumerate([(0, 2), (1, 1)]):
+        obs = obs_all[ep][t]
+        joints = np.array([obs[k] for k in F.JOINT_NAMES], np.float32)
+        want = (joints - q["mean"][:7]) / (q["std"][:7] + 1e-8)
+        np.testing.assert_allclose(out[F.STATE_KEY][b, ctx].numpy(), want, rtol=1e-4, atol=1e-4)
+        for s in F.DEFAULT_TACTILE_SENSORS:
+            cloud = np.array([obs[k] for k in F.folded_tactile_names(s, N)], np.float32).reshape(N, 3)
+            np.testing.assert_array_equal(out[F.tactile_key(s)][b, ctx].numpy(), cloud, err_msg=f"{s}")
+        assert out[F.CONTACT_KEY][b, ctx].item() == obs["contact.pos"]
+        assert out[F.SLIP_KEY][b, ctx].item() == obs["slip.pos"]
+    policy.train()
+    loss, _ = policy.forward(out)
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.model.parameters())
+
+
+def test_goal_from_a_stock_recorded_dataset_is_unfolded(stock):
+    from lerobot_feelworld.goals import goal_from_dataset, goal_schedule_from_dataset
+
+    _, src, _, obs_all = stock
+    keys = [F.image_key("cam_high"), *(F.tactile_key(s) for s in F.DEFAULT_TACTILE_SENSORS)]
+    goal = goal_from_dataset(repo_id="local/stock", root=src, episode=1, frame=-1, keys=keys)
+    obs = obs_all[1][-1]
+    for s in F.DEFAULT_TACTILE_SENSORS:
+        cloud = np.array([obs[k] for k in F.folded_tactile_names(s, N)], np.float32).reshape(N, 3)
+        np.testing.assert_array_equal(goal[F.tactile_key(s)].numpy(), cloud)
+    # The phases schedule reads contact and gripper from the folded state.
+    from lerobot_feelworld.goals import schedule_frames
+
+    ep0 = obs_all[0]
+    frames = schedule_frames(
+        "phases", len(ep0), [o["contact.pos"] for o in ep0], [o[F.JOINT_NAMES[6]] for o in ep0]
+    )
+    assert len(frames) >= 3  # pre-contact, first contact, ..., last: contact was found
+    goals = goal_schedule_from_dataset(repo_id="local/stock", root=src, episode=0, schedule="phases", keys=keys)
+    assert len(goals) == len(frames)
+    for goal, t in zip(goals, frames, strict=True):
+        s = F.DEFAULT_TACTILE_SENSORS[0]
+        cloud = np.array([ep0[t][k] for k in F.folded_tactile_names(s, N)], np.float32).reshape(N, 3)
+        np.testing.assert_array_equal(goal[F.tactile_key(s)].numpy(), cloud, err_msg=f"frame {t}")
+
+
+def test_a_folded_state_in_another_order_is_refused_by_name(stock):
+    _, _, feats, _ = stock
+    shuffled = {**feats, F.STATE_KEY: {**feats[F.STATE_KEY], "names": feats[F.STATE_KEY]["names"][::-1]}}
+    cfg = FeelWorldConfig(preset="tiny", device="cpu")
+    with pytest.raises(ValueError, match=r"observation.state'\]\.names.*feelworld-convert --from-lerobot"):
+        cfg.set_dataset_feature_metadata(shuffled)
