@@ -26,8 +26,20 @@ logger = logging.getLogger(__name__)
 
 ABLATIONS = ("full", "no_gate", "no_hierarchical", "visual_only")
 # Settings of one deployment, not of the model: left out of saved checkpoints (`for_checkpoint`).
-DEPLOYMENT_FIELDS = ("plan_trace_path", "planner_fast_paths", "planner_precision", "planner_compile", "planner_chunk")
-GOAL_SOURCE_FIELDS = ("goal_dataset_root", "goal_dataset_repo_id", "goal_episode", "goal_frame", "goal_image_dir")
+DEPLOYMENT_FIELDS = (
+    "plan_trace_path",
+    "planner_fast_paths",
+    "planner_precision",
+    "planner_compile",
+    "planner_chunk",
+)
+GOAL_SOURCE_FIELDS = (
+    "goal_dataset_root",
+    "goal_dataset_repo_id",
+    "goal_episode",
+    "goal_frame",
+    "goal_image_dir",
+)
 IMAGINED_PROPRIO = ("action", "hold")
 CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 CEM_RETURNS = ("best", "mean")
@@ -271,13 +283,19 @@ class FeelWorldConfig(PreTrainedConfig):
                 "give one goal source: goal_image_dir or goal_dataset_root / goal_dataset_repo_id, not both"
             )
         if self.goal_budget < 1 or self.goal_capacity < 1:
-            raise ValueError(f"goal_budget and goal_capacity must be >= 1, got {self.goal_budget}, {self.goal_capacity}")
+            raise ValueError(
+                f"goal_budget and goal_capacity must be >= 1, got {self.goal_budget}, {self.goal_capacity}"
+            )
         if self.cem_return not in CEM_RETURNS:
             raise ValueError(f"cem_return must be one of {CEM_RETURNS}, got {self.cem_return!r}")
         if self.cem_init_std_unit not in CEM_STD_UNITS:
-            raise ValueError(f"cem_init_std_unit must be one of {CEM_STD_UNITS}, got {self.cem_init_std_unit!r}")
+            raise ValueError(
+                f"cem_init_std_unit must be one of {CEM_STD_UNITS}, got {self.cem_init_std_unit!r}"
+            )
         if self.cem_init_std_unit == "step" and self.action_max_delta is None:
-            raise ValueError("cem_init_std_unit='step' needs action_max_delta (the per-step bound it is a unit of)")
+            raise ValueError(
+                "cem_init_std_unit='step' needs action_max_delta (the per-step bound it is a unit of)"
+            )
         if self.cem_init_mean not in CEM_INIT_MEANS:
             raise ValueError(f"cem_init_mean must be one of {CEM_INIT_MEANS}, got {self.cem_init_mean!r}")
         if self.action_max_delta is not None and any(not d > 0 for d in self.action_max_delta):

@@ -98,7 +98,8 @@ def parse_folded_state(names) -> FoldedLayout:
             points.setdefault(m["sensor"], {})[(int(m["point"]), m["axis"])] = i
         elif n not in F.JOINT_NAMES and n not in (F.FOLDED_CONTACT_NAME, F.FOLDED_SLIP_NAME):
             raise FoldedStateError(
-                f"joint, '{F.FOLDED_TACTILE_PREFIX}<sensor>.pNNN.<x|y|z>.pos', contact or slip names", f"'{n}'"
+                f"joint, '{F.FOLDED_TACTILE_PREFIX}<sensor>.pNNN.<x|y|z>.pos', contact or slip names",
+                f"'{n}'",
             )
     if not points:
         raise FoldedStateError(

@@ -139,7 +139,9 @@ def _goal_entry_from_files(folder: Path, camera_keys: list[str], sensors: list[s
     return goal_from_files(images, clouds)
 
 
-def goal_observations_from_files(root: str | Path, camera_keys: list[str], sensors: list[str]) -> list[dict[str, Tensor]]:
+def goal_observations_from_files(
+    root: str | Path, camera_keys: list[str], sensors: list[str]
+) -> list[dict[str, Tensor]]:
     """Goal observations from a folder (`FeelWorldConfig.goal_image_dir`): one entry from
     `<camera>.png` files (and `<sensor>.npy` clouds) in the folder itself, or one per numbered
     sub-folder `0/`, `1/`, ... in numeric order (a schedule). Images are RGB at any size (the
@@ -147,7 +149,9 @@ def goal_observations_from_files(root: str | Path, camera_keys: list[str], senso
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"goal_image_dir: {root} is not a folder")
-    entries = sorted((p for p in root.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    entries = sorted(
+        (p for p in root.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name)
+    )
     folders = entries or [root]
     return [_goal_entry_from_files(folder, camera_keys, sensors) for folder in folders]
 
@@ -197,7 +201,7 @@ GRIPPER_INDEX = 6  # the (first) arm's gripper opening in the state (features.py
 
 
 def parse_schedule(spec: str) -> tuple[str, int]:
-    """"final" -> ("final", 0); "phases" -> ("phases", 0); "every:K" -> ("every", K >= 1)."""
+    """ "final" -> ("final", 0); "phases" -> ("phases", 0); "every:K" -> ("every", K >= 1)."""
     if spec in ("final", "phases"):
         return spec, 0
     kind, _, k = spec.partition(":")
@@ -257,7 +261,12 @@ def goal_schedule_from_dataset(
             raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
         out.append({k: item[k] for k in keys})
     logger.info(
-        "Planning goals (%s): frames %s of episode %d of %s (%s)", schedule, frames, episode, root or repo_id, why
+        "Planning goals (%s): frames %s of episode %d of %s (%s)",
+        schedule,
+        frames,
+        episode,
+        root or repo_id,
+        why,
     )
     return out
 
@@ -271,7 +280,9 @@ class GoalStore(nn.Module):
     `budget` of control steps is spent, whichever comes first; the last entry holds. A single
     goal (`set`) is a schedule of one."""
 
-    def __init__(self, visual_shape: tuple[int, int], sensors: list[str], tactile_dim: int, capacity: int = 1):
+    def __init__(
+        self, visual_shape: tuple[int, int], sensors: list[str], tactile_dim: int, capacity: int = 1
+    ):
         super().__init__()
         self.sensors = list(sensors)
         self.register_buffer("visual", torch.zeros(capacity, *visual_shape))

@@ -8,8 +8,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import torch
 import pytest
+import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.pipeline_features import aggregate_pipeline_dataset_features, create_initial_features
@@ -225,7 +225,9 @@ def _stock_policy(stock, **overrides):
 
     _, src, _, _ = stock
     meta = LeRobotDatasetMetadata("local/stock", root=src)
-    kw = dict(preset="tiny", device="cpu", n_context=3, rollout_steps=2, cameras=["cam_high"], push_to_hub=False)
+    kw = dict(
+        preset="tiny", device="cpu", n_context=3, rollout_steps=2, cameras=["cam_high"], push_to_hub=False
+    )
     torch.manual_seed(0)
     return make_policy(FeelWorldConfig(**{**kw, **overrides}), ds_meta=meta), meta
 
@@ -251,7 +253,9 @@ def test_the_pre_processor_splits_a_stock_batch_before_normalising_and_the_polic
     robot, src, _, obs_all = stock
     policy, meta = _stock_policy(stock)
     pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
-    ds = LeRobotDataset("local/stock", root=src, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+    ds = LeRobotDataset(
+        "local/stock", root=src, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+    )
     batch = torch.utils.data.default_collate([ds[2], ds[6]])  # episode 0 frame 2, episode 1 frame 1
     out = pre(batch)
     q = meta.stats[F.STATE_KEY]
@@ -291,7 +295,9 @@ def test_goal_from_a_stock_recorded_dataset_is_unfolded(stock):
         "phases", len(ep0), [o["contact.pos"] for o in ep0], [o[F.JOINT_NAMES[6]] for o in ep0]
     )
     assert len(frames) >= 3  # pre-contact, first contact, ..., last: contact was found
-    goals = goal_schedule_from_dataset(repo_id="local/stock", root=src, episode=0, schedule="phases", keys=keys)
+    goals = goal_schedule_from_dataset(
+        repo_id="local/stock", root=src, episode=0, schedule="phases", keys=keys
+    )
     assert len(goals) == len(frames)
     for goal, t in zip(goals, frames, strict=True):
         s = F.DEFAULT_TACTILE_SENSORS[0]

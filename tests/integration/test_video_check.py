@@ -115,7 +115,9 @@ def test_episodes_failing_the_check_twice_are_not_committed_and_a_rerun_repairs_
 
     def always_episode_1(root_, episodes):
         calls.append(list(episodes))
-        return ["episode 1 'observation.images.cam_high': expected 8 frames, found 7"] if 1 in episodes else []
+        return (
+            ["episode 1 'observation.images.cam_high': expected 8 frames, found 7"] if 1 in episodes else []
+        )
 
     monkeypatch.setattr(conv, "check_episode_videos", always_episode_1)
     with pytest.raises(EpisodeCheckError) as e:
