@@ -46,7 +46,9 @@ def main() -> None:
     ap.add_argument("--dataset-root", required=True)
     ap.add_argument("--repo-id", required=True)
     ap.add_argument("--tactile-encoder", required=True)
-    ap.add_argument("--vision-encoder", nargs="+", default=["random"], help="random or feelworld-pretrain-visual folders")
+    ap.add_argument(
+        "--vision-encoder", nargs="+", default=["random"], help="random or feelworld-pretrain-visual folders"
+    )
     ap.add_argument("--preset", default="realtime_cpu")
     ap.add_argument("--task", default="chip")
     ap.add_argument("--seeds", default="500000,500001")
@@ -55,6 +57,13 @@ def main() -> None:
     ap.add_argument("--top-k", type=int, default=8)
     ap.add_argument("--image-size", type=int, default=96)
     ap.add_argument("--taxels", default="16x16")
+    ap.add_argument(
+        "--pool-grid",
+        type=int,
+        nargs="+",
+        default=[None],
+        help="visual_pool_grid values to sweep (default: the preset's)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
@@ -71,19 +80,25 @@ def main() -> None:
     steps = [int(s) for s in args.steps.split(",")]
     taxels = tuple(int(x) for x in args.taxels.split("x"))
     out = {}
-    for enc in args.vision_encoder:
+    runs = [(enc, g) for enc in args.vision_encoder for g in args.pool_grid]
+    for enc, grid in runs:
         torch.manual_seed(0)
+        extra = {} if grid is None else {"visual_pool_grid": grid}
         cfg = FeelWorldConfig(
             preset=args.preset, device="cpu", cameras=cams, tactile_encoder=args.tactile_encoder,
-            vision_encoder=None if enc == "random" else enc, normalize_latents=False,
+            vision_encoder=None if enc == "random" else enc, normalize_latents=False, **extra,
         )  # fmt: skip
         policy = make_policy(cfg, ds_meta=meta).eval()
         pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
         rep = R.run(policy, pre, args.task, seeds, steps, args.candidates, args.top_k,
                     (args.image_size, args.image_size), cams, taxels)  # fmt: skip
         rows = [r["true_vs_progress"] for r in rep["per_state"] if np.isfinite(r["true_vs_progress"])]
-        out[enc] = {"true_vs_progress": rep["overall"]["true_vs_progress"], "per_state": [round(x, 3) for x in rows]}
-        print(enc, json.dumps(out[enc]), flush=True)
+        name = enc if grid is None else f"{enc} grid {grid}"
+        out[name] = {
+            "true_vs_progress": rep["overall"]["true_vs_progress"],
+            "per_state": [round(x, 3) for x in rows],
+        }
+        print(name, json.dumps(out[name]), flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)

@@ -192,12 +192,18 @@ class LatentTwinOracle:
                 sim.step(action.double().numpy())
                 states.append(privileged(sim))
                 frames.append(env_batch(self.env._observation(), self.pre))
-            batch = {k: torch.cat([f[k] for f in frames]).unsqueeze(0) for k in frames[0] if isinstance(frames[0][k], Tensor)}
+            batch = {
+                k: torch.cat([f[k] for f in frames]).unsqueeze(0)
+                for k in frames[0]
+                if isinstance(frames[0][k], Tensor)
+            }
             enc = self.world.encode(batch)
             visual.append(enc.visual[0])
             tactile.append(None if enc.tactile is None else enc.tactile[0])
             contact.append(batch[F.CONTACT_KEY].reshape(-1).float())
-            slip.append(batch[F.SLIP_KEY].reshape(-1).float() if F.SLIP_KEY in batch else torch.zeros(len(seq)))
+            slip.append(
+                batch[F.SLIP_KEY].reshape(-1).float() if F.SLIP_KEY in batch else torch.zeros(len(seq))
+            )
         snapshot.restore(sim)
         self.n_imagined += actions.shape[0] * actions.shape[1]
         return LatentPrediction(
@@ -211,7 +217,9 @@ class LatentTwinOracle:
     def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> LatentPrediction:
         return self.imagine(self.prepare_context(context, past_actions), plan)
 
-    def cost(self, pred: LatentPrediction, rows: int, goal: Goal, settings) -> tuple[Tensor, dict[str, Tensor]]:
+    def cost(
+        self, pred: LatentPrediction, rows: int, goal: Goal, settings
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """The checkpoint's Eq. 15 on the true latents, gated by the true contact."""
 
         def view(x):
@@ -235,10 +243,11 @@ def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 
     policy.reset()
     oracle = LatentTwinOracle(policy.world, env, pre, policy.action_mean, policy.action_std)
     policy.planning_world = oracle
-    t0, outcome, steps = time.perf_counter(), "running", 0
+    t0, outcome, steps, actions = time.perf_counter(), "running", 0, []
     try:
         for step in range(episode_length):
             action = post(policy.select_action(env_batch(obs, pre))).reshape(-1).double().numpy()
+            actions.append(action)
             obs, _, terminated, _, info = env.step(action)
             steps, outcome = step + 1, info["outcome"]
             if terminated:
@@ -252,6 +261,7 @@ def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 
         "imagined_steps": oracle.n_imagined,
         "seconds": time.perf_counter() - t0,
         "peak_grip_n": float(env.sim.task.events.get("peak_grip_n", 0.0)),
+        "actions": [a.tolist() for a in actions],
     }
 
 
@@ -438,55 +448,87 @@ def _seeds(spec: str) -> list[int]:
     return [int(x) for x in spec.split(",")]
 
 
-def latent_episodes(args, extra: list[str], seeds: list[int]) -> tuple[dict, list[dict]]:
-    """`--cost latent`: the checkpoint `--policy-path` plans with its own planner (its settings,
-    overridden by `--policy.<field>=<value>`) through the twin in its latent space, toward the
-    scripted expert's goal schedule on each seed (the env's `goal_from_expert`)."""
+@dataclass
+class LatentSetup:
+    """A checkpoint ready to plan through the twin in its latent space: the policy (eval mode), its
+    processors, and a private env rendering what it was trained on, with the scripted expert's goal
+    schedule (`goal_from_expert`)."""
+
+    policy: object
+    pre: object
+    post: object
+    env: object
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def latent_setup(policy_path, task: str, image_size: int | None, overrides: dict) -> LatentSetup:
+    """Load the checkpoint at `policy_path`, set its config fields `overrides` (the protocol), and
+    open an env of `task` that renders its cameras at its input size (`image_size` to choose) and
+    its taxel grid, giving the expert's goals under the checkpoint's `goal_schedule`."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
 
-    if args.policy_path is None:
-        raise ValueError("--cost latent needs --policy-path (the checkpoint whose encoders and cost to use)")
-    policy = FeelWorldPolicy.from_pretrained(args.policy_path).eval()
-    for name, value in policy_overrides(extra, policy.config).items():
+    policy = FeelWorldPolicy.from_pretrained(policy_path).eval()
+    for name, value in overrides.items():
         setattr(policy.config, name, value)
     cfg = policy.config
     if cfg.goal_schedule not in ("final",) and not cfg.goal_schedule.startswith("every:"):
-        raise ValueError(f"--cost latent takes the expert's goals: goal_schedule final or every:K, got {cfg.goal_schedule!r}")
-    pre, post = make_pre_post_processors(cfg, pretrained_path=str(args.policy_path))
+        raise ValueError(
+            f"the latent cost takes the expert's goals: goal_schedule final or every:K, got {cfg.goal_schedule!r}"
+        )
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(policy_path))
     key = policy.camera_keys[0]
-    if args.image_size:
-        hw = (args.image_size, args.image_size)
+    if image_size:
+        hw = (image_size, image_size)
     elif key in cfg.input_features:  # trained on images: their size
         hw = tuple(cfg.input_features[key].shape[-2:])
-    else:  # trained on a latent cache: the encoder's input size (give --image-size for the data's)
+    else:  # trained on a latent cache: the encoder's input size (give an image size for the data's)
         hw = (cfg.sizes.image_size, cfg.sizes.image_size)
     n = next(iter(policy.world.tactile_points.values()), 256)  # points per pad: the twin's taxels
     side = int(round(np.sqrt(n)))
     if side * side != n:
-        raise ValueError(f"--cost latent: the twin's pads are square taxel grids; checkpoint {args.policy_path} has {n} points per pad")
+        raise ValueError(
+            f"the latent cost: the twin's pads are square taxel grids; checkpoint {policy_path} has {n} points per pad"
+        )
     env = ImetaY1SimEnv(
-        args.task, image_height=hw[0], image_width=hw[1], cameras=tuple(F.camera_of(k) for k in policy.camera_keys),
+        task, image_height=hw[0], image_width=hw[1], cameras=tuple(F.camera_of(k) for k in policy.camera_keys),
         taxels=(side, side), goal_from_expert=True, goal_schedule=cfg.goal_schedule,
     )  # fmt: skip
+    return LatentSetup(policy, pre, post, env)
+
+
+def latent_episodes(args, extra: list[str], seeds: list[int]) -> tuple[dict, list[dict]]:
+    """`--cost latent`: the checkpoint `--policy-path` plans with its own planner (its settings,
+    overridden by `--policy.<field>=<value>`) through the twin in its latent space, toward the
+    scripted expert's goal schedule on each seed (the env's `goal_from_expert`)."""
+    from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+
+    if args.policy_path is None:
+        raise ValueError("--cost latent needs --policy-path (the checkpoint whose encoders and cost to use)")
+    cfg0 = FeelWorldConfig.from_pretrained(args.policy_path)
+    setup = latent_setup(args.policy_path, args.task, args.image_size, policy_overrides(extra, cfg0))
+    cfg = setup.policy.config
     settings = {f: getattr(cfg, f) for f in Protocol.__dataclass_fields__ if hasattr(cfg, f)}
     settings |= {"planner_cost": cfg.planner_cost, "policy_path": str(args.policy_path)}
     rows = []
     try:
         for seed in seeds:
-            rows.append(run_latent_episode(policy, pre, post, env, seed, args.episode_length))
+            rows.append(
+                run_latent_episode(setup.policy, setup.pre, setup.post, setup.env, seed, args.episode_length)
+            )
             r = rows[-1]
             logger.info("seed %d: %s in %d steps (%.0f s)", seed, r["outcome"], r["steps"], r["seconds"])
     finally:
-        env.close()
+        setup.close()
     return settings, rows
 
 
 def main(argv: list[str] | None = None) -> None:
     from tqdm import tqdm
-
 
     log_to_console()
     torch.set_num_threads(1)  # the work is the twin's stepping; tiny tensor ops only contend
@@ -509,7 +551,9 @@ def main(argv: list[str] | None = None) -> None:
                          "true frames encoded by its frozen encoders, with the true contact as the gate "
                          "(needs --policy-path; its planner settings apply)")  # fmt: skip
     ap.add_argument("--policy-path", default=None, help="checkpoint for --cost latent")
-    ap.add_argument("--episode-length", type=int, default=50, help="control steps per episode (--cost latent)")
+    ap.add_argument(
+        "--episode-length", type=int, default=50, help="control steps per episode (--cost latent)"
+    )
     ap.add_argument("--image-size", type=int, default=0,
                     help="--cost latent: the twin's camera size in px (default: the checkpoint's image features, or "
                          "its encoder's input size for a checkpoint trained on a latent cache)")  # fmt: skip
@@ -550,7 +594,9 @@ def main(argv: list[str] | None = None) -> None:
     write_report(args, "state", protocol.__dict__, weights.__dict__, stats_record, rows)
 
 
-def write_report(args, cost: str, protocol: dict, weights: dict | None, stats: dict | None, rows: list[dict]) -> None:
+def write_report(
+    args, cost: str, protocol: dict, weights: dict | None, stats: dict | None, rows: list[dict]
+) -> None:
     from lerobot_feelworld.eval.closed_loop_report import wilson_interval
 
     wins = sum(r["outcome"] == "success" for r in rows)

@@ -67,10 +67,20 @@ class TwinOracleConfig(_ReferenceConfig):
     private copy of the twin restored from the env's `observation.twin_state`
     (`--env.twin_state=true`) at every step, with the privileged `state` cost against the
     scripted expert's states on the episode's own seed. The upper bound of a planning protocol
-    in Table III. The defaults are `feelworld-oracle`'s measured protocol (`eval.protocol.Protocol`)."""
+    in Table III. The defaults are `feelworld-oracle`'s measured protocol (`eval.protocol.Protocol`).
+
+    `cost=latent` with `checkpoint=PATH` (a trained `feelworld` checkpoint): that checkpoint's own
+    planner plans through the twin in its latent space (`eval.oracle.LatentTwinOracle`): each
+    candidate is stepped in the twin, its frames rendered and encoded by the checkpoint's frozen
+    encoders, and costed by its Eq. 15 with the true contact as the gate, toward the expert's
+    goal schedule on the episode's seed; the protocol's knobs below replace the checkpoint's
+    own (so both costs run one protocol). The upper bound of that checkpoint's representation."""
 
     task: str = "chip"  # the env's task (checked against the channel)
-    cost: str = "state"  # the privileged state cost (a `latent` cost is not built yet)
+    cost: str = "state"  # "state": privileged state cost; "latent": a checkpoint's latent cost
+    checkpoint: str | None = None  # the feelworld checkpoint of cost=latent (a local folder)
+    # The private twin's render size for cost=latent (None: the checkpoint's input image size).
+    image_size: int | None = None
     # The protocol's knobs, by the policy config's names; defaults from `eval.protocol.Protocol`.
     goal_schedule: str = Protocol.goal_schedule
     goal_budget: int = Protocol.goal_budget
@@ -98,15 +108,29 @@ class TwinOracleConfig(_ReferenceConfig):
 
         if self.task not in TASKS:
             raise ValueError(f"twin_oracle: task must be one of {sorted(TASKS)}, got {self.task!r}")
-        if self.cost != "state":
-            raise ValueError(f"twin_oracle: cost must be 'state' (the latent cost is not built yet), got {self.cost!r}")
+        if self.cost not in ("state", "latent"):
+            raise ValueError(f"twin_oracle: cost must be 'state' or 'latent', got {self.cost!r}")
+        if self.cost == "latent" and not self.checkpoint:
+            raise ValueError(
+                "twin_oracle: cost=latent needs --policy.checkpoint=PATH (a trained feelworld checkpoint)"
+            )
+        if self.cost == "latent" and not (
+            self.goal_schedule == "final" or self.goal_schedule.startswith("every:")
+        ):
+            raise ValueError(
+                f"twin_oracle: cost=latent takes the expert's goals, final or every:K, got {self.goal_schedule!r}"
+            )
         parse_schedule(self.goal_schedule)
         if self.cem_init_std_unit not in ("normalised", "step"):
-            raise ValueError(f"twin_oracle: cem_init_std_unit must be normalised or step, got {self.cem_init_std_unit!r}")
+            raise ValueError(
+                f"twin_oracle: cem_init_std_unit must be normalised or step, got {self.cem_init_std_unit!r}"
+            )
         if self.cem_return not in ("best", "mean"):
             raise ValueError(f"twin_oracle: cem_return must be best or mean, got {self.cem_return!r}")
         if len(self.state_weights) != 3 or min(self.state_weights) <= 0:
-            raise ValueError(f"twin_oracle: state_weights takes three positive numbers, got {self.state_weights}")
+            raise ValueError(
+                f"twin_oracle: state_weights takes three positive numbers, got {self.state_weights}"
+            )
         if not self.stats_seeds:
             raise ValueError("twin_oracle: stats_seeds must name at least one seed")
 

@@ -77,15 +77,26 @@ class TwinOraclePolicy(_ReferencePolicy):
         self.protocol = O.Protocol(
             **{f: getattr(config, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"}
         )
+        self.planner = None
+        self._seed: int | None = None
+        self.latent = None
+        if config.cost == "latent":
+            # The checkpoint plans with the protocol's knobs, rendering in a private env.
+            knobs = {
+                f: getattr(self.protocol, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"
+            }
+            self.latent = O.latent_setup(config.checkpoint, config.task, config.image_size, knobs)
+            self.sim = self.latent.env.sim
+            return
         self.weights = O.StateWeights(*config.state_weights)
         self.sim = TwinSim(config.task)  # the private twin the planner steps (no rendering)
         self.stats = O.action_stats(self.sim, list(config.stats_seeds))
-        self.planner = None
-        self._seed: int | None = None
 
     def reset(self) -> None:
         self.planner = None  # the next observation starts an episode: a new goal schedule
         self._seed = None
+        if self.latent is not None:
+            self.latent.policy.planning_world = None
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
@@ -98,8 +109,12 @@ class TwinOraclePolicy(_ReferencePolicy):
             )
         words = batch[TWIN_STATE_KEY]
         if words.shape[0] != 1:
-            raise ValueError(f"twin_oracle plans one episode at a time: --eval.batch_size=1, got a batch of {words.shape[0]}")
+            raise ValueError(
+                f"twin_oracle plans one episode at a time: --eval.batch_size=1, got a batch of {words.shape[0]}"
+            )
         seed, snapshot = decode_channel(words[0].cpu().numpy(), self.sim)
+        if self.latent is not None:
+            return self._latent_action(seed, snapshot).to(self._anchor.device)
         if self.planner is None or seed != self._seed:
             self.sim.reset(seed)
             self.planner = OraclePlanner(self.sim, seed, self.protocol, self.stats, self.weights)
@@ -107,6 +122,23 @@ class TwinOraclePolicy(_ReferencePolicy):
         snapshot.restore(self.sim)  # the env's twin, bit for bit
         action = torch.from_numpy(self.planner.act()).float().view(1, -1)
         return action.to(self._anchor.device)
+
+    def _latent_action(self, seed: int, snapshot) -> Tensor:
+        """cost=latent: the checkpoint's planner, its dynamics the twin restored from the channel."""
+        from lerobot_feelworld.eval.oracle import LatentTwinOracle, env_batch
+
+        setup = self.latent
+        policy, env = setup.policy, setup.env
+        if seed != self._seed:  # an episode starts: the expert's goals on its seed, a fresh history
+            env.reset(seed=seed)
+            policy.reset()
+            policy.planning_world = LatentTwinOracle(
+                policy.world, env, setup.pre, policy.action_mean, policy.action_std
+            )
+            self._seed = seed
+        snapshot.restore(env.sim)  # the env's twin, bit for bit
+        batch = env_batch(env._observation(), setup.pre)  # its observation, goals included, rendered
+        return setup.post(policy.select_action(batch)).reshape(1, -1).float()
 
 
 class RandomActionsPolicy(_ReferencePolicy):

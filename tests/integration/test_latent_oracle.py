@@ -56,9 +56,15 @@ def test_imagined_latents_are_the_encoded_true_frames_and_the_twin_is_left_as_it
         frames = []
         for k, a in enumerate(plan[i] * pol.action_std + pol.action_mean):
             env.sim.step(a.double().numpy())
-            assert np.array_equal(pred.privileged[i, k].numpy(), O.privileged(env.sim))  # the task progress read
+            assert np.array_equal(
+                pred.privileged[i, k].numpy(), O.privileged(env.sim)
+            )  # the task progress read
             frames.append(env_batch(env._observation(), pre))
-        batch = {k: torch.cat([f[k] for f in frames]).unsqueeze(0) for k in frames[0] if isinstance(frames[0][k], torch.Tensor)}
+        batch = {
+            k: torch.cat([f[k] for f in frames]).unsqueeze(0)
+            for k in frames[0]
+            if isinstance(frames[0][k], torch.Tensor)
+        }
         enc = pol.world.encode(batch)
         assert torch.equal(pred.visual[i], enc.visual[0]) and torch.equal(pred.tactile[i], enc.tactile[0])
         assert torch.equal(pred.contact[i], batch[F.CONTACT_KEY].reshape(-1).float())
@@ -95,7 +101,11 @@ def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypa
     monkeypatch.setattr(O.LatentTwinOracle, "imagine", spy)
     model_calls = []
     world_imagine = type(pol.world).imagine
-    monkeypatch.setattr(type(pol.world), "imagine", lambda self, *a, **k: model_calls.append(1) or world_imagine(self, *a, **k))
+    monkeypatch.setattr(
+        type(pol.world),
+        "imagine",
+        lambda self, *a, **k: model_calls.append(1) or world_imagine(self, *a, **k),
+    )
     row = O.run_latent_episode(pol, pre, post, env, seed=500001, episode_length=3)
     assert row["steps"] == 3 and row["imagined_steps"] == 2 * 6 * 2  # 2 replans x N 6 x H 2 (I 1)
     assert calls and all(s == (6, 2, 7) for s in calls)
@@ -103,9 +113,8 @@ def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypa
     assert pol.planning_world is None  # and the policy plans with its model again
 
 
-def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
-    import json
-
+def _tiny_checkpoint(tmp_path):
+    """A tiny random-initialised feelworld checkpoint for the twin's cam_high at 24 px, 4 x 4 taxels."""
     from lerobot.policies.factory import make_pre_post_processors
 
     inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
@@ -117,6 +126,72 @@ def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
     pol.save_pretrained(ck)
     pre.save_pretrained(ck)
     post.save_pretrained(ck)
+    return ck
+
+
+def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_path, monkeypatch):
+    """`--policy.type=twin_oracle --policy.cost=latent --policy.checkpoint=CK` under LeRobot's
+    factory: the protocol's knobs reach the checkpoint's planner, it plans through the twin restored
+    from the env's channel (never through the model's dynamics), and its actions are those of
+    `feelworld-oracle --cost latent`'s loop (`run_latent_episode`) on the same seed."""
+    from lerobot.envs.configs import EnvConfig
+    from lerobot.envs.factory import make_env
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    import lerobot_policy_feelworld
+
+    ck = _tiny_checkpoint(tmp_path)
+    env_cfg = EnvConfig.get_choice_class("imeta_y1_sim")(
+        task="chip", image_height=24, image_width=24, cameras=["cam_high"], taxels=[4, 4], twin_state=True
+    )
+    knobs = dict(
+        cem_samples=5, cem_elites=2, cem_iterations=1, cem_horizon=2, goal_schedule="every:3", goal_budget=3
+    )
+    cfg = lerobot_policy_feelworld.TwinOracleConfig(device="cpu", cost="latent", checkpoint=str(ck), **knobs)
+    policy = make_policy(cfg, env_cfg=env_cfg)
+    pre, post = make_pre_post_processors(cfg)
+    inner = policy.latent.policy
+    assert inner.config.cem_samples == 5 and inner.config.goal_budget == 3  # the knobs reached it
+    model_calls = []
+    world_imagine = type(inner.world).imagine
+    monkeypatch.setattr(
+        type(inner.world),
+        "imagine",
+        lambda self, *a, **k: model_calls.append(1) or world_imagine(self, *a, **k),
+    )
+    vec = make_env(env_cfg, n_envs=1)["imeta_y1_sim"][0]
+    steps, got = 4, []
+    try:
+        obs, _ = vec.reset(seed=[500000])
+        policy.reset()
+        for _ in range(steps):
+            action = post(policy.select_action(pre(preprocess_observation(obs))))
+            twin = vec.envs[0].unwrapped.sim
+            assert np.array_equal(TwinSnapshot.take(policy.sim).state, TwinSnapshot.take(twin).state)
+            got.append(action.numpy()[0])
+            obs, *_ = vec.step(action.numpy())
+    finally:
+        vec.close()
+    assert not model_calls and isinstance(inner.planning_world, O.LatentTwinOracle)
+    assert inner.planning_world.n_imagined == 2 * 5 * 2  # 2 replans x N 5 x H 2
+    protocol = {
+        f: getattr(policy.protocol, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"
+    }
+    ref = O.latent_setup(ck, "chip", None, protocol)
+    try:
+        row = O.run_latent_episode(ref.policy, ref.pre, ref.post, ref.env, 500000, steps)
+    finally:
+        ref.close()
+    np.testing.assert_array_equal(np.stack(got), np.float32(np.stack(row["actions"])))
+    policy.reset()
+    assert inner.planning_world is None
+
+
+def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
+    import json
+
+    ck = _tiny_checkpoint(tmp_path)
     out = tmp_path / "oracle.json"
     O.main(["--task", "chip", "--seeds", "500000", "--cost", "latent", "--policy-path", str(ck),
             "--episode-length", "2", "--out", str(out), "--policy.cem_samples=4", "--policy.cem_elites=2"])  # fmt: skip

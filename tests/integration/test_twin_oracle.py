@@ -144,8 +144,12 @@ def test_twin_oracle_refuses_what_it_cannot_plan_with():
         policy.select_action({"observation.state": torch.zeros(1, 7)})
     with pytest.raises(ValueError, match="one episode at a time"):
         policy.select_action({"observation.twin_state": torch.zeros(2, 8)})
-    with pytest.raises(ValueError, match="latent cost is not built"):
+    with pytest.raises(ValueError, match="cost=latent needs --policy.checkpoint"):
         lerobot_policy_feelworld.TwinOracleConfig(cost="latent")
+    with pytest.raises(ValueError, match="final or every:K"):
+        lerobot_policy_feelworld.TwinOracleConfig(cost="latent", checkpoint="ck", goal_schedule="phases")
+    with pytest.raises(ValueError, match="'state' or 'latent'"):
+        lerobot_policy_feelworld.TwinOracleConfig(cost="pixels")
 
 
 @pytest.mark.e2e  # about two minutes: the protocol's full CEM on a 50-step episode

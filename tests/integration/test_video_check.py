@@ -82,18 +82,22 @@ def _frames_are_their_own(ds, episode):
         assert abs(red - min(10 * t, 255)) < 12, f"frame {k}: red {red:.0f}, expected {10 * t}"
 
 
-def test_a_dropped_frame_is_rolled_back_and_written_again_without_streaming(tmp_path, drop_frame, caplog):
+@pytest.mark.parametrize("commit_every, streamed", [(1, 2), (3, 3)])
+def test_a_dropped_frame_is_rolled_back_and_written_again_without_streaming(
+    tmp_path, drop_frame, caplog, commit_every, streamed
+):
     """The converter does not stop on a dropped frame: the episodes since the last commit are
-    rolled back and written again with encoding at save_episode, which drops nothing."""
+    rolled back and written again with encoding at save_episode, which drops nothing. With
+    commit_every 3 the check runs after all three episodes and all three are written again."""
     raw, root = _raw(tmp_path), tmp_path / "ds"
     drop_frame["drop"] = FRAMES + 3  # episode 1, frame 3
     with caplog.at_level("WARNING"):
-        report = convert(_cfg(raw, root))
+        report = convert(_cfg(raw, root, commit_every=commit_every))
     warned = [r.getMessage() for r in caplog.records if "without streaming encoding" in r.getMessage()]
     assert len(warned) == 1 and "episode 1 'observation.images.cam_high'" in warned[0]
     assert f"expected {FRAMES} frames (one per table row), found {FRAMES - 1}" in warned[0]
-    # Episodes 0 and 1 went through the streaming encoder; the second run fed it nothing.
-    assert drop_frame["n"] == 2 * FRAMES
+    # The episodes up to the failed check went through the streaming encoder; the second run fed it nothing.
+    assert drop_frame["n"] == streamed * FRAMES
     assert report.already_done == 0 and [c["name"] for c in report.converted] == [
         "episode_0.hdf5",
         "episode_1.hdf5",
