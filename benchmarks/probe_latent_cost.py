@@ -58,6 +58,12 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=96)
     ap.add_argument("--taxels", default="16x16")
     ap.add_argument(
+        "--goal-ahead", type=int, default=None, help="goal K steps ahead of each state (default: final)"
+    )
+    ap.add_argument(
+        "--cameras", default=None, help="comma-separated cameras (default: every camera of the dataset)"
+    )
+    ap.add_argument(
         "--pool-grid",
         type=int,
         nargs="+",
@@ -76,6 +82,8 @@ def main() -> None:
 
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
     cams = [F.camera_of(k) for k in meta.features if k.startswith("observation.images.")]
+    if args.cameras:
+        cams = args.cameras.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     steps = [int(s) for s in args.steps.split(",")]
     taxels = tuple(int(x) for x in args.taxels.split("x"))
@@ -91,7 +99,7 @@ def main() -> None:
         policy = make_policy(cfg, ds_meta=meta).eval()
         pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
         rep = R.run(policy, pre, args.task, seeds, steps, args.candidates, args.top_k,
-                    (args.image_size, args.image_size), cams, taxels)  # fmt: skip
+                    (args.image_size, args.image_size), cams, taxels, args.goal_ahead)  # fmt: skip
         rows = [r["true_vs_progress"] for r in rep["per_state"] if np.isfinite(r["true_vs_progress"])]
         name = enc if grid is None else f"{enc} grid {grid}"
         out[name] = {

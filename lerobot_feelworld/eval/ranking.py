@@ -101,6 +101,26 @@ def probe_state(
     return row
 
 
+def _expert_observations(env, pre, seed: int, steps: int) -> list[tuple[dict, np.ndarray]]:
+    """The scripted expert's pre-processed observation and privileged state at control steps
+    0..`steps` on `seed` (fewer where it ends earlier)."""
+    from lerobot_feelworld.eval.oracle import privileged
+    from lerobot_feelworld.sim.expert import Expert
+
+    obs, _ = env.reset(seed=seed)
+    expert = Expert(env.sim, None, np.random.default_rng(seed))
+    out = []
+    for _ in range(steps + 1):
+        batch = env_batch(obs, pre)
+        out.append(
+            ({k: v for k, v in batch.items() if not k.startswith("observation.goal_")}, privileged(env.sim))
+        )
+        obs, _, terminated, _, _ = env.step(expert.act())
+        if terminated:
+            break
+    return out
+
+
 def run(
     policy,
     pre,
@@ -112,8 +132,13 @@ def run(
     image_hw,
     cameras,
     taxels=(16, 16),
+    goal_ahead: int | None = None,
 ) -> dict:
-    from lerobot_feelworld.eval.oracle import expert_states
+    """The probe at control steps `steps_at` of the scripted expert's episodes on `seeds`. The goal
+    is the expert's last observation (the env's final goal), or with `goal_ahead` K the expert's
+    observation K steps after each probed state (clamped to its last): the near subgoal a goal
+    schedule gives the planner (`every:K`), reachable within one plan."""
+    from lerobot_feelworld.eval.oracle import expert_states, privileged
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
     from lerobot_feelworld.sim.expert import Expert
 
@@ -128,12 +153,18 @@ def run(
         for seed in seeds:
             # The goal's privileged state: the scripted expert's last on this seed (the env's goal).
             goal_state = torch.from_numpy(expert_states(env.sim, seed)[0][-1])
+            ahead = _expert_observations(env, pre, seed, max(steps_at) + goal_ahead) if goal_ahead else None
             obs, _ = env.reset(seed=seed)
             policy.reset()
             policy._goal_from_observation(env_batch(obs, pre))
             expert = Expert(env.sim, None, np.random.default_rng(seed))
             for t in range(max(steps_at) + 1):
                 policy.observe(env_batch(obs, pre))
+                if t in steps_at and ahead is not None:
+                    goal_obs, goal_priv = ahead[min(t + goal_ahead, len(ahead) - 1)]
+                    assert np.array_equal(ahead[t][1], privileged(env.sim)), "the expert's two runs differ"
+                    policy.set_goal(goal_obs)
+                    goal_state = torch.from_numpy(goal_priv)
                 if t in steps_at:
                     cand, context, past = draw_candidates(policy, n, generator)
                     row = probe_state(policy, pre, env, cand, context, past, settings, k, goal_state)
@@ -195,6 +226,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--candidates", type=int, default=56)
     ap.add_argument("--top-k", type=int, default=8)
     ap.add_argument("--taxels", default="16x16", help="the twin's tactile grid (the checkpoint's N points)")
+    ap.add_argument(
+        "--goal-ahead",
+        type=int,
+        default=None,
+        help="the goal: the expert's observation this many steps after each probed state (default: its last)",
+    )
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     with one_line_errors("feelworld-ranking-probe: error", ValueError, KeyError, FileNotFoundError):
@@ -210,8 +247,24 @@ def main(argv: list[str] | None = None) -> None:
         seeds = list(range(int(a), int(b))) if b else [int(x) for x in args.seeds.split(",")]
         taxels = tuple(int(x) for x in args.taxels.split("x"))
         steps = [int(s) for s in args.steps.split(",")]
-        report = run(policy, pre, args.task, seeds, steps, args.candidates, args.top_k, hw, cams, taxels)
-    report = {"policy_path": str(args.policy_path), **report}  # feelworld-eval --gates checks it
+        report = run(
+            policy,
+            pre,
+            args.task,
+            seeds,
+            steps,
+            args.candidates,
+            args.top_k,
+            hw,
+            cams,
+            taxels,
+            args.goal_ahead,
+        )
+    report = {
+        "policy_path": str(args.policy_path),
+        "goal_ahead": args.goal_ahead,
+        **report,
+    }  # feelworld-eval --gates checks it
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     logger.info("ranking probe: %s", json.dumps(report["overall"]))

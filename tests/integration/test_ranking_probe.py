@@ -40,7 +40,9 @@ def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
     cand, context, past = R.draw_candidates(pol, 64, torch.Generator().manual_seed(0))
     assert cand.shape == (1, 64, 3, 7)
     start = pol.state_as_action(context.state[:, -1])
-    steps = torch.diff(torch.cat([start.unsqueeze(1).expand(1, 64, 7).unsqueeze(2), cand], dim=2), dim=2).abs()
+    steps = torch.diff(
+        torch.cat([start.unsqueeze(1).expand(1, 64, 7).unsqueeze(2), cand], dim=2), dim=2
+    ).abs()
     assert (steps <= pol.max_delta + 1e-5).all()
     # sigma_0 in step units: the first step's spread is about half the bound before clipping
     spread = (cand[0, :, 0] - start).std(0)
@@ -61,7 +63,9 @@ def test_one_probed_state_in_the_twin():
     cfg = tiny_config(**kw)
     pol = tiny_policy(**kw)
     pre, _ = make_pre_post_processors(cfg, dataset_stats=None)
-    report = R.run(pol, pre, "chip", [500000], [2], n=6, k=2, image_hw=(24, 24), cameras=["cam_high"], taxels=(4, 4))
+    report = R.run(
+        pol, pre, "chip", [500000], [2], n=6, k=2, image_hw=(24, 24), cameras=["cam_high"], taxels=(4, 4)
+    )
     assert report["states"] == 1 and report["candidates"] == 6
     row = report["per_state"][0]
     assert -1.0 <= row["spearman"] <= 1.0 and 0.0 <= row["top_k_overlap"] <= 1.0
@@ -70,3 +74,61 @@ def test_one_probed_state_in_the_twin():
     for key in ("true_vs_progress", "model_vs_progress"):
         assert np.isnan(row[key]) or -1.0 <= row[key] <= 1.0
     assert "true_vs_progress" in report["overall"]
+
+
+@pytest.mark.e2e  # seconds: renders and encodes every candidate's true frames
+def test_goal_ahead_is_the_experts_observation_k_steps_after_the_probed_state(monkeypatch):
+    """`goal_ahead` K: at a probed state t, the goal the latent cost aims at and the goal state of the
+    task progress are the scripted expert's observation and privileged state at t + K."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_feelworld import features as F
+    from lerobot_feelworld.eval import oracle as O
+    from lerobot_feelworld.reference import configuration_reference  # noqa: F401 (registers the env's types)
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+    from lerobot_feelworld.sim.expert import Expert
+
+    from helpers import tiny_config
+
+    inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
+    kw = dict(cem_horizon=2, input_features=inputs, output_features=outputs)
+    pol = tiny_policy(**kw)
+    pre, _ = make_pre_post_processors(tiny_config(**kw), dataset_stats=None)
+    seen = []
+    real = R.probe_state
+
+    def spy(policy, pre_, env, cand, context, past, settings, k, goal_state=None):
+        seen.append((policy.goal.get().visual.clone(), goal_state.clone()))
+        return real(policy, pre_, env, cand, context, past, settings, k, goal_state)
+
+    monkeypatch.setattr(R, "probe_state", spy)
+    R.run(
+        pol,
+        pre,
+        "chip",
+        [500000],
+        [2, 4],
+        n=4,
+        k=2,
+        image_hw=(24, 24),
+        cameras=["cam_high"],
+        taxels=(4, 4),
+        goal_ahead=3,
+    )
+    assert len(seen) == 2
+    env = ImetaY1SimEnv("chip", image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
+    try:
+        obs, _ = env.reset(seed=500000)
+        expert = Expert(env.sim, None, np.random.default_rng(500000))
+        want = {}
+        for t in range(8):
+            if t in (5, 7):
+                pol.set_goal(R.env_batch(obs, pre))
+                want[t] = (pol.goal.get().visual.clone(), torch.from_numpy(O.privileged(env.sim)))
+            obs, *_ = env.step(expert.act())
+    finally:
+        env.close()
+    for (visual, state), t in zip(seen, (5, 7), strict=True):
+        assert torch.equal(visual, want[t][0]), t
+        assert torch.equal(state, want[t][1]), t
+    assert not torch.equal(seen[0][1], seen[1][1])
