@@ -102,7 +102,7 @@ def test_goal_ahead_is_the_experts_observation_k_steps_after_the_probed_state(mo
         return real(policy, pre_, env, cand, context, past, settings, k, goal_state)
 
     monkeypatch.setattr(R, "probe_state", spy)
-    R.run(
+    rep = R.run(
         pol,
         pre,
         "chip",
@@ -115,7 +115,7 @@ def test_goal_ahead_is_the_experts_observation_k_steps_after_the_probed_state(mo
         taxels=(4, 4),
         goal_ahead=3,
     )
-    assert len(seen) == 2
+    assert len(seen) == 2 and rep["per_state"][0]["goal_run_gap"] == 0.0
     env = ImetaY1SimEnv("chip", image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
     try:
         obs, _ = env.reset(seed=500000)
