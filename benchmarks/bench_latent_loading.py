@@ -9,7 +9,9 @@ then times:
    `torch.utils.data.DataLoader` (shuffled, `--workers` workers), samples/s;
 2. loading, split per item: the share of `__getitem__` spent in the delta-index column reads;
 3. training from latents in-process, exactly what `bench_plan.py --train` measures
-   (`bench_plan.bench_training`: forward, the R = 4 rollout, backward, AdamW), samples/s.
+   (`bench_plan.bench_training`: forward, the R = 4 rollout, backward, AdamW), samples/s;
+4. loading as `--policy.in_memory_latents=true` does: LeRobot's single frames plus the windows the
+   policy gathers from the cache in memory (`latent_windows.LatentWindows`), samples/s;
 
 and reports training / loading: how many times faster the model consumes samples than the stock
 loader gives them (above 1: training waits on data).
@@ -104,6 +106,43 @@ def time_loader(ds, batch_size: int, batches: int, workers: int) -> float:
     return n / (time.perf_counter() - t)
 
 
+def memory_loader(cache: Path, cfg):
+    """What `--policy.in_memory_latents=true` loads: LeRobot's single frames (no delta indices),
+    and the policy's windows from the cache held in memory."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    from lerobot_feelworld.latent_windows import LatentWindows
+    from lerobot_feelworld.video import video_backend
+
+    meta = LeRobotDatasetMetadata(f"{REPO}_latents", root=cache)
+    ds = LeRobotDataset(f"{REPO}_latents", root=cache, video_backend=video_backend())
+    keys = [k for k in cfg.input_features if k in meta.features] + ["action"]
+    t = time.perf_counter()
+    windows = LatentWindows.load(cache, keys, cfg.window_deltas, cfg.action_window_deltas, meta.stats)
+    return ds, windows, time.perf_counter() - t
+
+
+def time_memory_loader(ds, windows, batch_size: int, batches: int, workers: int) -> float:
+    """Samples/s of single-frame batches plus their windows gathered in memory."""
+    loader = torch.utils.data.DataLoader(
+        ds, batch_size=batch_size, shuffle=True, num_workers=workers,
+        generator=torch.Generator().manual_seed(0), drop_last=True,
+    )  # fmt: skip
+    it = iter(loader)
+    windows.gather(next(it)["index"])
+    t = time.perf_counter()
+    n = 0
+    for _ in range(batches):
+        try:
+            batch = next(it)
+        except StopIteration:
+            it = iter(loader)
+            batch = next(it)
+        windows.gather(batch["index"])
+        n += len(batch["index"])
+    return n / (time.perf_counter() - t)
+
+
 def time_item_parts(ds, items: int) -> dict:
     """Seconds per `__getitem__`, and per item in its parts: the row itself, the delta-index
     column reads (`_query_hf_dataset`), the padding masks."""
@@ -169,6 +208,22 @@ def main() -> None:
     results["train_over_stock_loader"] = (
         results["train_samples_per_s"] / results["stock_loader_samples_per_s"]
     )
+    mem_ds, windows, load_s = memory_loader(cache, cfg)
+    results["memory_load_s"] = load_s
+    results["memory_loader_samples_per_s"] = time_memory_loader(
+        mem_ds, windows, args.batch_size, args.batches, args.workers
+    )
+    results["train_over_memory_loader"] = (
+        results["train_samples_per_s"] / results["memory_loader_samples_per_s"]
+    )
+
+    def effective(load: float) -> float:  # loading then training, one after the other (0 workers)
+        return 1.0 / (1.0 / load + 1.0 / results["train_samples_per_s"])
+
+    for name in ("stock", "memory"):
+        eff = effective(results[f"{name}_loader_samples_per_s"])
+        results[f"{name}_train_step_samples_per_s"] = eff
+        results[f"{name}_slowdown_vs_training"] = results["train_samples_per_s"] / eff
 
     parts = results["item_parts"]
     print(
@@ -179,6 +234,15 @@ def main() -> None:
     print(
         f"training from latents (bench_plan --train): {results['train_samples_per_s']:.1f} samples/s; "
         f"training / stock loading = {results['train_over_stock_loader']:.2f}x"
+    )
+    print(
+        f"in memory (--policy.in_memory_latents=true): {results['memory_loader_samples_per_s']:.1f} samples/s "
+        f"(cache loaded in {load_s:.2f} s); training / in-memory loading = {results['train_over_memory_loader']:.2f}x"
+    )
+    print(
+        f"loading + training, samples/s: stock {results['stock_train_step_samples_per_s']:.1f} "
+        f"({results['stock_slowdown_vs_training']:.2f}x slower than training alone), in memory "
+        f"{results['memory_train_step_samples_per_s']:.1f} ({results['memory_slowdown_vs_training']:.2f}x; aim: 1.5x)"
     )
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))

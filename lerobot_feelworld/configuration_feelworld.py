@@ -114,6 +114,10 @@ class FeelWorldConfig(PreTrainedConfig):
     # statistics of a latent cache, else fitted on the first training batch), so that the context
     # noise sigma of Eq. 13, the lambda weights and the planner's distances act on a known scale.
     normalize_latents: bool = True
+    # Training on a latent cache: hold its columns in memory and build each sample's window from
+    # the batch's `index` (`latent_windows.LatentWindows`) instead of LeRobot's per-item,
+    # per-key delta-timestamp reads. LeRobot then loads single frames (no delta indices).
+    in_memory_latents: bool = False
 
     # Heads (Eq. 3-8)
     # Kernel of the causal 1-D convolution of the slip head H_s (Eq. 7).
@@ -407,14 +411,23 @@ class FeelWorldConfig(PreTrainedConfig):
         return self.n_context + self.rollout_steps
 
     @property
-    def observation_delta_indices(self) -> list[int]:
+    def window_deltas(self) -> list[int]:
         # Frames t-8 .. t+R (current frame t at position n_context - 1).
         return list(range(-(self.n_context - 1), self.rollout_steps + 1))
 
     @property
-    def action_delta_indices(self) -> list[int]:
+    def action_window_deltas(self) -> list[int]:
         # a_{t-8} .. a_{t+R-1}: the action taken at each frame that has a successor.
         return list(range(-(self.n_context - 1), self.rollout_steps))
+
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        # With in_memory_latents the policy builds the windows itself: LeRobot loads single frames.
+        return None if self.in_memory_latents else self.window_deltas
+
+    @property
+    def action_delta_indices(self) -> list[int] | None:
+        return None if self.in_memory_latents else self.action_window_deltas
 
     @property
     def reward_delta_indices(self) -> None:
@@ -483,6 +496,11 @@ class FeelWorldConfig(PreTrainedConfig):
                 raise ValueError(f"camera '{key}' (from `cameras`) is not in the dataset's features {images}")
         if F.STATE_KEY not in self.input_features:
             raise ValueError(f"FeelWorld needs '{F.STATE_KEY}' among the input features")
+        if self.in_memory_latents and not has_visual_latent:
+            raise ValueError(
+                f"in_memory_latents=true trains on a latent cache ('{F.VISUAL_LATENT_KEY}', from "
+                f"feelworld-cache-latents); the dataset has images instead: {images}"
+            )
         if F.ACTION_KEY not in self.output_features:
             raise ValueError(f"FeelWorld needs '{F.ACTION_KEY}' among the output features")
         if self.use_tactile:

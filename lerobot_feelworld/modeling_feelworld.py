@@ -73,9 +73,14 @@ class FeelWorldPolicy(PreTrainedPolicy):
         # in the checkpoint's latent space (`eval.oracle.LatentTwinOracle`). Evaluation only.
         self.planning_world = None
         if dataset_stats is not None:
-            self._set_stats(folded.contract_stats(dataset_stats, self.config.input_features[F.STATE_KEY].shape[0]))
+            self._set_stats(
+                folded.contract_stats(dataset_stats, self.config.input_features[F.STATE_KEY].shape[0])
+            )
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
             self.check_latent_cache(Path(dataset_meta.root))
+        self.latent_windows = None  # in_memory_latents: the cache's training windows
+        if config.in_memory_latents and dataset_meta is not None:
+            self.latent_windows = self._load_latent_windows(dataset_meta, dataset_stats)
         self.reset()
 
     # Construction
@@ -157,7 +162,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
         visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
-        self.goal = GoalStore(visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity)
+        self.goal = GoalStore(
+            visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity
+        )
         # The latents' per-dimension statistics (`world.LatentNorm`), kept with the checkpoint.
         self.latent_norm = LatentNorm(
             self.vision_encoder.dim, self.config.sizes.tactile_dim, enabled=self.config.normalize_latents
@@ -238,6 +245,37 @@ class FeelWorldPolicy(PreTrainedPolicy):
         """Observation keys a goal needs: every camera the model reads and every point cloud."""
         return [*self.camera_keys, *(F.tactile_key(s) for s in self.sensors)]
 
+    def _load_latent_windows(self, dataset_meta: Any, stats: dict | None):
+        from lerobot_feelworld.latent_windows import LatentWindows
+
+        cfg = self.config
+        modes = cfg.normalization_mapping
+        if str(modes.get("STATE")) != str(modes.get("ACTION")) or "MEAN_STD" not in str(modes.get("STATE")):
+            raise ValueError(
+                f"in_memory_latents normalises state and action by mean / std; normalization_mapping is {modes}"
+            )
+        keys = [k for k in cfg.input_features if k in dataset_meta.features] + [F.ACTION_KEY]
+        return LatentWindows.load(
+            dataset_meta.root,
+            keys,
+            cfg.window_deltas,
+            cfg.action_window_deltas,
+            folded.contract_stats(stats, cfg.input_features[F.STATE_KEY].shape[0]),
+        )
+
+    def _training_windows(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """in_memory_latents: the batch's windows from the cache in memory (by its `index`)."""
+        if self.latent_windows is None:
+            raise RuntimeError(
+                "in_memory_latents=true: the policy holds no latent cache; it loads one when built "
+                "with the dataset (lerobot-train's make_policy passes it)"
+            )
+        if "index" not in batch:
+            raise KeyError(f"in_memory_latents=true needs the batch's 'index' (have {sorted(batch)})")
+        device = batch[F.ACTION_KEY].device if F.ACTION_KEY in batch else self.action_mean.device
+        windows = self.latent_windows.gather(batch["index"])
+        return {**batch, **{k: v.to(device) for k, v in windows.items()}}
+
     def check_latent_cache(self, root: Path) -> None:
         """Refuse a latent cache that other encoders made (see `latent_cache`)."""
         latent_cache.check_encoders(root, self.world.fingerprint())
@@ -314,6 +352,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 f"FeelWorld computes a batch-mean loss only, got reduction={reduction!r}"
             )
         cfg = self.config
+        if cfg.in_memory_latents:
+            batch = self._training_windows(batch)
         if self.training and cfg.normalize_latents and not bool(self.latent_norm.is_set):
             # No statistics from the dataset (images, not cached latents): from the first batch.
             with torch.no_grad():
@@ -353,7 +393,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def set_goal_schedule(self, observations: list[dict[str, Tensor]]) -> None:
         """Goals of planning in order (`goal_schedule`), each from one observation as `set_goal`."""
-        self.goal.set_schedule([self.world.goal(self.goal.observation(o, self.camera_keys)) for o in observations])
+        self.goal.set_schedule(
+            [self.world.goal(self.goal.observation(o, self.camera_keys)) for o in observations]
+        )
 
     def _ensure_goal(self) -> None:
         if self.goal.is_set:
@@ -367,7 +409,12 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 self.set_goal(entries[0])
             else:
                 self.set_goal_schedule(entries)
-            logger.info("planning goal from %s: %d entr%s", cfg.goal_image_dir, len(entries), "y" if len(entries) == 1 else "ies")
+            logger.info(
+                "planning goal from %s: %d entr%s",
+                cfg.goal_image_dir,
+                len(entries),
+                "y" if len(entries) == 1 else "ies",
+            )
             return
         if cfg.goal_dataset_root is None and cfg.goal_dataset_repo_id is None:
             raise RuntimeError(
@@ -506,7 +553,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
             self._warm_mean = torch.cat([shifted, tail], dim=1)
         self.last_plan = result
         if cfg.plan_trace_path is not None:
-            self._plan_trace.record(world, context, past_actions, result, goal, settings, goal_index=self.goal.index)
+            self._plan_trace.record(
+                world, context, past_actions, result, goal, settings, goal_index=self.goal.index
+            )
         return result
 
     # Acting
