@@ -25,6 +25,24 @@ action statistics and its pretrained tactile encoder; realtime_cpu preset, 64 px
 
 Neither pretraining raises the row (the issue's target is 0.7). The states where every encoder
 ranks against progress are those near the grasp (steps 25 and 30).
+
+The random-initialised encoder again, with its token grid (`--pool-grid`; the preset pools the
+4 x 4 tokens of a 64 px view to 2 x 2), the cameras (`--cameras`) and the goal (`--goal-ahead K`:
+the expert's observation K steps after each probed state, as an `every:K` schedule gives it,
+instead of its last); same states, same day:
+
+| cameras | grid | goal | mean Spearman [min, max] | per state |
+| --- | --- | --- | --- | --- |
+| both | 2 x 2 | final | 0.358 [-0.122, 0.735] | as above |
+| both | 1 x 1 | final | 0.166 [-0.138, 0.590] | 0.192 0.430 -0.132 -0.114 / 0.131 0.590 -0.138 0.372 |
+| both | 4 x 4 | final | 0.377 [-0.089, 0.772] | 0.745 0.504 -0.089 -0.048 / 0.772 0.723 -0.088 0.497 |
+| cam_high | 4 x 4 | final | 0.239 [-0.219, 0.689] | 0.687 0.352 -0.219 -0.149 / 0.689 0.528 -0.198 0.224 |
+| cam_right_wrist | 4 x 4 | final | 0.409 [0.015, 0.681] | 0.642 0.469 0.039 0.155 / 0.649 0.681 0.015 0.618 |
+| both | 2 x 2 | 3 ahead | 0.384 [-0.086, 0.892] | 0.792 0.549 -0.086 -0.058 / 0.892 0.598 -0.045 0.432 |
+| cam_right_wrist | 4 x 4 | 3 ahead | 0.456 [0.049, 0.742] | 0.742 0.699 0.049 0.149 / 0.719 0.587 0.093 0.607 |
+
+The wrist camera alone ranks best and is the only one never negative near the grasp; no setting
+reaches 0.7.
 """
 
 from __future__ import annotations
