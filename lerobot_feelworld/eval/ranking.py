@@ -141,10 +141,17 @@ def run(
     from lerobot_feelworld.eval.oracle import expert_states, privileged
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
     from lerobot_feelworld.sim.expert import Expert
+    from lerobot_feelworld.sim.snapshot import TwinSnapshot
 
     env = ImetaY1SimEnv(
         task, image_height=image_hw[0], image_width=image_hw[1], cameras=tuple(cameras), taxels=tuple(taxels),
         goal_from_expert=True,
+    )  # fmt: skip
+    # The candidates are imagined in a second twin set to the probed state, so that the episode
+    # probed runs on untouched (a restore refreshes MuJoCo's derived quantities, which the expert
+    # reads: a run restored in place was seen to drift from the same run unprobed).
+    imag = ImetaY1SimEnv(
+        task, image_height=image_hw[0], image_width=image_hw[1], cameras=tuple(cameras), taxels=tuple(taxels),
     )  # fmt: skip
     settings = policy.planner_settings()
     generator = torch.Generator().manual_seed(0)
@@ -162,16 +169,16 @@ def run(
                 policy.observe(env_batch(obs, pre))
                 if t in steps_at and ahead is not None:
                     goal_obs, goal_priv = ahead[min(t + goal_ahead, len(ahead) - 1)]
-                    # How far this run's state is from the goal run's at t: after a probed state the
-                    # two runs were seen to differ (cause not found yet); reported per state.
-                    gap = float(np.abs(ahead[min(t, len(ahead) - 1)][1] - privileged(env.sim)).max())
+                    if not np.array_equal(ahead[t][1], privileged(env.sim)):
+                        raise RuntimeError(
+                            f"seed {seed} step {t}: the probed run left the goal run's trajectory"
+                        )
                     policy.set_goal(goal_obs)
                     goal_state = torch.from_numpy(goal_priv)
                 if t in steps_at:
                     cand, context, past = draw_candidates(policy, n, generator)
-                    row = probe_state(policy, pre, env, cand, context, past, settings, k, goal_state)
-                    if ahead is not None:
-                        row["goal_run_gap"] = gap
+                    TwinSnapshot.take(env.sim).restore(imag.sim)
+                    row = probe_state(policy, pre, imag, cand, context, past, settings, k, goal_state)
                     rows.append({"seed": seed, "step": t, **row})
                     logger.info("seed %d step %d: %s", seed, t, {a: round(b, 3) for a, b in row.items()})
                 action = expert.act()
@@ -184,6 +191,7 @@ def run(
                     break
     finally:
         env.close()
+        imag.close()
 
     def mean(key):
         vals = [r[key] for r in rows if key in r and np.isfinite(r[key])]

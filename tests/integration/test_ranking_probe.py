@@ -115,7 +115,7 @@ def test_goal_ahead_is_the_experts_observation_k_steps_after_the_probed_state(mo
         taxels=(4, 4),
         goal_ahead=3,
     )
-    assert len(seen) == 2 and rep["per_state"][0]["goal_run_gap"] == 0.0
+    assert len(seen) == 2 and rep["states"] == 2
     env = ImetaY1SimEnv("chip", image_height=24, image_width=24, cameras=("cam_high",), taxels=(4, 4))
     try:
         obs, _ = env.reset(seed=500000)
