@@ -14,35 +14,24 @@ state cost toward the goal's state). Reported: the mean Spearman of true latent 
 own ranks are of an untrained dynamics here and are not reported.
 
 Seen on this 2-core CPU (chip; the closed-loop CPU recipe's dataset, 24 demos at 96 px, for the
-action statistics and its pretrained tactile encoder; realtime_cpu preset, 64 px encoder input,
-2 x 2 pooled tokens; seeds 500000-500001 at control steps 5, 15, 25, 30; 56 candidates, H 6):
+action statistics and its pretrained tactile encoder; realtime_cpu preset, 64 px encoder input;
+seeds 500000-500001 at control steps 5, 15, 25, 30; 56 candidates, H 6). The goal is the
+expert's last observation, or with `--goal-ahead 3` its observation 3 steps after each state
+(what an `every:3` schedule gives the planner):
 
-| visual encoder | true latent cost vs progress, mean Spearman [min, max] | per state (seed 500000 steps 5-30, then 500001) |
+| visual encoder, cameras, token grid (`--pool-grid`) | goal: last | goal: 3 ahead |
 | --- | --- | --- |
-| random-initialised | 0.358 [-0.122, 0.735] | 0.708 0.545 -0.122 -0.056 / 0.735 0.719 -0.114 0.449 |
-| feelworld-pretrain-visual, vjepa, 1000 steps on 36 chip demos | 0.315 [-0.121, 0.781] | 0.481 0.568 -0.121 -0.054 / 0.491 0.781 -0.081 0.453 |
-| feelworld-pretrain-visual, sigreg, 1000 steps | 0.096 [-0.297, 0.525] | 0.220 0.310 -0.217 -0.142 / -0.297 0.490 -0.120 0.525 |
+| random-initialised, both, 2 x 2 (the preset's) | 0.472 [0.266, 0.663] | 0.586 [0.327, 0.883] |
+| random-initialised, both, 4 x 4 (unpooled) | 0.485 [0.262, 0.795] | |
+| random-initialised, cam_right_wrist, 4 x 4 | 0.441 [0.186, 0.642] | 0.603 [0.377, 0.781] |
+| feelworld-pretrain-visual, vjepa, 1000 steps on 36 chip demos | | 0.578 [0.316, 0.897] |
+| feelworld-pretrain-visual, sigreg, 1000 steps | | 0.283 [0.054, 0.546] |
 
-Neither pretraining raises the row (the issue's target is 0.7). The states where every encoder
-ranks against progress are those near the grasp (steps 25 and 30).
-
-The random-initialised encoder again, with its token grid (`--pool-grid`; the preset pools the
-4 x 4 tokens of a 64 px view to 2 x 2), the cameras (`--cameras`) and the goal (`--goal-ahead K`:
-the expert's observation K steps after each probed state, as an `every:K` schedule gives it,
-instead of its last); same states, same day:
-
-| cameras | grid | goal | mean Spearman [min, max] | per state |
-| --- | --- | --- | --- | --- |
-| both | 2 x 2 | final | 0.358 [-0.122, 0.735] | as above |
-| both | 1 x 1 | final | 0.166 [-0.138, 0.590] | 0.192 0.430 -0.132 -0.114 / 0.131 0.590 -0.138 0.372 |
-| both | 4 x 4 | final | 0.377 [-0.089, 0.772] | 0.745 0.504 -0.089 -0.048 / 0.772 0.723 -0.088 0.497 |
-| cam_high | 4 x 4 | final | 0.239 [-0.219, 0.689] | 0.687 0.352 -0.219 -0.149 / 0.689 0.528 -0.198 0.224 |
-| cam_right_wrist | 4 x 4 | final | 0.409 [0.015, 0.681] | 0.642 0.469 0.039 0.155 / 0.649 0.681 0.015 0.618 |
-| both | 2 x 2 | 3 ahead | 0.384 [-0.086, 0.892] | 0.792 0.549 -0.086 -0.058 / 0.892 0.598 -0.045 0.432 |
-| cam_right_wrist | 4 x 4 | 3 ahead | 0.456 [0.049, 0.742] | 0.742 0.699 0.049 0.149 / 0.719 0.587 0.093 0.607 |
-
-The wrist camera alone ranks best and is the only one never negative near the grasp; no setting
-reaches 0.7.
+No setting reaches the issue's 0.7; pretraining does not beat the random initialisation. Earlier
+figures from this script (0.358 random, 0.315 vjepa, 0.096 sigreg, negative near the grasp) were
+measured while the probe imagined in the probed episode's own twin, which made that episode leave
+the expert's trajectory after the first probed state (`eval/ranking.py` now imagines in a second
+twin); they are not comparable.
 """
 
 from __future__ import annotations
