@@ -276,6 +276,13 @@ def folded_state_names(sensors: Sequence[str], n_points: int) -> list[str]:
     return names + [FOLDED_CONTACT_NAME, FOLDED_SLIP_NAME]
 
 
+def looks_folded(names) -> bool:
+    """Whether a state's per-value names are (meant to be) the folded layout: a contact or a tactile name."""
+    if not isinstance(names, Sequence) or isinstance(names, str):
+        return False
+    return FOLDED_CONTACT_NAME in names or any(str(n).startswith(FOLDED_TACTILE_PREFIX) for n in names)
+
+
 def folded_tactile_hint(input_features: Mapping) -> str | None:
     """Why a dataset has no tactile feature when it holds the tactile data folded into its state,
     and how to fix it; None when it does not look folded.
@@ -294,7 +301,7 @@ def folded_tactile_hint(input_features: Mapping) -> str | None:
     names = state.get("names") if isinstance(state, Mapping) else None
     width = int(shape[0]) if len(shape) == 1 else 0
     if isinstance(names, Sequence) and not isinstance(names, str):
-        folded = FOLDED_CONTACT_NAME in names or any(str(n).startswith(FOLDED_TACTILE_PREFIX) for n in names)
+        folded = looks_folded(names)
     else:
         folded = width > TWO_ARM_STATE_DIM and (width - STATE_DIM - 2) % 3 == 0
     if not folded:

@@ -67,13 +67,6 @@ class FoldedLayout:
         return bool(np.array_equal(order, np.arange(self.width)))
 
 
-def looks_folded(names) -> bool:
-    """Whether a state's names are (meant to be) the folded layout: a contact or a tactile name."""
-    if not isinstance(names, (list, tuple)):
-        return False
-    return F.FOLDED_CONTACT_NAME in names or any(str(n).startswith(F.FOLDED_TACTILE_PREFIX) for n in names)
-
-
 def parse_folded_state(names) -> FoldedLayout:
     """The layout of a folded state from its per-value names (`features.folded_state_names`), in
     any order; `FoldedStateError` where a name is missing, repeated or unknown."""
@@ -131,7 +124,7 @@ def dataset_layout(dataset_features: Mapping) -> FoldedLayout | None:
     if any(F.is_tactile_key(k) for k in dataset_features):
         return None
     state = dataset_features.get(F.STATE_KEY)
-    if not isinstance(state, Mapping) or not looks_folded(state.get("names")):
+    if not isinstance(state, Mapping) or not F.looks_folded(state.get("names")):
         return None
     layout = parse_folded_state(state.get("names"))
     if not layout.is_canonical():

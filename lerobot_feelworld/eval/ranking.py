@@ -158,9 +158,10 @@ def run(
     rows = []
     try:
         for seed in seeds:
-            # The goal's privileged state: the scripted expert's last on this seed (the env's goal).
-            goal_state = torch.from_numpy(expert_states(env.sim, seed)[0][-1])
+            # The goal's privileged state: the scripted expert's last on this seed (the env's goal),
+            # or with goal_ahead its state K steps after each probed one (set below).
             ahead = _expert_observations(env, pre, seed, max(steps_at) + goal_ahead) if goal_ahead else None
+            goal_state = None if ahead else torch.from_numpy(expert_states(env.sim, seed)[0][-1])
             obs, _ = env.reset(seed=seed)
             policy.reset()
             policy._goal_from_observation(env_batch(obs, pre))

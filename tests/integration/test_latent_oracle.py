@@ -89,6 +89,14 @@ def test_imagined_latents_are_the_encoded_true_frames_and_the_twin_is_left_as_it
     assert not torch.equal(cost, ungated)  # the gated tactile term counts where contact is on
 
 
+def _count_model_imagines(monkeypatch, world) -> list:
+    """A list that grows by one at every call of the model's own dynamics (`world.imagine`)."""
+    calls = []
+    real = type(world).imagine
+    monkeypatch.setattr(type(world), "imagine", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
+    return calls
+
+
 def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypatch):
     pol, pre, post, env, _ = setup
     calls = []
@@ -99,13 +107,7 @@ def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypa
         return imagine(self, snapshot, plan)
 
     monkeypatch.setattr(O.LatentTwinOracle, "imagine", spy)
-    model_calls = []
-    world_imagine = type(pol.world).imagine
-    monkeypatch.setattr(
-        type(pol.world),
-        "imagine",
-        lambda self, *a, **k: model_calls.append(1) or world_imagine(self, *a, **k),
-    )
+    model_calls = _count_model_imagines(monkeypatch, pol.world)
     row = O.run_latent_episode(pol, pre, post, env, seed=500001, episode_length=3)
     assert row["steps"] == 3 and row["imagined_steps"] == 2 * 6 * 2  # 2 replans x N 6 x H 2 (I 1)
     assert calls and all(s == (6, 2, 7) for s in calls)
@@ -153,13 +155,7 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
     pre, post = make_pre_post_processors(cfg)
     inner = policy.latent.policy
     assert inner.config.cem_samples == 5 and inner.config.goal_budget == 3  # the knobs reached it
-    model_calls = []
-    world_imagine = type(inner.world).imagine
-    monkeypatch.setattr(
-        type(inner.world),
-        "imagine",
-        lambda self, *a, **k: model_calls.append(1) or world_imagine(self, *a, **k),
-    )
+    model_calls = _count_model_imagines(monkeypatch, inner.world)
     vec = make_env(env_cfg, n_envs=1)["imeta_y1_sim"][0]
     steps, got = 4, []
     try:
