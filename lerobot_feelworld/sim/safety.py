@@ -30,6 +30,9 @@ from lerobot_feelworld.features import (
 
 logger = logging.getLogger(__name__)
 
+# Relative excess over the per-tick bound below which a bind is not reported (round-off).
+BIND_TOLERANCE = 1e-5
+
 
 class UnsafeActionError(ValueError):
     """A command was refused (not finite, or of the wrong shape); the arm holds."""
@@ -100,7 +103,9 @@ class ActionSafety:
             step = (target - cmd) / (n - i)  # reach the target evenly over the remaining ticks
             if self._tick_delta is not None:
                 limited = np.clip(step, -self._tick_delta, self._tick_delta)
-                bound |= bool(np.any(np.abs(limited - step) > 1e-12))
+                # A bind counts when it exceeds float32 round-off of a target planned at the bound
+                # (a plan clipped to the bound in normalised float32 units lands 1e-7 over it).
+                bound |= bool(np.any(np.abs(limited - step) > BIND_TOLERANCE * self._tick_delta))
                 step = limited
             cmd = cmd + step
             out[i] = cmd

@@ -60,6 +60,19 @@ def test_per_tick_bound_and_its_log(caplog):
     with caplog.at_level(logging.INFO, logger="lerobot_feelworld.sim.safety"):
         s.ticks(prev, prev + 0.1)  # within the bound: silent
     assert "binds" not in caplog.text and s.n_bound == 1
+    # A target planned at the bound in float32 lands a round-off over it: clipped, not reported.
+    at_bound = prev + np.float32(0.25)
+    at_bound[6] = prev[6] + 16.0 * (1 + 1e-7)
+    with caplog.at_level(logging.INFO, logger="lerobot_feelworld.sim.safety"):
+        ticks = s.ticks(prev, at_bound)
+    assert "binds" not in caplog.text and s.n_bound == 1
+    assert ticks[-1][6] == pytest.approx(56.0, abs=1e-5)
+    # Just past the tolerance it is reported.
+    over = prev.copy()
+    over[6] = prev[6] + 16.0 * (1 + 1e-3)
+    with caplog.at_level(logging.INFO, logger="lerobot_feelworld.sim.safety"):
+        s.ticks(prev, over)
+    assert "binds on ['gripper.pos']" in caplog.text and s.n_bound == 2
 
 
 def test_env_refuses_nan_and_the_arm_holds():
