@@ -73,15 +73,36 @@ class FeelWorldPolicy(PreTrainedPolicy):
         # in the checkpoint's latent space (`eval.oracle.LatentTwinOracle`). Evaluation only.
         self.planning_world = None
         if dataset_stats is not None:
-            self._set_stats(
-                folded.contract_stats(dataset_stats, self.config.input_features[F.STATE_KEY].shape[0])
-            )
+            state_dim = self.config.input_features[F.STATE_KEY].shape[0]
+            if dataset_meta is not None and dataset_stats is dataset_meta.stats:
+                self._contract_dataset_stats(dataset_meta, state_dim)
+            self._set_stats(folded.contract_stats(dataset_stats, state_dim))
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
             self.check_latent_cache(Path(dataset_meta.root))
         self.latent_windows = None  # in_memory_latents: the cache's training windows
         if config.in_memory_latents and dataset_meta is not None:
             self.latent_windows = self._load_latent_windows(dataset_meta, dataset_stats)
         self.reset()
+
+    @staticmethod
+    def _contract_dataset_stats(dataset_meta, state_dim: int) -> None:
+        """Cut a stock-recorded dataset's folded state statistics to the joints, in the dataset's
+        own metadata. Fine-tuning (`lerobot-train --policy.path=...`, LeRobot 0.6.1) rebuilds the
+        processors after the policy and overrides the normaliser's stats with `dataset.meta.stats`,
+        the dict LeRobot passed here: without this its state stats are the folded width while the
+        pre-processor has already split the state to the joints. Training from scratch and
+        resuming cut them in the processor factory and keep the checkpoint's, as before."""
+        if folded.dataset_layout(dataset_meta.features) is None:
+            return
+        stats = dataset_meta.stats
+        cut = folded.contract_stats(stats, state_dim)
+        if cut is not None and F.STATE_KEY in stats:
+            stats[F.STATE_KEY] = cut[F.STATE_KEY]
+            logger.info(
+                "dataset stats of '%s' cut to the %d joint values for the normaliser (stock folded layout)",
+                F.STATE_KEY,
+                state_dim,
+            )
 
     # Construction
     def _build_encoders(self) -> None:

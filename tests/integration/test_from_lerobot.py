@@ -315,3 +315,56 @@ def test_a_folded_state_in_another_order_is_refused_by_name(stock):
     cfg = FeelWorldConfig(preset="tiny", device="cpu")
     with pytest.raises(ValueError, match=r"observation.state'\]\.names.*feelworld-convert --from-lerobot"):
         cfg.set_dataset_feature_metadata(shuffled)
+
+
+def test_fine_tuning_a_checkpoint_on_a_stock_recorded_dataset(stock, tmp_path):
+    """`lerobot-train --policy.path=CKPT` on a stock recording: LeRobot then rebuilds the processors
+    from the checkpoint and overrides the normaliser's stats with the dataset's own, whose state is
+    1545 wide (lerobot_train.py, fine-tuning branch, as in LeRobot 0.6.1)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    robot, src, _, obs_all = stock
+    policy, meta = _stock_policy(stock)
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    ckpt = tmp_path / "pretrained_model"
+    policy.save_pretrained(ckpt)
+    pre.save_pretrained(ckpt)
+    post.save_pretrained(ckpt)
+
+    cfg = PreTrainedConfig.from_pretrained(ckpt)
+    cfg.pretrained_path = ckpt
+    tuned = make_policy(cfg, ds_meta=meta)
+    norm = {"features": {**cfg.input_features, **cfg.output_features}, "norm_map": cfg.normalization_mapping}
+    pre2, post2 = make_pre_post_processors(
+        policy_cfg=cfg,
+        pretrained_path=ckpt,
+        dataset_stats=meta.stats,
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "normalizer_processor": {**norm, "stats": meta.stats},
+            "rename_observations_processor": {"rename_map": {}},
+        },
+        postprocessor_overrides={
+            "unnormalizer_processor": {
+                "features": cfg.output_features, "norm_map": cfg.normalization_mapping, "stats": meta.stats
+            }
+        },
+    )  # fmt: skip
+    ds = LeRobotDataset("local/stock", root=src, delta_timestamps=resolve_delta_timestamps(cfg, meta))
+    out = pre2(torch.utils.data.default_collate([ds[2], ds[6]]))
+    q = meta.stats[F.STATE_KEY]
+    ctx = cfg.n_context - 1
+    for b, (ep, t) in enumerate([(0, 2), (1, 1)]):
+        obs = obs_all[ep][t]
+        joints = np.array([obs[k] for k in F.JOINT_NAMES], np.float32)
+        want = (joints - q["mean"][:7]) / (q["std"][:7] + 1e-8)
+        np.testing.assert_allclose(out[F.STATE_KEY][b, ctx].numpy(), want, rtol=1e-4, atol=1e-4)
+    tuned.train()
+    loss, _ = tuned.forward(out)
+    assert torch.isfinite(loss)
+    # The post-processor maps the action back with the action's statistics.
+    a = meta.stats[F.ACTION_KEY]
+    act = post2(torch.zeros(1, 7))
+    np.testing.assert_allclose(act[0].numpy(), a["mean"], rtol=1e-5, atol=1e-5)
