@@ -7,10 +7,15 @@ stock command, all into one output folder.
 Stages (each one stock command; its output folder is written as `<name>.tmp` and renamed when the
 command succeeds, so a rerun skips every finished stage and redoes an interrupted one):
 
-    raw              feelworld-sim-demos: scripted demonstrations (30 % perturbed, failed attempts)
+    raw              feelworld-sim-demos: scripted demonstrations (30 % perturbed, failed attempts) and
+                     `play_share` play episodes (exploration data: the expert with noise, pauses,
+                     retreats, closures on air, regrasps)
     dataset          feelworld-convert: LeRobot dataset at 6 fps
+    visual           feelworld-pretrain-visual on the training episodes' frames (`visual_steps` > 0;
+                     skipped at 0, where the preset's encoder is used as it is)
     tactile          feelworld-pretrain-tactile: tactile autoencoder on the training episodes' clouds
-    latents          feelworld-cache-latents: frozen-encoder latents (with the pretrained tactile encoder)
+    latents          feelworld-cache-latents: frozen-encoder latents (with the pretrained tactile encoder,
+                     and the pretrained visual encoder when there is one)
     train_<ablation> lerobot-train --policy.type=feelworld for full, no_gate, no_hierarchical, visual_only,
                      on the latent cache, same training episodes and seed
     ranking          feelworld-ranking-probe on the full model: its cost against the twin's true latent
@@ -22,8 +27,14 @@ command succeeds, so a rerun skips every finished stage and redoes an interrupte
                      contact_aware and naive on the full model, visual_only on the visual_only
                      ablation, the twin as the world model (twin_oracle, the protocol's ceiling), the
                      scripted expert (twin_expert) and random actions (random_actions);
-                     the goal of each episode is the scripted expert's final observation on its seed
-                     (`--goal expert`, the default) or one demonstration's last frame (`--goal demo`)
+                     `oracle_latent` is the twin as the world model with the full model's latent
+                     cost (its encoders, its Eq. 15, the true contact as the gate: the latents'
+                     ceiling), on the first `oracle_latent_episodes` seeds;
+                     the goal of each episode is the scripted expert's run on its seed
+                     (`--goal expert`, the default) or one training demonstration (`--goal demo`);
+                     `contact_aware_demo` is the contact-aware planner with its goal schedule taken
+                     from a training demonstration whatever `--goal` says (the setting of a user with
+                     recorded demonstrations: another seed, another scene)
     report           report.md / report.json / report.png (`closed_loop_report`)
 
 Evaluation seeds start at `--eval-seed` (consecutive, one per episode); the demonstrations use
@@ -63,8 +74,13 @@ PLANNERS = {
     "visual_only": ("visual_only", "visual_only"),
     "expert": (None, None),
     "oracle": (None, None),
+    "oracle_latent": ("full", "contact_aware"),
     "random": (None, None),
+    "contact_aware_demo": ("full", "contact_aware"),
 }
+# Planners that run unless `--planners` names them: the latent-cost oracle renders and encodes
+# every candidate (4-8 min per episode at 96 px on a 2-core CPU).
+DEFAULT_PLANNERS = [p for p in PLANNERS if p != "oracle_latent"]
 # Training cost of each ablation's checkpoint config (no_hierarchical has no contact head).
 TRAIN_COST = {
     "full": "contact_aware",
@@ -87,6 +103,12 @@ class Recipe:
     preset: str = "realtime_cpu"
     demo_episodes: int = 24
     demo_steps: int = 60  # control steps per demonstration (6 fps)
+    # Share of the demonstrations that are play episodes (`feelworld-sim-demos --play-share`).
+    play_share: float = 0.0
+    # Self-supervised pretraining steps of the visual encoder on the training episodes' frames
+    # (`feelworld-pretrain-visual`); 0 keeps the preset's encoder (random-initialised below `base`).
+    visual_steps: int = 0
+    visual_objective: str = "vjepa"
     image_size: int = 96
     val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
     tactile_steps: int = 200
@@ -122,6 +144,7 @@ class Recipe:
     oracle_samples: int = 48
     oracle_iterations: int = 4
     oracle_horizon: int = 4
+    oracle_latent_episodes: int = 10  # seeds of `oracle_latent` (the first evaluation seeds)
     demo_seed: int = 0
     train_seed: int = 1000
     eval_seed: int = 500_000
@@ -171,6 +194,9 @@ RECIPES = {
         oracle_samples=6,
         oracle_iterations=1,
         oracle_horizon=2,
+        oracle_latent_episodes=1,
+        play_share=0.25,
+        visual_steps=2,
     ),
 }
 
@@ -208,6 +234,11 @@ class Pipeline:
 
     def ckpt(self, ablation: str) -> Path:
         return self.path(f"train_{ablation}") / "checkpoints" / "last" / "pretrained_model"
+
+    @property
+    def vision_encoder(self) -> Path | None:
+        """The pretrained visual encoder of the `visual` stage, or None (the preset's own)."""
+        return self.path("visual") if self.r.visual_steps > 0 else None
 
     @property
     def tactile_encoder(self) -> Path:
@@ -279,7 +310,9 @@ class Pipeline:
         path = self.out / "recipe.json"
         if path.is_file():
             before = json.loads(path.read_text())
-            changed = sorted(k for k in recipe if before.get(k) != recipe[k])
+            # A field added after the run was made counts as its default (old runs resume).
+            defaults = asdict(Recipe())
+            changed = sorted(k for k in recipe if before.get(k, defaults.get(k)) != recipe[k])
             if changed:
                 raise RuntimeError(
                     f"{self.out} holds a run with other settings ({', '.join(f'{k}: {before.get(k)} -> {recipe[k]}' for k in changed)}); "
@@ -292,6 +325,7 @@ class Pipeline:
             "raw",
             lambda tmp: [py, "-m", "dataset_tools.sim_demos", "--task", self.task,
                          "--episodes", r.demo_episodes, "--steps", r.demo_steps, "--failure-share", 0.3,
+                         "--play-share", r.play_share,
                          "--seed", r.demo_seed, "--height", r.image_size, "--width", r.image_size,
                          "--cameras", cams, "--out", tmp, "--no-progress"],
         )  # fmt: skip
@@ -300,6 +334,8 @@ class Pipeline:
             lambda tmp: [py, "-m", "dataset_tools.convert", "--raw-dir", self.path("raw"), "--repo-id", self.repo,
                          "--root", tmp, "--vcodec", "h264", "--no-progress"],
         )  # fmt: skip
+        if r.visual_steps > 0:
+            self.stage("visual", self.visual_argv)
         # The pretrained tactile encoder must have the preset's sizes.
         tdim, thidden = (PRESETS[r.preset][k] for k in ("tactile_dim", "tactile_hidden"))
         self.stage(
@@ -315,7 +351,8 @@ class Pipeline:
             lambda tmp: [py, "-m", "dataset_tools.cache_latents", "--repo-id", self.repo,
                          "--root", self.path("dataset"), "--out-root", tmp, "--out-repo-id", self.repo + "_latents",
                          "--preset", r.preset, "--tactile-encoder", self.tactile_encoder, "--cameras", cams,
-                         "--device", r.device, "--no-progress"],
+                         "--device", r.device, "--no-progress",
+                         *(["--vision-encoder", self.vision_encoder] if self.vision_encoder else [])],
         )  # fmt: skip
         self.stages([(f"train_{a}", lambda tmp, a=a: self.train_argv(a, tmp)) for a in ABLATIONS])
         # The slow model planners first, so that the quick references fill the lanes at the end.
@@ -338,6 +375,15 @@ class Pipeline:
             if e is not None:
                 raise e
 
+    def visual_argv(self, tmp: Path) -> list:
+        r = self.r
+        return [
+            sys.executable, "-m", "lerobot_feelworld.eval.pretrain_visual", "--dataset-root", self.path("dataset"),
+            "--repo-id", self.repo, "--out", tmp, "--episodes", ",".join(str(e) for e in self.train_eps),
+            "--cameras", ",".join(CAMERAS), "--preset", r.preset, "--image-size", r.image_size,
+            "--objective", r.visual_objective, "--steps", r.visual_steps, "--seed", r.demo_seed, "--device", r.device,
+        ]  # fmt: skip
+
     def train_argv(self, ablation: str, tmp: Path) -> list:
         r = self.r
         root, repo = self.path("latents"), self.repo + "_latents"
@@ -356,6 +402,8 @@ class Pipeline:
         ]  # fmt: skip
         if ablation != "visual_only":
             argv.append(f"--policy.tactile_encoder={self.tactile_encoder}")
+        if self.vision_encoder is not None:
+            argv.append(f"--policy.vision_encoder={self.vision_encoder}")
         return argv
 
     def ranking_argv(self, tmp: Path) -> list:
@@ -379,12 +427,16 @@ class Pipeline:
         ]  # fmt: skip
 
     def goal_episode(self) -> int:
-        """The first successful training demonstration: its last frame is the planning goal."""
+        """The first successful training demonstration (not a play episode): the planning goal."""
         summary = json.loads((self.path("raw") / "sim_demos.json").read_text())["episodes"]
         for s in summary:
-            if s["outcome"] == "success" and s["episode"] in self.train_eps:
+            if s["outcome"] == "success" and s["episode"] in self.train_eps and s.get("perturbation") != "play":
                 return int(s["episode"])
         raise RuntimeError(f"no successful training demonstration in {self.path('raw')} to take a goal from")
+
+    def n_episodes(self, planner: str) -> int:
+        r = self.r
+        return min(r.oracle_latent_episodes, r.eval_episodes) if planner == "oracle_latent" else r.eval_episodes
 
     def eval_argv(self, planner: str, tmp: Path) -> list:
         r = self.r
@@ -394,22 +446,28 @@ class Pipeline:
             "--env.type=imeta_y1_sim", f"--env.task={self.task}",
             f"--env.image_height={r.image_size}", f"--env.image_width={r.image_size}",
             f"--env.episode_length={r.episode_length}", f"--env.episode_log={tmp / 'episodes.jsonl'}",
-            f"--eval.n_episodes={r.eval_episodes}", "--eval.batch_size=1",
+            f"--eval.n_episodes={self.n_episodes(planner)}", "--eval.batch_size=1",
             f"--seed={r.eval_seed}", f"--output_dir={tmp}", f"--policy.device={r.device}",
         ]  # fmt: skip
         if planner == "expert":
             return [*argv, "--policy.type=twin_expert", "--env.expert_action=true"]
         if planner == "random":
             return [*argv, "--policy.type=random_actions", f"--policy.seed={r.eval_seed}"]
-        if planner == "oracle":
-            return [
+        if planner in ("oracle", "oracle_latent"):
+            argv = [
                 *argv, "--policy.type=twin_oracle", "--env.twin_state=true", f"--policy.task={self.task}",
                 f"--policy.cem_samples={r.oracle_samples}", f"--policy.cem_iterations={r.oracle_iterations}",
                 f"--policy.cem_horizon={r.oracle_horizon}", f"--policy.cem_elites={min(r.cem_elites, r.oracle_samples)}",
                 f"--policy.goal_schedule={r.goal_schedule}", f"--policy.goal_budget={r.goal_budget}",
             ]  # fmt: skip
+            if planner == "oracle":
+                return argv
+            return [
+                *argv, "--policy.cost=latent", f"--policy.checkpoint={self.ckpt(ablation)}",
+                f"--policy.image_size={r.image_size}",
+            ]  # fmt: skip
         delta = json.dumps(list(F.IMETA_Y1_MAX_STEP_DELTA))
-        if r.goal == "expert":
+        if r.goal == "expert" and planner != "contact_aware_demo":
             goal = ["--env.goal_from_expert=true"]  # no dataset goal: a missing env goal fails loudly
             if r.goal_schedule != "final":
                 goal.append(f"--env.goal_schedule={r.goal_schedule}")
@@ -440,7 +498,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--task", required=True, help="chip, fruit or usb")
     p.add_argument("--out", type=Path, required=True, help="output folder of the run (rerun to resume)")
     p.add_argument("--recipe", choices=sorted(RECIPES), default="cpu", help="size recipe (default: cpu)")
-    p.add_argument("--planners", nargs="+", default=list(PLANNERS), choices=list(PLANNERS))
+    p.add_argument(
+        "--planners", nargs="+", default=list(DEFAULT_PLANNERS), choices=list(PLANNERS),
+        help=f"default: {' '.join(DEFAULT_PLANNERS)}",
+    )
     p.add_argument(
         "--jobs", type=int, default=1, help="independent stages (trainings, evaluations) run at once"
     )

@@ -41,7 +41,9 @@ PLANNER_LABELS = {
     "contact_aware": "contact-aware (ours), full model",
     "naive": "naive visuo-tactile, full model",
     "visual_only": "visual only (V-JEPA 2), visual_only ablation",
+    "contact_aware_demo": "contact-aware, full model, goal schedule from a training demonstration (another seed)",
     "oracle": "twin as the world model (twin_oracle, state cost): the protocol's ceiling",
+    "oracle_latent": "twin as the world model, the full model's latent cost (twin_oracle, cost latent): the latents' ceiling",
     "expert": "scripted expert (privileged state)",
     "random": "uniformly random actions",
 }
@@ -49,7 +51,13 @@ PLANNER_ORDER = tuple(PLANNER_LABELS)
 MODEL_PLANNERS = ("contact_aware", "naive", "visual_only")
 TERMINAL = ("success", "broken", "bruised", "jammed")
 FAILURE_KINDS = ("broken", "bruised", "dropped", "jammed", "timeout")
-CHECKPOINT_OF = {"contact_aware": "full", "naive": "full", "visual_only": "visual_only"}
+CHECKPOINT_OF = {
+    "contact_aware": "full",
+    "naive": "full",
+    "visual_only": "visual_only",
+    "contact_aware_demo": "full",
+    "oracle_latent": "full",
+}
 
 
 class ReportInputError(ValueError):
@@ -248,11 +256,19 @@ def checkpoint_encoders(run: Path, ablation: str) -> dict[str, Any]:
 
     vision = cfg.get("vision_encoder") or PRESETS[cfg["preset"]]["vision_encoder"]
     tactile = cfg.get("tactile_encoder")
+    from lerobot_feelworld.world_model.encoders import PRETRAINING_RECORD
+
+    record = Path(vision) / PRETRAINING_RECORD if vision else None
+    in_domain = _read_json(record) if record is not None and record.is_file() else None
     return {
         "ablation": ablation,
         "preset": cfg["preset"],
         "vision_encoder": vision,
         "vision_pretrained": vision is not None,
+        # feelworld-pretrain-visual's record: self-supervised on this run's own frames.
+        "vision_in_domain": None
+        if in_domain is None
+        else {k: in_domain.get(k) for k in ("objective", "steps", "image_size")},
         "tactile_encoder": tactile if ablation != "visual_only" else None,
         "tactile_pretrained": tactile is not None and ablation != "visual_only",
     }
@@ -261,11 +277,16 @@ def checkpoint_encoders(run: Path, ablation: str) -> dict[str, Any]:
 def encoder_note(enc: dict[str, Any] | None) -> str:
     if enc is None:
         return "no encoders (no model)"
-    v = (
-        f"V-JEPA 2 `{enc['vision_encoder']}`"
-        if enc["vision_pretrained"]
-        else f"V-JEPA 2 random-initialised ({enc['preset']} preset): **no pretrained features**"
-    )
+    dom = enc.get("vision_in_domain")
+    if dom is not None:
+        v = (
+            f"V-JEPA 2 architecture ({enc['preset']} preset), pretrained in-domain on this run's training frames "
+            f"(feelworld-pretrain-visual, {dom['objective']}, {dom['steps']} steps)"
+        )
+    elif enc["vision_pretrained"]:
+        v = f"V-JEPA 2 `{enc['vision_encoder']}`"
+    else:
+        v = f"V-JEPA 2 random-initialised ({enc['preset']} preset): **no pretrained features**"
     if enc["ablation"] == "visual_only":
         t = "no tactile input"
     elif enc["tactile_pretrained"]:
@@ -275,7 +296,7 @@ def encoder_note(enc: dict[str, Any] | None) -> str:
     return f"{v}; {t}"
 
 
-STAGE_ORDER = ("raw", "dataset", "tactile", "latents", "train_", "ranking", "offline", "eval_")
+STAGE_ORDER = ("raw", "dataset", "visual", "tactile", "latents", "train_", "ranking", "offline", "eval_")
 
 
 def stage_timings(run: Path) -> dict[str, float]:
@@ -356,6 +377,13 @@ def verdict(planners: dict[str, dict]) -> list[str]:
         out.append(
             f"With the twin itself as the world model (twin_oracle, privileged state cost, the same goal "
             f"schedule) the planner succeeds in {100 * orc['success_rate']:.0f}%: the ceiling of this protocol."
+        )
+    orl = planners.get("oracle_latent")
+    if orl is not None:
+        out.append(
+            f"With the twin as the world model and the full model's own latent cost (its frozen encoders, its "
+            f"Eq. 15, the true contact as the gate) the planner succeeds in {100 * orl['success_rate']:.0f}% "
+            f"({orl['successes']}/{orl['n']}): the most a perfect model on these latents could reach."
         )
     ex = planners.get("expert")
     if ex is not None:

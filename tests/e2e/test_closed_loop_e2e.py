@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 STAGES = (
     "raw",
     "dataset",
+    "visual",
     "tactile",
     "latents",
     "train_full",
@@ -29,6 +30,7 @@ STAGES = (
     "eval_contact_aware",
     "eval_naive",
     "eval_visual_only",
+    "eval_contact_aware_demo",
     "eval_oracle",
     "eval_expert",
     "eval_random",
@@ -44,14 +46,16 @@ def test_closed_loop_smoke_recipe_writes_the_report_and_resumes(tmp_path):
     for stage in STAGES:
         assert (out / stage / "stage.json").is_file(), stage
     rep = json.loads((out / "report.json").read_text())
-    assert list(rep["planners"]) == ["contact_aware", "naive", "visual_only", "oracle", "expert", "random"]
+    assert list(rep["planners"]) == [
+        "contact_aware", "naive", "visual_only", "contact_aware_demo", "oracle", "expert", "random"
+    ]  # fmt: skip
     for name, res in rep["planners"].items():
         assert res["n"] == 2, name
         assert [e["seed"] for e in res["episodes"]] == [777000, 777001]  # --eval-seed reached lerobot-eval
         assert sum(res["outcomes"].values()) == 2
         # 4 control steps (the smoke recipe's episode_length) at most per episode.
         assert all(1 <= e["steps"] <= 4 for e in res["episodes"])
-    for name in ("contact_aware", "naive", "visual_only"):
+    for name in ("contact_aware", "naive", "visual_only", "contact_aware_demo"):
         # The plan trace reached the file: 2 replans (n_action_steps 2) per 4-step episode.
         pc = rep["planners"][name]["trace"]["per_cycle"]
         assert [c["step"] for c in pc] == [0, 2]

@@ -283,3 +283,25 @@ def test_figure_draws_a_planner_at_ten_of_ten(tmp_path):
     run = _run_folder(tmp_path, ["success"] * 10, ["timeout"] * 10)
     R.write_report(run)
     assert (run / "report.png").stat().st_size > 0
+
+
+def test_in_domain_visual_encoder_and_the_new_rows_are_named_in_the_report(tmp_path):
+    run = _run_folder(tmp_path, ["timeout"] * 2, ["timeout"] * 2)
+    enc = run / "visual"
+    enc.mkdir()
+    (enc / "feelworld_pretraining.json").write_text(
+        json.dumps({"tool": "feelworld-pretrain-visual", "objective": "vjepa", "steps": 17, "image_size": 48})
+    )
+    ck = run / "train_full" / "checkpoints" / "last" / "pretrained_model" / "config.json"
+    ck.write_text(json.dumps({**json.loads(ck.read_text()), "vision_encoder": str(enc)}))
+    _write_planner(run, "oracle_latent", ["success", "timeout"], 500, trace=False)
+    _write_planner(run, "contact_aware_demo", ["timeout", "timeout"], 500, trace=True)
+    rep = R.write_report(run)
+    assert list(rep["planners"]) == ["contact_aware", "contact_aware_demo", "oracle_latent", "random"]
+    assert rep["planners"]["oracle_latent"]["encoders"]["vision_in_domain"]["steps"] == 17
+    md = (run / "report.md").read_text()
+    full_row = next(x for x in md.splitlines() if x.startswith("| contact-aware (ours), full model |"))
+    assert "pretrained in-domain" in full_row and "vjepa, 17 steps" in full_row
+    assert "no pretrained features" not in full_row
+    assert any("full model's own latent cost" in v and "50% (1/2)" in v for v in rep["verdict"])
+    assert "goal schedule from a training demonstration" in md

@@ -44,6 +44,8 @@ def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
         json.dumps({"episodes": [{"episode": 0, "outcome": "missed"}, {"episode": 1, "outcome": "success"}]})
     )
     for planner, (ablation, cost) in CL.PLANNERS.items():
+        if planner in ("oracle_latent", "contact_aware_demo"):
+            continue  # their own test below
         argv = pipe.eval_argv(planner, tmp_path / f"eval_{planner}.tmp")
         f = _flags(argv)
         assert argv[:3] == [sys.executable, "-m", "lerobot.scripts.lerobot_eval"]
@@ -143,3 +145,96 @@ def test_recipe_policy_settings_take_the_policy_configs_names():
     assert (r.cem_samples, r.preset, r.train_steps) == (64, "small", 5)
     with pytest.raises(SystemExit):
         parse_args(["--task", "chip", "--out", "x", "--cem-samples", "64"])
+
+
+def _summary(tmp_path, episodes):
+    (tmp_path / "raw").mkdir(parents=True, exist_ok=True)
+    (tmp_path / "raw" / "sim_demos.json").write_text(json.dumps({"episodes": episodes}))
+
+
+def test_latent_oracle_plans_through_the_twin_with_the_full_models_cost(tmp_path):
+    pipe = _pipe(tmp_path, eval_episodes=7, oracle_latent_episodes=3, oracle_samples=10, oracle_iterations=3,
+                 oracle_horizon=5, image_size=40, goal_budget=2)  # fmt: skip
+    f = _flags(pipe.eval_argv("oracle_latent", tmp_path / "eval_oracle_latent.tmp"))
+    assert f["--policy.type"] == "twin_oracle" and f["--policy.cost"] == "latent"
+    assert f["--policy.checkpoint"] == str(pipe.ckpt("full")) and f["--policy.image_size"] == "40"
+    assert (f["--policy.cem_samples"], f["--policy.cem_iterations"], f["--policy.cem_horizon"]) == ("10", "3", "5")
+    assert f["--policy.goal_budget"] == "2" and f["--env.twin_state"] == "true"
+    assert f["--eval.n_episodes"] == "3"  # its own count, the first evaluation seeds
+    assert _flags(pipe.eval_argv("oracle", tmp_path))["--eval.n_episodes"] == "7"
+    assert "--policy.cost" not in _flags(pipe.eval_argv("oracle", tmp_path))
+    assert _flags(_pipe(tmp_path, eval_episodes=2, oracle_latent_episodes=5).eval_argv("oracle_latent", tmp_path))[
+        "--eval.n_episodes"
+    ] == "2"
+    # It renders and encodes every candidate: run only when asked for.
+    args = CL.parse_args(["--task", "chip", "--out", "x"])
+    assert "oracle_latent" not in args.planners and "contact_aware_demo" in args.planners
+
+
+def test_demo_goal_row_takes_a_successful_training_demonstration_never_a_play_episode(tmp_path):
+    pipe = _pipe(tmp_path, demo_episodes=8, val_fraction=0.25, goal_schedule="every:4")
+    _summary(tmp_path, [
+        {"episode": 0, "outcome": "success", "perturbation": "play"},
+        {"episode": 1, "outcome": "missed", "perturbation": "weak"},
+        {"episode": 2, "outcome": "success", "perturbation": "none"},
+    ])  # fmt: skip
+    f = _flags(pipe.eval_argv("contact_aware_demo", tmp_path / "eval.tmp"))
+    assert f["--policy.goal_episode"] == "2" and f["--policy.goal_dataset_root"] == str(tmp_path / "dataset")
+    assert f["--policy.goal_schedule"] == "every:4" and f["--policy.planner_cost"] == "contact_aware"
+    assert f["--policy.path"] == str(pipe.ckpt("full"))
+    assert "--env.goal_from_expert" not in f and "--env.goal_schedule" not in f
+    # The expert goal of the other rows is unchanged.
+    assert _flags(pipe.eval_argv("contact_aware", tmp_path))["--env.goal_from_expert"] == "true"
+    _summary(tmp_path, [{"episode": 0, "outcome": "success", "perturbation": "play"}])
+    with pytest.raises(RuntimeError, match="no successful training demonstration"):
+        pipe.eval_argv("contact_aware_demo", tmp_path)
+
+
+def _planned(tmp_path, monkeypatch, **kw):
+    """The argv of every stage `run` would start, none of them run."""
+    pipe = _pipe(tmp_path, **kw)
+    _summary(tmp_path, [{"episode": 0, "outcome": "success", "perturbation": "none"}])
+    seen = {}
+    monkeypatch.setattr(pipe, "stage", lambda name, build, in_place=False: seen.setdefault(name, build(tmp_path / name)))
+    monkeypatch.setattr(pipe, "report", lambda: None)
+    pipe.run()
+    return pipe, {k: [str(a) for a in v] for k, v in seen.items()}
+
+
+def _opt(argv, flag):
+    return argv[argv.index(flag) + 1]
+
+
+def test_play_share_and_visual_pretraining_reach_their_commands(tmp_path, monkeypatch):
+    pipe, argv = _planned(tmp_path, monkeypatch, play_share=0.4, visual_steps=17, visual_objective="sigreg",
+                          demo_episodes=8, val_fraction=0.25, image_size=40)  # fmt: skip
+    assert _opt(argv["raw"], "--play-share") == "0.4"
+    vis = argv["visual"]
+    assert vis[:3] == [sys.executable, "-m", "lerobot_feelworld.eval.pretrain_visual"]
+    assert _opt(vis, "--steps") == "17" and _opt(vis, "--objective") == "sigreg"
+    assert _opt(vis, "--episodes") == "0,1,2,3,4,5"  # the training episodes only
+    assert _opt(vis, "--image-size") == "40" and _opt(vis, "--dataset-root") == str(tmp_path / "dataset")
+    assert list(argv).index("visual") < list(argv).index("latents")
+    assert _opt(argv["latents"], "--vision-encoder") == str(tmp_path / "visual")
+    for a in CL.ABLATIONS:
+        assert _flags(argv[f"train_{a}"])["--policy.vision_encoder"] == str(tmp_path / "visual")
+    # Off: no stage, the preset's encoder everywhere.
+    _, off = _planned(tmp_path / "off", monkeypatch, visual_steps=0, play_share=0.0)
+    assert "visual" not in off and "--vision-encoder" not in off["latents"]
+    assert "--policy.vision_encoder" not in _flags(off["train_full"])
+    assert _opt(off["raw"], "--play-share") == "0.0"
+
+
+def test_a_run_made_before_a_recipe_field_existed_resumes_and_a_changed_field_refuses(tmp_path, monkeypatch):
+    recipe = {"task": "chip", **vars(CL.RECIPES["smoke"])}
+    old = {k: v for k, v in recipe.items() if k not in ("play_share", "visual_steps", "visual_objective")}
+    old_defaults = {"play_share": CL.Recipe().play_share, "visual_steps": CL.Recipe().visual_steps}
+    tmp_path.mkdir(exist_ok=True)
+    (tmp_path / "recipe.json").write_text(json.dumps(old))
+    # The smoke recipe's play share and visual steps differ from the defaults: refused, named.
+    with pytest.raises(RuntimeError, match="play_share"):
+        _planned(tmp_path, monkeypatch)
+    _planned(tmp_path, monkeypatch, **old_defaults)  # the defaults stand in for missing fields
+    (tmp_path / "recipe.json").write_text(json.dumps(old))
+    with pytest.raises(RuntimeError, match="train_steps: 2 -> 3"):
+        _planned(tmp_path, monkeypatch, train_steps=3, **old_defaults)
