@@ -82,7 +82,7 @@ def probe_state(
     model_cost, _ = world.cost(pred, 1, goal, settings)
     twin = LatentTwinOracle(world, env, pre, policy.action_mean, policy.action_std)
     truth_pred = twin.imagine(twin.prepare_context(context, past), cand[0])
-    true_cost, _ = twin.cost(truth_pred, 1, goal, settings)
+    true_cost, true_parts = twin.cost(truth_pred, 1, goal, settings)
     m, t = model_cost[0].numpy(), true_cost[0].numpy()
     row = {"spearman": spearman(m, t), "top_k_overlap": top_k_overlap(m, t, k)}
     if goal_state is not None:
@@ -92,6 +92,8 @@ def probe_state(
         p = progress[0].numpy()
         row["true_vs_progress"] = spearman(t, p)
         row["model_vs_progress"] = spearman(m, p)
+        # The visual term alone (D_v of Eq. 15): what the gated tactile and slip terms add or take.
+        row["true_visual_vs_progress"] = spearman(true_parts["visual"][0].numpy(), p)
     if pred.contact_logit is not None:
         gate = torch.sigmoid(pred.contact_logit.float()) >= settings.gate_threshold
         truth = truth_pred.contact >= 0.5
@@ -217,6 +219,7 @@ def run(
                 "model_gate_on",
                 "true_contact",
                 "true_vs_progress",
+                "true_visual_vs_progress",
                 "model_vs_progress",
             )
         },

@@ -49,6 +49,42 @@ def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
     assert (spread < pol.max_delta).all() and (spread > 0.2 * pol.max_delta).all()
 
 
+def test_probe_ranks_the_true_total_and_its_visual_term_against_progress(monkeypatch):
+    """Per state: the true cost's total and its visual term (D_v alone) are each ranked against the
+    task progress; a twin whose tactile term reverses the visual one shows it in the two numbers."""
+    from types import SimpleNamespace
+
+    from lerobot_feelworld.eval import oracle as O
+
+    pol = _observed_policy()
+    n = 6
+    cand, context, past = R.draw_candidates(pol, n, torch.Generator().manual_seed(0))
+    visual = torch.arange(n, dtype=torch.float32)[None]  # ranks as the progress does
+    total = visual + 3.0 * torch.arange(n - 1, -1, -1, dtype=torch.float32)[None]  # the tactile term reverses it
+
+    class FakeTwin:
+        def __init__(self, *a, **k):
+            pass
+
+        def prepare_context(self, context, past):
+            return None
+
+        def imagine(self, snap, plan):
+            # Privileged state per step: progress toward the zero goal grows with the index.
+            priv = torch.arange(n, dtype=torch.float32).view(n, 1, 1).expand(n, plan.shape[1], O.STATE_DIM)
+            return SimpleNamespace(privileged=priv.contiguous(), contact=torch.zeros(n, plan.shape[1]))
+
+        def cost(self, pred, r, goal, settings):
+            return total, {"visual": visual, "tactile": total - visual, "slip": 0 * visual, "gate": 0 * visual}
+
+    monkeypatch.setattr(O, "LatentTwinOracle", FakeTwin)
+    row = R.probe_state(
+        pol, None, None, cand, context, past, pol.planner_settings(), 2, goal_state=torch.zeros(O.STATE_DIM)
+    )
+    assert row["true_visual_vs_progress"] == pytest.approx(1.0)
+    assert row["true_vs_progress"] == pytest.approx(-1.0)
+
+
 @pytest.mark.e2e  # seconds: renders and encodes every candidate's true frames
 def test_one_probed_state_in_the_twin():
     from lerobot.policies.factory import make_pre_post_processors
@@ -73,7 +109,7 @@ def test_one_probed_state_in_the_twin():
     # The "perfect model" row: the true latent cost against the task progress toward the goal.
     for key in ("true_vs_progress", "model_vs_progress"):
         assert np.isnan(row[key]) or -1.0 <= row[key] <= 1.0
-    assert "true_vs_progress" in report["overall"]
+    assert "true_vs_progress" in report["overall"] and "true_visual_vs_progress" in report["overall"]
 
 
 @pytest.mark.e2e  # seconds: renders and encodes every candidate's true frames
