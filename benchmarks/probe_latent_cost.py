@@ -27,7 +27,25 @@ expert's last observation, or with `--goal-ahead 3` its observation 3 steps afte
 | feelworld-pretrain-visual, vjepa, 1000 steps on 36 chip demos | | 0.578 [0.316, 0.897] |
 | feelworld-pretrain-visual, sigreg, 1000 steps | | 0.283 [0.054, 0.546] |
 
-No setting reaches the issue's 0.7; pretraining does not beat the random initialisation. Earlier
+No setting reaches the issue's 0.7; pretraining does not beat the random initialisation.
+
+The probe now also ranks the true cost's visual term alone (`true_visual_vs_progress`: D_v of
+Eq. 15 without the gated tactile and slip terms). Rerun on seeds 400000-400001 (neither
+evaluation nor demonstration seeds), goal 3 ahead, same states and sizes:
+
+| visual encoder, token grid | Eq. 15, w_tau = w_s = 1 | visual term alone |
+| --- | --- | --- |
+| random-initialised, 2 x 2 | 0.705 [0.464, 0.825] | 0.791 [0.701, 0.858] |
+| random-initialised, 4 x 4 | 0.735 [0.450, 0.915] | 0.814 [0.732, 0.915] |
+| feelworld-pretrain-visual vjepa, 2 x 2 | 0.672 [0.451, 0.818] | 0.759 [0.664, 0.858] |
+| feelworld-pretrain-visual vjepa, 4 x 4 | 0.704 [0.440, 0.884] | 0.784 [0.687, 0.885] |
+
+The gap between the two columns is at the states near the grasp (steps 25 and 30), where true
+contact switches the tactile term on: it costs a touching candidate its distance to the goal's
+touch and a candidate that does not touch nothing, which reverses part of the visual ranking. On
+the z-scored latents of the closed-loop recipe's checkpoint the effect is larger (seeds
+500000-500001, `feelworld-ranking-probe`): 0.302 with w 1, 0.708 with w 0.1, 0.761 visual only;
+at steps 25 and 30 the w-1 values are -0.40 to 0.18, the visual-only ones 0.62 to 0.82. Earlier
 figures from this script (0.358 random, 0.315 vjepa, 0.096 sigreg, negative near the grasp) were
 measured while the probe imagined in the probed episode's own twin, which made that episode leave
 the expert's trajectory after the first probed state (`eval/ranking.py` now imagines in a second
@@ -111,7 +129,9 @@ def main() -> None:
         name = enc if grid is None else f"{enc} grid {grid}"
         out[name] = {
             "true_vs_progress": rep["overall"]["true_vs_progress"],
+            "true_visual_vs_progress": rep["overall"]["true_visual_vs_progress"],
             "per_state": [round(x, 3) for x in rows],
+            "per_state_visual": [round(r["true_visual_vs_progress"], 3) for r in rep["per_state"]],
         }
         print(name, json.dumps(out[name]), flush=True)
     if args.json:

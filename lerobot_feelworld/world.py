@@ -202,9 +202,17 @@ class WorldModel:
             elif pkey in batch:
                 pts = batch[pkey]
                 if pts.shape[-1] != 3:  # the flat (3N,) storage -> (N, 3)
-                    if sensor not in self.tactile_points:
-                        raise KeyError(f"this checkpoint has no point-cloud feature '{pkey}' (only latents)")
-                    pts = F.as_points(pts, self.tactile_points[sensor])
+                    # A checkpoint trained on a latent cache knows no N: the flat width gives it
+                    # (a goal taken from the recorded dataset, whose clouds are flat, point-major).
+                    n = self.tactile_points.get(sensor)
+                    if n is None:
+                        if pts.shape[-1] % 3:
+                            raise ValueError(
+                                f"tactile '{pkey}': expected (..., N, 3) points or a flat (..., 3N) cloud, "
+                                f"found shape {tuple(pts.shape)}"
+                            )
+                        n = pts.shape[-1] // 3
+                    pts = F.as_points(pts, n)
                 lead = pts.shape[:-2]
                 out[lkey] = self.tactile_encoder(pts.reshape(-1, *pts.shape[-2:])).view(*lead, -1)
             else:

@@ -223,6 +223,24 @@ def test_bad_tactile_weights_name_the_keys(tmp_path):
         TactileEncoder(latent_dim=16, hidden=32, weights=path)
 
 
+def test_flat_clouds_are_encoded_by_a_checkpoint_that_knows_no_point_count():
+    """A checkpoint trained on a latent cache has no point-cloud input features: a goal taken from
+    the recorded dataset (clouds stored flat, point-major) is still encoded, N from the width."""
+    pol = _policy()
+    batch = training_batch(pol.config)
+    world = pol.world
+    key = F.tactile_key(pol.sensors[0])
+    clouds = batch[key]  # (B, T, N, 3)
+    flat = {**batch, key: clouds.flatten(-2)}
+    want = world.raw_latents(batch)
+    world.tactile_points.clear()  # what a latent-trained checkpoint's world knows
+    got = world.raw_latents(flat)
+    lkey = F.tactile_latent_key(pol.sensors[0])
+    assert torch.allclose(got[lkey], want[lkey], atol=1e-6)
+    with pytest.raises(ValueError, match="flat"):
+        world.raw_latents({**batch, key: clouds.flatten(-2)[..., :-1]})
+
+
 def test_precomputed_latents_give_the_same_loss():
     pol = _policy()
     batch = training_batch(pol.config)
