@@ -61,7 +61,15 @@ def test_closed_loop_smoke_recipe_writes_the_report_and_resumes(tmp_path):
         assert [c["step"] for c in pc] == [0, 2]
     assert not rep["seeds"]["overlap"]
     md = (out / "report.md").read_text()
-    assert "## Table III" in md and "no pretrained features" in md and "## Failure modes by kind" in md
+    assert "## Table III" in md and "## Failure modes by kind" in md
+    # The smoke recipe pretrains the visual encoder (2 steps): every model row names it, and its
+    # encoder reached the latent cache and the checkpoints.
+    assert "pretrained in-domain on this run's training frames (feelworld-pretrain-visual, vjepa, 2 steps)" in md
+    assert "no pretrained features" not in md.split("## Failure modes by kind")[0]
+    ck_cfg = json.loads((out / "train_full" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert ck_cfg["vision_encoder"] == str(out / "visual")
+    play = [e for e in json.loads((out / "raw" / "sim_demos.json").read_text())["episodes"] if e["perturbation"] == "play"]
+    assert len(play) == 1  # play_share 0.25 of 4 demonstrations
     assert "Table I" in md  # feelworld-eval's tables are included
     # The quality gates, with the ranking stage's Spearman for the full model.
     offline = json.loads((out / "offline" / "report.json").read_text())["checkpoints"]
