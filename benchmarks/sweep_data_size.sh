@@ -17,9 +17,11 @@
 # | 24  | 0.040 (0.109) | -0.086 (0.078) | 0.964 | 0.249 / 0.362 / 0.478 |
 # | 96  | 0.080 (0.172) | 0.106 (0.234)  | 0.976 | 0.245 / 0.349 / 0.444 |
 # | 220 | 0.082 (0.188) | 0.051 (0.234)  | 0.968 | 0.240 / 0.346 / 0.461 |
+# | 220, STEPS 4000 (about 9 min) | 0.146 (0.281) | 0.114 (0.188) | 0.967 | 0.192 / 0.302 / 0.394 |
 #
 # At a fixed 800 steps more data does not lift the ranking from chance, and the one-step latent
-# error stays above copying the last frame. The model's gate was on for every candidate at steps
+# error stays above copying the last frame. Five times the steps on 220 episodes helps a little
+# (latent error below copy-last from +2 on, ranking 0.15), far from the gate's 0.6. The model's gate was on for every candidate at steps
 # 25 and 30 and off at 5 and 15 (agreement with true contact 0.62): its contact follows the
 # context, not the candidate's actions.
 set -euo pipefail
