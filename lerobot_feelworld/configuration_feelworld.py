@@ -163,8 +163,14 @@ class FeelWorldConfig(PreTrainedConfig):
     cem_init_mean: str = "auto"
     cem_min_std: float = 0.05  # floor of the refitted std, normalised units
     planner_cost: str = "contact_aware"  # Table III: "contact_aware", "visual_only", "naive"
-    w_tactile: float = 1.0  # w_tau of Eq. 15
-    w_slip: float = 1.0  # w_s of Eq. 15
+    # w_tau and w_s of Eq. 15 (the paper gives no values). On z-scored latents the gated terms
+    # charge a touching candidate its tactile distance to the goal and a candidate that does not
+    # touch nothing; at 1.0 that reversed the ranking near the grasp. With the twin as a perfect
+    # model on the closed-loop CPU recipe's chip checkpoint (feelworld-ranking-probe, seeds
+    # 400000-400001, goal 3 ahead) Eq. 15 ranked candidates against task progress at 0.25 with
+    # 1.0, 0.77 with 0.1 and 0.80 on its visual term alone.
+    w_tactile: float = 0.1
+    w_slip: float = 0.1
     # Departure from Algorithm 1 (off by default): start each replan from the previous mean,
     # shifted by the executed steps, instead of mu_0 = 0.
     cem_warm_start: bool = False
