@@ -380,7 +380,8 @@ class Pipeline:
         return [
             sys.executable, "-m", "lerobot_feelworld.eval.pretrain_visual", "--dataset-root", self.path("dataset"),
             "--repo-id", self.repo, "--out", tmp, "--episodes", ",".join(str(e) for e in self.train_eps),
-            "--cameras", ",".join(CAMERAS), "--preset", r.preset, "--image-size", r.image_size,
+            # At the preset's encoder input size (no --image-size): the size the policy encodes at.
+            "--cameras", ",".join(CAMERAS), "--preset", r.preset,
             "--objective", r.visual_objective, "--steps", r.visual_steps, "--seed", r.demo_seed, "--device", r.device,
         ]  # fmt: skip
 

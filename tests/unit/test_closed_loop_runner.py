@@ -213,7 +213,8 @@ def test_play_share_and_visual_pretraining_reach_their_commands(tmp_path, monkey
     assert vis[:3] == [sys.executable, "-m", "lerobot_feelworld.eval.pretrain_visual"]
     assert _opt(vis, "--steps") == "17" and _opt(vis, "--objective") == "sigreg"
     assert _opt(vis, "--episodes") == "0,1,2,3,4,5"  # the training episodes only
-    assert _opt(vis, "--image-size") == "40" and _opt(vis, "--dataset-root") == str(tmp_path / "dataset")
+    assert _opt(vis, "--dataset-root") == str(tmp_path / "dataset") and _opt(vis, "--preset") == "tiny"
+    assert "--image-size" not in vis  # the preset's encoder input size, the one the policy encodes at
     assert list(argv).index("visual") < list(argv).index("latents")
     assert _opt(argv["latents"], "--vision-encoder") == str(tmp_path / "visual")
     for a in CL.ABLATIONS:
