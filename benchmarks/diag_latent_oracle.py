@@ -1,0 +1,89 @@
+"""Where does the latent-cost planner take the tool? One episode of a checkpoint's own planner with
+the twin as its dynamics in the checkpoint's latent space (`eval.oracle.LatentTwinOracle`, as
+`feelworld-oracle --cost latent` runs it), with the tool point, gripper opening and object
+tracked against the scripted expert's run on the same seed, one JSON line per control step.
+
+    python benchmarks/diag_latent_oracle.py --policy-path CKPT --seed 500000 --out diag.json \\
+        [--policy.planner_cost=visual_only] [--policy.cem_return=mean]
+
+The protocol is `twin_oracle`'s default (N 48 / K 8 / I 4 / H 4, every:3 goals with a budget of 4);
+`--policy.<field>=<value>` overrides any config field. Lengths are in cm (tool point, object,
+gripper opening).
+
+Seen on the 2-core CPU (chip, 96 px, about 6 min per episode; 2026-12-18):
+
+| checkpoint | seed | lowest tool height (cm; the chip's grasp height 3.2) | contact |
+| --- | --- | --- | --- |
+| closed-loop CPU recipe's, cost set to visual_only (z-scored latents, 2 x 2 grid) | 500000 | 12.5 (best), 12.4 (mean) | none |
+| random encoder, raw latents, 2 x 2 grid, visual_only | 500000 | 9.5 | none |
+| random encoder, raw latents, 4 x 4 grid (`--policy.visual_pool_grid=4`), visual_only | 500000 | 3.9; chip lifted 1.9 cm at step 50 | steps 44, 48-50 |
+| same | 500001 | 4.2; stayed 1-2 cm short of the chip | none |
+
+The last three checkpoints were trained 3 steps on the recipe's dataset only to carry their
+encoders and latent settings: the twin is the dynamics here, the model is never called.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+import lerobot_policy_feelworld  # noqa: F401  (registers the env and policies)
+from lerobot_feelworld.cli_common import policy_overrides
+from lerobot_feelworld.eval import oracle as O
+
+PROTOCOL = dict(
+    cem_samples=48, cem_iterations=4, cem_horizon=4, cem_elites=8, goal_schedule="every:3", goal_budget=4
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy-path", required=True)
+    ap.add_argument("--task", default="chip")
+    ap.add_argument("--seed", type=int, default=500000)
+    ap.add_argument("--image-size", type=int, default=96)
+    ap.add_argument("--episode-length", type=int, default=50)
+    ap.add_argument("--out", required=True)
+    args, extra = ap.parse_known_args()
+    torch.set_num_threads(1)
+    from lerobot.configs.policies import PreTrainedConfig
+
+    overrides = {**PROTOCOL, **policy_overrides(extra, PreTrainedConfig.from_pretrained(args.policy_path))}
+    setup = O.latent_setup(args.policy_path, args.task, args.image_size, overrides)
+    policy, pre, post, env = setup.policy, setup.pre, setup.post, setup.env
+    cm = O.StateWeights(1.0, 1.0, 1.0)  # privileged state in cm, unweighted
+    expert, _ = O.expert_states(env.sim, args.seed, weights=cm)
+    obs, _ = env.reset(seed=args.seed)
+    policy.reset()
+    policy.planning_world = O.LatentTwinOracle(policy.world, env, pre, policy.action_mean, policy.action_std)
+    rows, t0 = [], time.perf_counter()
+    for step in range(args.episode_length):
+        action = post(policy.select_action(O.env_batch(obs, pre))).reshape(-1).double().numpy()
+        obs, _, terminated, _, info = env.step(action)
+        s = O.privileged(env.sim, cm).astype(np.float64)
+        e = expert[min(step, len(expert) - 1)].astype(np.float64)
+        rows.append({
+            "step": step + 1, "tool": s[:3].round(2).tolist(), "expert_tool": e[:3].round(2).tolist(),
+            "opening": round(float(s[3]), 2), "expert_opening": round(float(e[3]), 2),
+            "object": s[4:7].round(2).tolist(), "tool_to_expert": round(float(np.linalg.norm(s[:3] - e[:3])), 2),
+            "contact": bool(env.sim.contact()), "outcome": info["outcome"], "goal_index": policy.goal.index,
+            "seconds": round(time.perf_counter() - t0, 1),
+        })  # fmt: skip
+        print(json.dumps(rows[-1]), flush=True)
+        if terminated:
+            break
+    with open(args.out, "w") as f:
+        json.dump(
+            {"policy_path": args.policy_path, "seed": args.seed, "overrides": overrides, "steps": rows},
+            f,
+            indent=1,
+        )
+
+
+if __name__ == "__main__":
+    main()
