@@ -17,7 +17,8 @@ its own (`FeelWorldPolicy.check_latent_cache`). The run is resumable exactly lik
 encoders into the same folder is refused.
 
     feelworld-cache-latents --repo-id user/name --root DATASET --out-root CACHE
-        [--policy-path CKPT | --preset tiny --vision-encoder ID --tactile-encoder PATH --cameras a,b]
+        [--policy-path CKPT | --preset tiny --vision-encoder ID --tactile-encoder PATH --cameras a,b
+                              --visual-pool-grid G]
         [--batch-size 32] [--device cpu]
 """
 
@@ -282,6 +283,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--vision-encoder", default=None, help="V-JEPA 2 Hub id or local path")
     ap.add_argument("--tactile-encoder", default=None, help="tactile encoder safetensors")
     ap.add_argument("--cameras", default=None, help="comma-separated cameras, in the policy's order")
+    ap.add_argument(
+        "--visual-pool-grid",
+        type=int,
+        default=None,
+        help="without --policy-path: tokens per side of each view's pooled grid (default: the preset's)",
+    )
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--commit-every", type=int, default=10, help="episodes between commits")
@@ -291,6 +298,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    if args.policy_path is not None and args.visual_pool_grid is not None:
+        ap.error("--visual-pool-grid sets up a fresh config; a --policy-path checkpoint has its own grid")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
@@ -303,6 +312,7 @@ def main(argv: list[str] | None = None) -> None:
         vision_encoder=args.vision_encoder,
         tactile_encoder=args.tactile_encoder,
         cameras=args.cameras.split(",") if args.cameras else None,
+        visual_pool_grid=args.visual_pool_grid,
     )
     out = cache_latents(
         args.repo_id,

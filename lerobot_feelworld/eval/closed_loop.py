@@ -109,6 +109,9 @@ class Recipe:
     # (`feelworld-pretrain-visual`); 0 keeps the preset's encoder (random-initialised below `base`).
     visual_steps: int = 0
     visual_objective: str = "vjepa"
+    # Tokens per side of each view's pooled visual grid (`--policy.visual_pool_grid`, the latent
+    # cache's `--visual-pool-grid`, the visual pretraining's `--pool-grid`); 0 = the preset's.
+    visual_pool_grid: int = 0
     image_size: int = 96
     val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
     tactile_steps: int = 200
@@ -352,7 +355,8 @@ class Pipeline:
                          "--root", self.path("dataset"), "--out-root", tmp, "--out-repo-id", self.repo + "_latents",
                          "--preset", r.preset, "--tactile-encoder", self.tactile_encoder, "--cameras", cams,
                          "--device", r.device, "--no-progress",
-                         *(["--vision-encoder", self.vision_encoder] if self.vision_encoder else [])],
+                         *(["--vision-encoder", self.vision_encoder] if self.vision_encoder else []),
+                         *(["--visual-pool-grid", r.visual_pool_grid] if r.visual_pool_grid else [])],
         )  # fmt: skip
         self.stages([(f"train_{a}", lambda tmp, a=a: self.train_argv(a, tmp)) for a in ABLATIONS])
         # The slow model planners first, so that the quick references fill the lanes at the end.
@@ -383,6 +387,7 @@ class Pipeline:
             # At the preset's encoder input size (no --image-size): the size the policy encodes at.
             "--cameras", ",".join(CAMERAS), "--preset", r.preset,
             "--objective", r.visual_objective, "--steps", r.visual_steps, "--seed", r.demo_seed, "--device", r.device,
+            *(["--pool-grid", r.visual_pool_grid] if r.visual_pool_grid else []),
         ]  # fmt: skip
 
     def train_argv(self, ablation: str, tmp: Path) -> list:
@@ -405,6 +410,8 @@ class Pipeline:
             argv.append(f"--policy.tactile_encoder={self.tactile_encoder}")
         if self.vision_encoder is not None:
             argv.append(f"--policy.vision_encoder={self.vision_encoder}")
+        if r.visual_pool_grid:
+            argv.append(f"--policy.visual_pool_grid={r.visual_pool_grid}")
         return argv
 
     def ranking_argv(self, tmp: Path) -> list:

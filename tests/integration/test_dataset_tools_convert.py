@@ -472,6 +472,40 @@ def test_latent_cache_resumable_and_policy_refuses_other_encoders(converted, tmp
         )
 
 
+@pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
+def test_cache_latents_cli_pool_grid_reaches_the_encoder_and_its_record(converted, tmp_path):
+    """`--visual-pool-grid` is the visual token grid of the cache: the tiny preset's 4x4 patch grid
+    unpooled gives 16 tokens per view (its default 2x2 pool gives 4), and the record says so, so a
+    policy at another grid refuses the cache."""
+    import json
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from dataset_tools import cache_latents as CLT
+    from lerobot_feelworld.features import VISUAL_LATENT_KEY
+
+    root = converted[0]
+    base = ["--repo-id", "test/feelworld", "--root", str(root), "--preset", "tiny", "--cameras", ",".join(CAMS),
+            "--no-progress"]  # fmt: skip
+    shapes = {}
+    for grid in (None, 4):
+        out = tmp_path / f"cache_{grid}"
+        CLT.main([*base, "--out-root", str(out), "--out-repo-id", f"test/c{grid}",
+                  *(["--visual-pool-grid", str(grid)] if grid else [])])  # fmt: skip
+        shapes[grid] = LeRobotDatasetMetadata(f"test/c{grid}", root=out).features[VISUAL_LATENT_KEY]["shape"]
+        made = json.loads((out / "meta" / CLT.LATENT_CACHE_INFO).read_text())
+        assert made["encoders"]["visual"]["pool_grid"] == (grid or 2)
+    assert shapes[None][0] == len(CAMS) * 4 and shapes[4][0] == len(CAMS) * 16
+    meta = LeRobotDatasetMetadata("test/c4", root=tmp_path / "cache_4")
+    CLT.build_policy(meta.features, preset="tiny", cameras=list(CAMS), visual_pool_grid=4).check_latent_cache(
+        tmp_path / "cache_4"
+    )
+    with pytest.raises(ValueError, match="the visual encoder gives"):  # the preset's 2x2 grid
+        CLT.build_policy(meta.features, preset="tiny", cameras=list(CAMS))
+    with pytest.raises(SystemExit):  # a checkpoint carries its own grid
+        CLT.main([*base, "--out-root", str(tmp_path / "x"), "--policy-path", str(tmp_path), "--visual-pool-grid", "4"])
+
+
 def test_eval_readers_give_points_from_the_flat_default(converted):
     """`feelworld-pretrain-tactile` and `feelworld-eval` read clouds (T, N, 3) from a default (flat)
     conversion, point-major as the raw file holds them."""

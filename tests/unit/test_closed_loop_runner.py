@@ -226,6 +226,21 @@ def test_play_share_and_visual_pretraining_reach_their_commands(tmp_path, monkey
     assert _opt(off["raw"], "--play-share") == "0.0"
 
 
+def test_visual_pool_grid_reaches_the_cache_the_trainings_and_the_visual_pretraining(tmp_path, monkeypatch):
+    _, argv = _planned(tmp_path, monkeypatch, visual_pool_grid=4, visual_steps=3, visual_objective="sigreg")
+    assert _opt(argv["latents"], "--visual-pool-grid") == "4"
+    assert _opt(argv["visual"], "--pool-grid") == "4"
+    for a in CL.ABLATIONS:
+        assert _flags(argv[f"train_{a}"])["--policy.visual_pool_grid"] == "4"
+    # 0 (the default): the preset's grid everywhere, no flag.
+    _, off = _planned(tmp_path / "off", monkeypatch, visual_pool_grid=0, visual_steps=3)
+    assert "--visual-pool-grid" not in off["latents"] and "--pool-grid" not in off["visual"]
+    assert "--policy.visual_pool_grid" not in _flags(off["train_full"])
+    # The command line takes it under the policy config's name.
+    args = CL.parse_args(["--task", "chip", "--out", str(tmp_path), "--policy.visual_pool_grid", "4"])
+    assert CL.recipe_from_args(args).visual_pool_grid == 4
+
+
 def test_a_run_made_before_a_recipe_field_existed_resumes_and_a_changed_field_refuses(tmp_path, monkeypatch):
     recipe = {"task": "chip", **vars(CL.RECIPES["smoke"])}
     old = {k: v for k, v in recipe.items() if k not in ("play_share", "visual_steps", "visual_objective")}
