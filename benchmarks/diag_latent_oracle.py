@@ -58,25 +58,21 @@ def main() -> None:
     policy, pre, post, env = setup.policy, setup.pre, setup.post, setup.env
     cm = O.StateWeights(1.0, 1.0, 1.0)  # privileged state in cm, unweighted
     expert, _ = O.expert_states(env.sim, args.seed, weights=cm)
-    obs, _ = env.reset(seed=args.seed)
-    policy.reset()
-    policy.planning_world = O.LatentTwinOracle(policy.world, env, pre, policy.action_mean, policy.action_std)
     rows, t0 = [], time.perf_counter()
-    for step in range(args.episode_length):
-        action = post(policy.select_action(O.env_batch(obs, pre))).reshape(-1).double().numpy()
-        obs, _, terminated, _, info = env.step(action)
+
+    def on_step(step: int, info: dict) -> None:
         s = O.privileged(env.sim, cm).astype(np.float64)
-        e = expert[min(step, len(expert) - 1)].astype(np.float64)
+        e = expert[min(step - 1, len(expert) - 1)].astype(np.float64)
         rows.append({
-            "step": step + 1, "tool": s[:3].round(2).tolist(), "expert_tool": e[:3].round(2).tolist(),
+            "step": step, "tool": s[:3].round(2).tolist(), "expert_tool": e[:3].round(2).tolist(),
             "opening": round(float(s[3]), 2), "expert_opening": round(float(e[3]), 2),
             "object": s[4:7].round(2).tolist(), "tool_to_expert": round(float(np.linalg.norm(s[:3] - e[:3])), 2),
             "contact": bool(env.sim.contact()), "outcome": info["outcome"], "goal_index": policy.goal.index,
             "seconds": round(time.perf_counter() - t0, 1),
         })  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)
-        if terminated:
-            break
+
+    O.run_latent_episode(policy, pre, post, env, args.seed, args.episode_length, on_step=on_step)
     with open(args.out, "w") as f:
         json.dump(
             {"policy_path": args.policy_path, "seed": args.seed, "overrides": overrides, "steps": rows},

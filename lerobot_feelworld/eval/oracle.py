@@ -29,6 +29,7 @@ import contextlib
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -235,10 +236,13 @@ class LatentTwinOracle:
         return samples
 
 
-def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 50) -> dict:
+def run_latent_episode(
+    policy, pre, post, env, seed: int, episode_length: int = 50, on_step: Callable | None = None
+) -> dict:
     """One closed-loop episode of `policy`'s own planner with the twin as its dynamics in the
     checkpoint's latent space (`LatentTwinOracle`): the policy encodes the env's observations and
-    its goal (the env's `goal_from_expert` schedule) and plans as under `lerobot-eval`."""
+    its goal (the env's `goal_from_expert` schedule) and plans as under `lerobot-eval`.
+    `on_step(step, info)`, where given, is called after each executed control step (1-based)."""
     obs, _ = env.reset(seed=seed)
     policy.reset()
     oracle = LatentTwinOracle(policy.world, env, pre, policy.action_mean, policy.action_std)
@@ -250,6 +254,8 @@ def run_latent_episode(policy, pre, post, env, seed: int, episode_length: int = 
             actions.append(action)
             obs, _, terminated, _, info = env.step(action)
             steps, outcome = step + 1, info["outcome"]
+            if on_step is not None:
+                on_step(steps, info)
             if terminated:
                 break
     finally:

@@ -503,7 +503,7 @@ def test_cache_latents_cli_pool_grid_reaches_the_encoder_and_its_record(converte
     with pytest.raises(ValueError, match="the visual encoder gives"):  # the preset's 2x2 grid
         CLT.build_policy(meta.features, preset="tiny", cameras=list(CAMS))
     with pytest.raises(SystemExit):  # a checkpoint carries its own grid
-        CLT.main([*base, "--out-root", str(tmp_path / "x"), "--policy-path", str(tmp_path), "--visual-pool-grid", "4"])
+        CLT.main([*base, "--out-root", str(tmp_path / "x"), "--policy-path", str(tmp_path), "--visual-pool-grid", "4"])  # fmt: skip
 
 
 def test_eval_readers_give_points_from_the_flat_default(converted):

@@ -108,8 +108,12 @@ def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypa
 
     monkeypatch.setattr(O.LatentTwinOracle, "imagine", spy)
     model_calls = _count_model_imagines(monkeypatch, pol.world)
-    row = O.run_latent_episode(pol, pre, post, env, seed=500001, episode_length=3)
+    seen = []
+    row = O.run_latent_episode(pol, pre, post, env, seed=500001, episode_length=3,
+                               on_step=lambda step, info: seen.append((step, info["outcome"], env.sim.data.time)))  # fmt: skip
     assert row["steps"] == 3 and row["imagined_steps"] == 2 * 6 * 2  # 2 replans x N 6 x H 2 (I 1)
+    assert [s for s, _, _ in seen] == [1, 2, 3] and seen[-1][1] == row["outcome"]
+    assert seen[0][2] < seen[1][2] < seen[2][2]  # called after each executed step, not the imagined ones
     assert calls and all(s == (6, 2, 7) for s in calls)
     assert not model_calls  # the model's dynamics were not used
     assert pol.planning_world is None  # and the policy plans with its model again
