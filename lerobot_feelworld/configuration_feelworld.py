@@ -136,6 +136,10 @@ class FeelWorldConfig(PreTrainedConfig):
     # q_{t+1} = a_t (the Imeta-Y1 action is an absolute joint / gripper target in the state's
     # layout), "hold" keeps the last observed q. Used in rollout training and planning alike.
     imagined_proprio: str = "action"
+    # Residual heads: predict each latent's change from the frame read (o_hat_(t+1) = o_t + H_v(z),
+    # likewise the tactile latent), zero-initialised so that the untrained model copies the last
+    # frame. False is the paper's absolute prediction o_hat_(t+1) = H_v(z) (Eq. 3).
+    predict_residual: bool = False
 
     # Planning: contact-aware CEM (Sec. III-E, Algorithm 1, Eq. 15)
     cem_samples: int = 400  # N

@@ -169,6 +169,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             slip_kernel=cfg.slip_kernel,
             imagined_proprio=cfg.imagined_proprio,
             dropout=cfg.dropout,
+            residual=cfg.predict_residual,
         )
 
     def _register_buffers(self) -> None:

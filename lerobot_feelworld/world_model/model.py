@@ -118,6 +118,7 @@ class FeelWorldModel(nn.Module):
         slip_kernel: int = 3,
         imagined_proprio: str = "action",
         dropout: float = 0.0,
+        residual: bool = False,
     ):
         super().__init__()
         if attention not in MODES:
@@ -141,6 +142,10 @@ class FeelWorldModel(nn.Module):
         self.gate_threshold = gate_threshold
         self.imagined_proprio = imagined_proprio
         self.slip_kernel = slip_kernel
+        # residual: the heads predict the change of each latent from the frame the dynamics read
+        # (o_hat_(t+1) = o_t + H_v(z)), zero-initialised, so that an untrained model copies the
+        # last frame; False is the paper's absolute prediction o_hat_(t+1) = H_v(z).
+        self.residual = residual
         self.dynamics = Dynamics(
             visual_dim=visual_dim,
             n_visual_tokens=n_visual_tokens,
@@ -159,6 +164,11 @@ class FeelWorldModel(nn.Module):
         self.visual_head = nn.Linear(dim, visual_dim)  # H_v
         if self.use_tactile:
             self.tactile_head = nn.Linear(dim, tactile_dim)  # H_tau (Eq. 3)
+        if residual:
+            for head in (self.visual_head, getattr(self, "tactile_head", None)):
+                if head is not None:
+                    nn.init.zeros_(head.weight)
+                    nn.init.zeros_(head.bias)
         if self.use_hierarchical or self.use_visual_contact:
             self.contact_head = ContactHead(dim)  # H_c (Eq. 4)
         if self.use_hierarchical:
@@ -203,9 +213,9 @@ class FeelWorldModel(nn.Module):
         gate = self._gate(frames.contact, frames.visual)
         tactile = frames.tactile if self.use_tactile else None
         zo, zt = self.dynamics(frames.visual, tactile, frames.state, actions, gate, cache, kernels)
-        pred = Prediction(visual=self.visual_head(zo))
+        pred = Prediction(visual=self.visual_head(zo) + (frames.visual if self.residual else 0))
         if zt is not None:
-            pred.tactile = self.tactile_head(zt)
+            pred.tactile = self.tactile_head(zt) + (tactile if self.residual else 0)
             if self.use_hierarchical:
                 z_tac = zt.mean(dim=2)  # pool the sensors: (B, T, D)
                 pred.z_tactile = z_tac

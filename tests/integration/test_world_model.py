@@ -238,3 +238,42 @@ def test_padded_frames_are_ignored(policy):
         c = policy.forward({**batch, F.image_key("cam_high"): changed[F.image_key("cam_high")]})[1]
     assert a == b
     assert a["tf_vis"] != c["tf_vis"]
+
+
+def test_residual_heads_start_as_copy_last_and_add_their_change_to_the_frame_read():
+    """`predict_residual` (config -> model): an untrained residual model copies the last frame
+    at every imagined step; a trained head's output is added to the frame it read, the same in
+    the cached rollout and the full recompute. The default (the paper's absolute heads) does not
+    copy."""
+    torch.manual_seed(0)
+    pol = FeelWorldPolicy(tiny_config(predict_residual=True)).eval()
+    assert pol.model.residual
+    batch = training_batch(pol.config)
+    frames = _frames(pol, batch)
+    c = pol.config.n_context
+    ctx, past = frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1]
+    plan = torch.randn(2 * 3, 4, 7, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        pred = pol.model.rollout(ctx, past, plan)
+    last = ctx.slice(slice(c - 1, c)).repeat(3)
+    for k in range(4):
+        torch.testing.assert_close(pred.visual[:, k], last.visual[:, 0])
+        torch.testing.assert_close(pred.tactile[:, k], last.tactile[:, 0])
+    with torch.no_grad():
+        for head in (pol.model.visual_head, pol.model.tactile_head):
+            head.bias.normal_(0, 0.1)
+            head.weight.normal_(0, 0.1)
+        one = pol.model.step(last, plan[:, :1])
+        zo, zt = pol.model.dynamics(last.visual, last.tactile, last.state, plan[:, :1], last.contact.to(last.visual.dtype))
+        cached = pol.model.rollout(ctx, past, plan)
+        reference = pol.model.rollout_reference(ctx, past, plan)
+    torch.testing.assert_close(one.visual, last.visual + pol.model.visual_head(zo))
+    torch.testing.assert_close(one.tactile, last.tactile + pol.model.tactile_head(zt))
+    for name in ("visual", "tactile", "contact_logit"):
+        torch.testing.assert_close(getattr(cached, name), getattr(reference, name), atol=1e-5, rtol=1e-4)
+    torch.manual_seed(0)
+    absolute = FeelWorldPolicy(tiny_config()).eval()
+    assert not absolute.model.residual
+    with torch.no_grad():
+        a = absolute.model.rollout(ctx, past, plan)
+    assert (a.visual[:, 0] - last.visual[:, 0]).abs().mean() > 0.1
