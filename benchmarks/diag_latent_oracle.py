@@ -41,6 +41,23 @@ PROTOCOL = dict(
 )
 
 
+def pixel_tokens(grid: int, dim: int):
+    """images (B, 3, H, W) in [0, 1] -> (B, grid^2, dim): RGB patches of 4 x (dim / 12) pixels of
+    the view resized to 4*grid x (dim / 12)*grid (the encoder's token width, so that the goal
+    buffers fit)."""
+    if dim % 12:
+        raise SystemExit(f"--pixel-tokens needs an encoder width divisible by 12, got {dim}")
+    ph, pw = 4, dim // 12
+
+    def forward(images):
+        x = torch.nn.functional.interpolate(images.float(), size=(ph * grid, pw * grid), mode="area")
+        b = x.shape[0]
+        x = x.reshape(b, 3, grid, ph, grid, pw).permute(0, 2, 4, 1, 3, 5)
+        return x.reshape(b, grid * grid, dim)
+
+    return forward
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy-path", required=True)
@@ -49,6 +66,14 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=96)
     ap.add_argument("--episode-length", type=int, default=50)
     ap.add_argument("--out", required=True)
+    ap.add_argument(
+        "--pixel-tokens",
+        type=int,
+        default=0,
+        help="replace the visual encoder by its input's pixels, this many x this many RGB patches per "
+        "view (needs normalize_latents=false and the checkpoint's grid): does the protocol succeed "
+        "with a pixel metric",
+    )
     args, extra = ap.parse_known_args()
     torch.set_num_threads(1)
     from lerobot.configs.policies import PreTrainedConfig
@@ -56,6 +81,10 @@ def main() -> None:
     overrides = {**PROTOCOL, **policy_overrides(extra, PreTrainedConfig.from_pretrained(args.policy_path))}
     setup = O.latent_setup(args.policy_path, args.task, args.image_size, overrides)
     policy, pre, post, env = setup.policy, setup.pre, setup.post, setup.env
+    if args.pixel_tokens:
+        if policy.config.normalize_latents:
+            raise SystemExit("--pixel-tokens needs a checkpoint with normalize_latents=false")
+        policy.world.vision_encoder.forward = pixel_tokens(args.pixel_tokens, policy.world.vision_encoder.dim)
     cm = O.StateWeights(1.0, 1.0, 1.0)  # privileged state in cm, unweighted
     expert, _ = O.expert_states(env.sim, args.seed, weights=cm)
     rows, t0 = [], time.perf_counter()
@@ -75,7 +104,8 @@ def main() -> None:
     O.run_latent_episode(policy, pre, post, env, args.seed, args.episode_length, on_step=on_step)
     with open(args.out, "w") as f:
         json.dump(
-            {"policy_path": args.policy_path, "seed": args.seed, "overrides": overrides, "steps": rows},
+            {"policy_path": args.policy_path, "seed": args.seed, "overrides": overrides,
+             "pixel_tokens": args.pixel_tokens, "steps": rows},  # fmt: skip
             f,
             indent=1,
         )
