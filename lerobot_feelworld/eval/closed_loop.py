@@ -88,6 +88,9 @@ TRAIN_COST = {
     "no_hierarchical": "naive",
     "visual_only": "visual_only",
 }
+# Recipe fields whose default is not what runs made before the field existed did: the value that
+# stands in for the missing field when such a run resumes.
+BEFORE_FIELD = {"predict_residual": False}
 DONE = "stage.json"  # the marker of a finished stage, inside its folder
 STARTED = "stage.started"  # an in-place stage under way (removed when it finishes)
 STAGE_TIMEOUT_S = 6 * 3600
@@ -112,6 +115,10 @@ class Recipe:
     # Tokens per side of each view's pooled visual grid (`--policy.visual_pool_grid`, the latent
     # cache's `--visual-pool-grid`, the visual pretraining's `--pool-grid`); 0 = the preset's.
     visual_pool_grid: int = 0
+    # Residual heads (`--policy.predict_residual`): the model predicts each latent's change, an
+    # untrained model copies the last frame. On the CPU recipe's chip data (400 steps, seeds
+    # 400000-400001) it lifted the ranking probe's Spearman from -0.02 to 0.22.
+    predict_residual: bool = True
     image_size: int = 96
     val_fraction: float = 0.17  # held-out demonstrations (last episodes), for feelworld-eval
     tactile_steps: int = 200
@@ -313,8 +320,9 @@ class Pipeline:
         path = self.out / "recipe.json"
         if path.is_file():
             before = json.loads(path.read_text())
-            # A field added after the run was made counts as its default (old runs resume).
-            defaults = asdict(Recipe())
+            # A field added after the run was made counts as the behaviour the run had then: its
+            # default, or its `BEFORE_FIELD` value (old runs resume; a changed one is refused).
+            defaults = {**asdict(Recipe()), **BEFORE_FIELD}
             changed = sorted(k for k in recipe if before.get(k, defaults.get(k)) != recipe[k])
             if changed:
                 raise RuntimeError(
@@ -412,6 +420,7 @@ class Pipeline:
             argv.append(f"--policy.vision_encoder={self.vision_encoder}")
         if r.visual_pool_grid:
             argv.append(f"--policy.visual_pool_grid={r.visual_pool_grid}")
+        argv.append(f"--policy.predict_residual={str(r.predict_residual).lower()}")
         return argv
 
     def ranking_argv(self, tmp: Path) -> list:
@@ -519,9 +528,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         # name (`--policy.cem_samples=64`, as lerobot-train / lerobot-eval take it); the runner's
         # own sizes keep theirs (`--train-steps 400`).
         flag = f"--policy.{f.name}" if f.name in policy_fields else f"--{f.name.replace('_', '-')}"
-        p.add_argument(flag, dest=f.name, type=type(getattr(Recipe(), f.name)), default=None,
+        kind = type(getattr(Recipe(), f.name))
+        p.add_argument(flag, dest=f.name, type=_flag_bool if kind is bool else kind, default=None,
                        help=f"override the recipe's {f.name}")  # fmt: skip
     return p.parse_args(argv)
+
+
+def _flag_bool(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def policy_knobs() -> set[str]:

@@ -241,6 +241,25 @@ def test_visual_pool_grid_reaches_the_cache_the_trainings_and_the_visual_pretrai
     assert CL.recipe_from_args(args).visual_pool_grid == 4
 
 
+def test_predict_residual_reaches_every_training_and_parses_as_a_boolean(tmp_path, monkeypatch):
+    for value in (True, False):
+        _, argv = _planned(tmp_path / str(value), monkeypatch, predict_residual=value)
+        for a in CL.ABLATIONS:
+            assert _flags(argv[f"train_{a}"])["--policy.predict_residual"] == str(value).lower()
+    for text, want in (("false", False), ("true", True)):
+        args = CL.parse_args(["--task", "chip", "--out", str(tmp_path), "--policy.predict_residual", text])
+        assert CL.recipe_from_args(args).predict_residual is want
+    with pytest.raises(SystemExit):
+        CL.parse_args(["--task", "chip", "--out", str(tmp_path), "--policy.predict_residual", "maybe"])
+    # A run made before the field existed trained absolute heads: it resumes only as such.
+    old = {k: v for k, v in {"task": "chip", **vars(CL.RECIPES["smoke"])}.items() if k != "predict_residual"}
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "recipe.json").write_text(json.dumps(old))
+    with pytest.raises(RuntimeError, match="predict_residual"):
+        _planned(tmp_path / "old", monkeypatch)
+    _planned(tmp_path / "old", monkeypatch, predict_residual=False)
+
+
 def test_a_run_made_before_a_recipe_field_existed_resumes_and_a_changed_field_refuses(tmp_path, monkeypatch):
     recipe = {"task": "chip", **vars(CL.RECIPES["smoke"])}
     old = {k: v for k, v in recipe.items() if k not in ("play_share", "visual_steps", "visual_objective")}
