@@ -18,9 +18,17 @@ Seen on the 2-core CPU (chip, 96 px, about 6 min per episode; 2026-12-18):
 | random encoder, raw latents, 2 x 2 grid, visual_only | 500000 | 9.5 | none |
 | random encoder, raw latents, 4 x 4 grid (`--policy.visual_pool_grid=4`), visual_only | 500000 | 3.9; chip lifted 1.9 cm at step 50 | steps 44, 48-50 |
 | same | 500001 | 4.2; stayed 1-2 cm short of the chip | none |
+| same, contact_aware (w 0.1) | 400000 | 4.3 | none |
+| random encoder, z-scored latents, 4 x 4 grid, visual_only | 400000 | 3.7; chip lifted 1.8 cm at step 50 | steps 29, 45-50 |
+| same, contact_aware (w 0.1) | 400000 | 4.5 | none |
+| same, contact_aware, `--policy.goal_budget=2` | 400000 | 4.7 | none |
+| `--pixel-tokens 4` (4 x 4 patches of each view's pixels), visual_only | 400000 | success, lifted at step 43 | from step 34 |
+| same | 400001 | success at step 48 | from step 44 |
+| same, `--policy.goal_budget=2` | 400001 | success at step 34 | from step 29 |
 
-The last three checkpoints were trained 3 steps on the recipe's dataset only to carry their
-encoders and latent settings: the twin is the dynamics here, the model is never called.
+The checkpoints below the first row were trained 3 steps on the recipe's dataset only to carry
+their encoders and latent settings: the twin is the dynamics here, the model is never called.
+A budget of 3 acts as 4: the goal advances only at a replan, every `n_action_steps` (2) steps.
 """
 
 from __future__ import annotations
