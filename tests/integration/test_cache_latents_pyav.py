@@ -48,6 +48,7 @@ def shift_frame(path, at_s: float, by_s: float) -> None:
     shutil.move(tmp, path)
 
 
+@pytest.mark.e2e
 def test_cache_latents_with_pyav_takes_an_off_grid_last_frame(no_torchcodec, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.datasets.video_utils import FrameTimestampError

@@ -203,6 +203,7 @@ def test_plan_trace_is_off_by_default(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.e2e
 def test_goal_from_expert_is_the_experts_final_observation_of_the_same_seed():
     from lerobot.envs.utils import preprocess_observation
 

@@ -91,6 +91,7 @@ def hand_converted(hand_raw, tmp_path_factory) -> Path:
 # ---------------------------------------------------------------- reader
 
 
+@pytest.mark.e2e
 def test_the_reader_reads_the_outcome_the_demo_writer_writes(sim_raw):
     raw_dir, summaries = sim_raw
     assert (sim_demos.ATTR_OUTCOME, sim_demos.ATTR_PERTURBATION) == (L.ATTR_OUTCOME, L.ATTR_PERTURBATION)
@@ -160,6 +161,7 @@ def test_conversion_keeps_outcomes_per_episode_through_reruns(sim_raw, tmp_path)
     assert not list((root / "meta").glob("*.tmp"))  # written by rename
 
 
+@pytest.mark.e2e
 def test_records_lost_after_a_commit_are_rewritten_from_the_journal(hand_raw, hand_converted, tmp_path):
     """As if the run were killed between a commit and the rewrite of the records: the next run
     (nothing left to convert) puts them back from the journal. A real recording's are null."""
@@ -229,6 +231,7 @@ def _last_state(root: Path, episode: int) -> torch.Tensor:
     return ds[ds.num_frames - 1][F.STATE_KEY]
 
 
+@pytest.mark.e2e
 def test_goal_from_dataset_takes_the_first_successful_episode(hand_converted, caplog):
     want = {e: _last_state(hand_converted, e) for e in (0, 1)}
     assert not torch.equal(want[0], want[1])

@@ -69,6 +69,7 @@ def converted(raw_dir, tmp_path_factory):
     return root, buf.getvalue()
 
 
+@pytest.mark.e2e
 def test_cli_converts_at_6fps_with_label_stats(raw_dir, converted):
     root, out = converted
     assert "3 episodes, 36 frames" in out
@@ -215,6 +216,7 @@ def _bad_raw(raw_dir: Path, tmp_path: Path) -> Path:
     return raw
 
 
+@pytest.mark.e2e
 def test_bad_episode_stops_the_run_but_loses_nothing_then_skip_bad(raw_dir, tmp_path, capsys):
     raw = _bad_raw(raw_dir, tmp_path)
     root = tmp_path / "ds"
@@ -246,6 +248,7 @@ def test_bad_episode_stops_the_run_but_loses_nothing_then_skip_bad(raw_dir, tmp_
     ]
 
 
+@pytest.mark.e2e
 def test_vision_only_conversion_of_official_files(tmp_path):
     raw = tmp_path / "raw"
     raw.mkdir()
@@ -278,6 +281,7 @@ def test_vision_only_conversion_of_official_files(tmp_path):
     assert "tactile" not in tags and "visuo-tactile" not in tags and "synthetic" not in tags
 
 
+@pytest.mark.e2e
 def test_v21_export_is_accepted_by_lerobot_v21_to_v30(raw_dir, converted, tmp_path):
     from lerobot.scripts.convert_dataset_v21_to_v30 import convert_dataset
 
@@ -326,6 +330,7 @@ class _RecordingHfApi:
         return record
 
 
+@pytest.mark.e2e
 def test_push_to_hub_uploads_dataset_files_and_card(raw_dir, converted, monkeypatch, capsys):
     from huggingface_hub import repocard
     from huggingface_hub.utils import filter_repo_objects

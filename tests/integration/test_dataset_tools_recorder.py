@@ -55,6 +55,7 @@ def test_standard_colour_order_option_reads_ordinary_jpegs(tmp_path):
         ImetaHdf5Reader(colour_order="bgr")
 
 
+@pytest.mark.e2e
 def test_converted_dataset_has_the_recorded_colours(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -111,6 +112,7 @@ def test_recording_without_rest_frames_warns_or_is_refused(tmp_path, caplog):
 # ---------------------------------------------------------------- two arms
 
 
+@pytest.mark.e2e
 def test_two_arm_recording_converts_with_per_arm_names(tmp_path):
     raw = tmp_path / "raw"
     raw.mkdir()

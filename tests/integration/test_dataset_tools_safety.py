@@ -114,6 +114,7 @@ def test_second_converter_on_the_same_root_is_refused(raw3, tmp_path):
 # ---------------------------------------------------------------- changed sources
 
 
+@pytest.mark.e2e
 def test_resume_refuses_changed_sources_unless_overwrite(raw3, tmp_path):
     raw = tmp_path / "raw"
     shutil.copytree(raw3, raw)
@@ -188,6 +189,7 @@ def test_timestamps_at_another_plausible_raw_rate_are_accepted(tmp_path):
 # ---------------------------------------------------------------- file names and order
 
 
+@pytest.mark.e2e
 def test_ignored_files_are_listed_and_duplicate_indices_refused(raw3, tmp_path):
     raw = tmp_path / "raw"
     raw.mkdir()
@@ -206,6 +208,7 @@ def test_ignored_files_are_listed_and_duplicate_indices_refused(raw3, tmp_path):
     assert "--skip-bad" not in proc.stderr  # skipping would not help here
 
 
+@pytest.mark.e2e
 def test_episode_converted_later_cannot_land_out_of_index_order(raw3, tmp_path):
     raw = tmp_path / "raw"
     raw.mkdir()
@@ -263,6 +266,7 @@ def test_kill_redoes_only_episodes_since_the_last_commit(raw3, tmp_path):
 # ---------------------------------------------------------------- command-line errors
 
 
+@pytest.mark.e2e
 def test_missing_or_empty_raw_dir_and_file_root_give_one_line(raw3, tmp_path):
     assert "is not a directory" in one_line_error(
         cli("--raw-dir", str(tmp_path / "nope"), "--root", str(tmp_path / "a"))

@@ -57,6 +57,7 @@ def test_title_says_the_outcome():
     )
 
 
+@pytest.mark.e2e
 def test_save_writes_a_recording_with_tactile_labels_and_state(dataset, tmp_path):
     from rerun.experimental import RrdReader
 
@@ -78,6 +79,7 @@ def test_save_writes_a_recording_with_tactile_labels_and_state(dataset, tmp_path
     assert any("Points3D:positions" in c for c in points) and any("Points3D:colors" in c for c in points)
 
 
+@pytest.mark.e2e
 def test_episode_arrays_and_contact_sheet(dataset, tmp_path):
     ep = viz.load_episode("t/v", dataset, 0)
     assert ep["tactile"]["left_finger"].shape == (6, 16, 3)  # the default (flat) storage read back as (N, 3)
@@ -90,6 +92,7 @@ def test_episode_arrays_and_contact_sheet(dataset, tmp_path):
     assert img.shape[0] > 400 and img.shape[1] > 400
 
 
+@pytest.mark.e2e
 def test_sheet_axes_colour_bar_and_progress(dataset, tmp_path, monkeypatch, capsys):
     import matplotlib.pyplot as plt
 

@@ -203,6 +203,7 @@ def test_horizon_one_matches_teacher_forcing(work, tmp_path):
     assert {k: res["contact"][k] for k in want} == pytest.approx(want)
 
 
+@pytest.mark.e2e
 def test_camera_or_sensor_mismatch_is_refused(work, tmp_path):
     wrong_cam = make_checkpoint(tmp_path / "cam", work["ds"], cameras=("cam_high", "cam_right_wrist"))
     with pytest.raises(SystemExit, match=r"reads cameras .*cam_right_wrist.*missing \['cam_right_wrist'\]"):
@@ -334,6 +335,7 @@ def test_gated_contribution_is_the_gated_update_norm_per_view():
         assert torch.equal(dyn(vis, tac, state, act, gate)[0], y0[0])
 
 
+@pytest.mark.e2e
 def test_pretrain_tactile_writes_an_encoder_the_policy_loads(work, tmp_path):
     from lerobot_feelworld.eval import pretrain_tactile as PT
     from lerobot_feelworld.eval.decoders import load_tactile_decoder
@@ -355,6 +357,7 @@ def test_pretrain_tactile_writes_an_encoder_the_policy_loads(work, tmp_path):
     assert policy.tactile_encoder.source == str(enc_path)
 
 
+@pytest.mark.e2e
 def test_train_decoder_records_its_encoder_and_size(work, tmp_path):
     from lerobot_feelworld.eval import train_decoder as TD
     from lerobot_feelworld.eval.decoders import load_visual_decoder
@@ -474,6 +477,7 @@ def test_eval_gates_copy_baseline_and_ranking_report(work, tmp_path):
     assert "## Quality gates before a closed loop" in md and "0.700" in md
 
 
+@pytest.mark.e2e
 def test_ranking_report_needs_gates_and_the_same_checkpoint(work, tmp_path):
     other = tmp_path / "ranking.json"
     other.write_text(json.dumps({"policy_path": str(work["visual_only"]), "overall": {}}))

@@ -102,6 +102,7 @@ def test_stock_layout_is_1545_values_for_the_default_robot():
     assert feats[F.STATE_KEY]["names"] == F.folded_state_names(F.DEFAULT_TACTILE_SENSORS, 256)
 
 
+@pytest.mark.e2e
 def test_converted_features_are_the_contract(converted):
     _, ds = converted
     ft = ds.meta.features

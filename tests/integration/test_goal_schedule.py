@@ -129,6 +129,7 @@ def test_the_schedule_is_saved_with_the_policy_and_traced(tmp_path, monkeypatch)
     assert [line["goal_index"] for line in lines] == [0, 1, 2]
 
 
+@pytest.mark.e2e
 def test_the_schedule_comes_from_the_goal_episode(tmp_path):
     root = write_tiny_dataset(tmp_path / "ds", episodes=2, frames=7)
     torch.manual_seed(0)

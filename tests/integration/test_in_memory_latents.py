@@ -61,6 +61,7 @@ def _batch(cache, cfg, meta, index):
 INDEX = [0, 1, 5, FRAMES - 1, FRAMES, 2 * FRAMES + 3, 3 * FRAMES - 1]
 
 
+@pytest.mark.e2e
 def test_in_memory_windows_are_lerobots_windows_and_give_the_same_loss(cache):
     std, pre_std, meta = _policy(cache)
     mem, pre_mem, _ = _policy(cache, in_memory_latents=True)
@@ -85,6 +86,7 @@ def test_in_memory_windows_are_lerobots_windows_and_give_the_same_loss(cache):
     assert terms_mem.keys() == terms_std.keys()
 
 
+@pytest.mark.e2e
 def test_in_memory_latents_refuses_what_it_cannot_use(cache):
     mem, pre, meta = _policy(cache, in_memory_latents=True)
     batch = pre(_batch(cache, mem.config, meta, [3]))

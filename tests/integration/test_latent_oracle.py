@@ -43,6 +43,7 @@ def setup():
     env.close()
 
 
+@pytest.mark.e2e
 def test_imagined_latents_are_the_encoded_true_frames_and_the_twin_is_left_as_it_was(setup):
     pol, pre, _, env, _ = setup
     twin = O.LatentTwinOracle(pol.world, env, pre, pol.action_mean, pol.action_std)
@@ -97,6 +98,7 @@ def _count_model_imagines(monkeypatch, world) -> list:
     return calls
 
 
+@pytest.mark.e2e
 def test_the_policy_plans_through_the_latent_twin_and_lets_it_go(setup, monkeypatch):
     pol, pre, post, env, _ = setup
     calls = []
@@ -135,6 +137,7 @@ def _tiny_checkpoint(tmp_path):
     return ck
 
 
+@pytest.mark.e2e
 def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_path, monkeypatch):
     """`--policy.type=twin_oracle --policy.cost=latent --policy.checkpoint=CK` under LeRobot's
     factory: the protocol's knobs reach the checkpoint's planner, it plans through the twin restored
@@ -188,6 +191,7 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
     assert inner.planning_world is None
 
 
+@pytest.mark.e2e
 def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
     import json
 

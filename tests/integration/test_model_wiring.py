@@ -232,6 +232,7 @@ def _grad_mask(params, grads):
     }
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("horizon", [6, 80])
 def test_every_weight_a_plan_or_long_rollout_reads_is_trained(horizon):
     """Paper settings (C = 9, R = 4): after one training step, each weight entry that an H = 6
@@ -255,6 +256,7 @@ def test_every_weight_a_plan_or_long_rollout_reads_is_trained(horizon):
 
 
 # Long rollouts
+@pytest.mark.e2e
 @pytest.mark.parametrize("fast", [True, False], ids=["fast_paths", "plain_path"])
 def test_long_rollout_keeps_a_bounded_cache_and_equals_full_recompute(fast):
     pol = _policy()

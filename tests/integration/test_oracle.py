@@ -39,6 +39,7 @@ def _actions(sim, n, h, seed):
     return torch.from_numpy(base + rng.normal(0, 0.05, size=(n, h, 7)).astype(np.float32) * [1, 1, 1, 1, 1, 1, 60])
 
 
+@pytest.mark.e2e
 def test_imagined_steps_equal_the_twins_own_steps_bit_for_bit(sim):
     _advance_with_expert(sim, 500001, 28)  # near the grasp: contact and welds are in play
     plan = _actions(sim, 3, 4, 0)

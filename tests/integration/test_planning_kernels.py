@@ -76,6 +76,7 @@ def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost):
     assert pol.world.kernels.fast_paths  # the plain plan ran on a copy: nothing was switched
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("chunk", [1, 5, 13])
 def test_chunked_candidates_plan_what_all_at_once_plans(chunk):
     """`planner_chunk`: candidates imagined chunk by chunk (the last one shorter), two context
@@ -258,6 +259,7 @@ def test_small_softmax_threshold_decides_the_attention_path(monkeypatch):
 
 
 # The benchmark's GPU path needs no LeRobot and no MuJoCo
+@pytest.mark.e2e
 def test_bench_plan_runs_without_lerobot(tmp_path):
     code = (
         "import sys, runpy; sys.modules['lerobot'] = None; sys.modules['mujoco'] = None; "

@@ -68,6 +68,7 @@ def _pose_in_action_units(state_norm: torch.Tensor) -> torch.Tensor:
 
 
 # Where the search starts
+@pytest.mark.e2e
 def test_first_iteration_samples_are_centred_on_the_current_pose(monkeypatch):
     pol, batch = make(cem_samples=4000, cem_elites=4, cem_iterations=1, cem_init_std=0.05)
     spy = CEMSpy(monkeypatch)

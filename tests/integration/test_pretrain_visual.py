@@ -57,6 +57,7 @@ def _latents(source, frames, pool_grid):
         return enc(frames.float() / 255).flatten(1)
 
 
+@pytest.mark.e2e
 def test_pretraining_improves_a_linear_probe_of_a_moving_square(tmp_path):
     """From globally pooled frozen latents (one token per frame, what a visual_pool_grid=1
     policy reads) a linear probe reads the square's position at chance from the random
@@ -82,6 +83,7 @@ def test_pretraining_improves_a_linear_probe_of_a_moving_square(tmp_path):
     assert r2["pretrained"] > r2["random"] + 0.15, r2
 
 
+@pytest.mark.e2e
 def test_saved_encoder_loads_through_policy_vision_encoder_and_is_recorded(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from safetensors.torch import load_file

@@ -33,6 +33,7 @@ def test_entry_point_declared():
     assert 'feelworld-record = "dataset_tools.record:main"' in text
 
 
+@pytest.mark.e2e
 def test_bad_flags_one_line(tmp_path):
     cmd = [
         sys.executable,

@@ -33,6 +33,7 @@ def _demos(out, task, episodes=2, steps=40, share=0.0, seed=0, size=48):
     return sim_demos.generate(out, episodes, cfg, progress=False)
 
 
+@pytest.mark.e2e
 def test_layout_colour_and_outcome(tmp_path):
     summaries = _demos(tmp_path, "chip", episodes=1, steps=30)
     path = tmp_path / "episode_0.hdf5"
@@ -69,6 +70,7 @@ def test_layout_colour_and_outcome(tmp_path):
     assert err < 4.0 and swapped > 2 * err, (err, swapped)
 
 
+@pytest.mark.e2e
 def test_commands_are_the_bounded_per_tick_targets(tmp_path):
     _demos(tmp_path, "fruit", episodes=1, steps=30)
     with h5py.File(tmp_path / "episode_0.hdf5") as f:

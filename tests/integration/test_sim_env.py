@@ -76,6 +76,7 @@ def test_observations_reach_the_policy_under_the_contracts_names():
         vec.close()
 
 
+@pytest.mark.e2e
 def test_info_outcome_and_termination_on_failure():
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
     from lerobot_feelworld.sim.expert import Expert

@@ -17,6 +17,7 @@ from lerobot_feelworld.sim import fingerprint as FP  # noqa: E402
 ARTIFACT = Path(__file__).parents[1] / "artifacts" / "twin_fingerprint.json"
 
 
+@pytest.mark.e2e
 def test_the_twins_physics_matches_its_fingerprint():
     expected = json.loads(ARTIFACT.read_text())
     assert set(expected["cases"]) == {FP.case_name(*c) for c in FP.CASES}

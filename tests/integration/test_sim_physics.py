@@ -136,6 +136,7 @@ def test_a_chip_above_its_breaking_force_falls_apart(sims):
     assert np.array(strong_chip.contact)[-1].all() and not np.array(weak_chip.contact)[-1].any()
 
 
+@pytest.mark.e2e
 def test_a_jam_stops_the_plug_and_the_pads_feel_it(sims):
     sim = sims["usb"]
     actions, jam, outcome = expert_run(sim, 5, hidden={"jam_force_n": 3.0}, perturbation="misaligned")
@@ -173,6 +174,7 @@ def test_the_grasp_offset_moves_the_contact_patch(sims):
     assert np.abs(shift).min() > 1.0, shift
 
 
+@pytest.mark.e2e
 def test_same_actions_with_another_grasp_offset_miss_the_socket(sims):
     sim = sims["usb"]
     actions, _, outcome = expert_run(sim, 8, hidden={"grasp_offset_x_m": 0.0, "grasp_offset_z_m": 0.0})
@@ -181,6 +183,7 @@ def test_same_actions_with_another_grasp_offset_miss_the_socket(sims):
     assert outcome2 != "success"
 
 
+@pytest.mark.e2e
 def test_the_fruits_stiffness_changes_the_indentation_and_the_motion(sims):
     sim = sims["fruit"]
     actions, stiff, outcome = expert_run(sim, 1, hidden={"stiffness_timeconst_s": 0.01})
@@ -189,6 +192,7 @@ def test_the_fruits_stiffness_changes_the_indentation_and_the_motion(sims):
     assert np.abs(np.array(soft.obj) - np.array(stiff.obj)).max() > 1e-3
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("task", ["chip", "fruit"])
 def test_a_caught_slip_is_seen_and_the_lift_succeeds(sims, task):
     _, trace, outcome = expert_run(sims[task], 3, perturbation=SLIP_RECOVER, steps=70)
@@ -197,12 +201,14 @@ def test_a_caught_slip_is_seen_and_the_lift_succeeds(sims, task):
     assert slip.sum() >= 1 and not np.any(slip & ~contact.any(axis=1))
 
 
+@pytest.mark.e2e
 def test_slip_is_seen_below_the_grasp_force(sims):
     """A weak grip (0.12 N, under 0.2 N) still shows its slip: slip is gated by the noise floor."""
     _, trace, outcome = expert_run(sims["chip"], 0, perturbation="weak")
     assert outcome == "dropped" and np.array(trace.slip).any()
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("task", ["chip", "fruit"])
 def test_contact_shows_at_the_first_touch_on_both_pads(sims, task):
     sim = sims[task]
@@ -242,6 +248,7 @@ def test_no_outcome_flicker_on_the_way_to_success(sims, task):
         assert changes == ["missed", "success"], changes
 
 
+@pytest.mark.e2e
 def test_success_needs_the_full_lift_height(sims):
     LIFT_HEIGHT = 0.03  # the task's definition (CARD.md: "lifted 3 cm"), not read from the code
 

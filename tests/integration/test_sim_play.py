@@ -91,6 +91,7 @@ def test_play_share_zero_is_the_old_choice_and_the_share_is_honoured():
 # ---------------------------------------------------------------- determinism, difference
 
 
+@pytest.mark.e2e
 def test_play_episodes_are_deterministic_per_seed_and_differ_from_the_expert(tmp_path):
     cfg = _cfg(seed=2)
     s1 = sim_demos.generate(tmp_path / "a", 2, cfg, progress=False)
@@ -130,6 +131,7 @@ BUSY = P.PlayConfig(
 )  # fmt: skip
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("task", ["chip", "fruit", "usb"])
 def test_play_commands_stay_in_the_limits_and_the_step_bound_without_the_safety(task):
     """The play's own targets (what reaches the safety module): finite, inside IMETA_Y1's limits
@@ -161,6 +163,7 @@ def test_play_commands_stay_in_the_limits_and_the_step_bound_without_the_safety(
     assert expected <= kinds, kinds  # the events this test relies on did happen
 
 
+@pytest.mark.e2e
 def test_recorded_play_streams_are_finite_and_bounded_per_tick(tmp_path):
     sim_demos.generate(tmp_path, 1, _cfg(task="fruit", steps=40, seed=1), progress=False)
     ep = _read(tmp_path / "episode_0.hdf5")
@@ -175,6 +178,7 @@ def test_recorded_play_streams_are_finite_and_bounded_per_tick(tmp_path):
 # ---------------------------------------------------------------- outcome and kind
 
 
+@pytest.mark.e2e
 def test_play_episodes_record_their_outcome_and_kind_through_the_converter(tmp_path):
     from dataset_tools.convert import ConvertConfig, convert
     from dataset_tools.imeta_hdf5 import ImetaHdf5Reader
@@ -202,6 +206,7 @@ def test_play_episodes_record_their_outcome_and_kind_through_the_converter(tmp_p
         assert line["perturbation"] == s["perturbation"] and line["outcome"] == s["outcome"]
 
 
+@pytest.mark.e2e
 def test_the_cli_takes_play_share_and_its_table_has_a_play_row(tmp_path, capsys):
     out = tmp_path / "raw"
     sim_demos.main(
@@ -232,6 +237,7 @@ def _run(sim, policy, steps):
     return np.array(rows)
 
 
+@pytest.mark.e2e
 def test_play_closes_the_gripper_on_air_high_above_the_object_where_the_expert_never_does(sim):
     width = P.object_width_mm(sim.task)
     play_high, expert_free, seeds_with = 0, 0, 0
@@ -250,6 +256,7 @@ def test_play_closes_the_gripper_on_air_high_above_the_object_where_the_expert_n
     assert seeds_with >= 3 and play_high >= 60, (seeds_with, play_high)  # 30 Hz ticks
 
 
+@pytest.mark.e2e
 def test_regrasp_opens_and_closes_again_on_the_object(sim):
     """With a regrasp certain, the grip is let go after the first grasp and taken again; the chip
     is still lifted (the expert's close on force after the play's reopening)."""

@@ -38,6 +38,7 @@ def run(sim, seed, perturbation=None, steps=STEPS):
     return sim.outcome(), np.array(states), np.array(slips), np.array(contacts)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("task", ["chip", "fruit", "usb"])
 def test_same_seed_same_trajectory(sims, task):
     o1, s1, sl1, c1 = run(sims[task], 5, steps=30)
@@ -55,6 +56,7 @@ def test_unperturbed_expert_succeeds_on_at_least_90_percent_of_seeds(sims, task)
     assert outcomes.count("success") >= 9, outcomes
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "task,perturbation,failure",
     [("chip", "strong", "broken"), ("fruit", "strong", "bruised"), ("usb", "misaligned", "jammed")],
@@ -65,6 +67,7 @@ def test_failure_predicate_fires(sims, task, perturbation, failure):
         assert outcome == failure, (seed, outcome)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("task", ["chip", "fruit"])
 def test_weak_grasp_slips_and_drops(sims, task):
     outcome, states, slips, contacts = run(sims[task], 0, "weak")
@@ -74,6 +77,7 @@ def test_weak_grasp_slips_and_drops(sims, task):
     assert not np.any(slips & ~contacts)
 
 
+@pytest.mark.e2e
 def test_break_force_is_the_seeds_hidden_property(sims):
     sim = sims["chip"]
     sim.reset(3)

@@ -86,6 +86,7 @@ def test_the_channel_refuses_damage_and_another_task():
         usb.close()
 
 
+@pytest.mark.e2e
 def test_twin_oracle_under_lerobots_factory_plans_as_feelworld_oracle():
     from lerobot.envs.factory import make_env
     from lerobot.envs.utils import preprocess_observation

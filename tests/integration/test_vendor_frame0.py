@@ -94,6 +94,7 @@ def test_rule_needs_the_state_and_every_camera():
     assert not duplicated_frame0(s[:2], [[a, a]])
 
 
+@pytest.mark.e2e
 def test_converted_vendor_dataset_pairs_each_state_with_its_own_tick(tmp_path):
     raw = tmp_path / "raw"
     raw.mkdir()

@@ -82,6 +82,7 @@ def _frames_are_their_own(ds, episode):
         assert abs(red - min(10 * t, 255)) < 12, f"frame {k}: red {red:.0f}, expected {10 * t}"
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("commit_every, streamed", [(1, 2), (3, 3)])
 def test_a_dropped_frame_is_rolled_back_and_written_again_without_streaming(
     tmp_path, drop_frame, caplog, commit_every, streamed
@@ -111,6 +112,7 @@ def test_a_dropped_frame_is_rolled_back_and_written_again_without_streaming(
     _frames_are_their_own(ds, 1)
 
 
+@pytest.mark.e2e
 def test_episodes_failing_the_check_twice_are_not_committed_and_a_rerun_repairs_them(tmp_path, monkeypatch):
     raw, root = _raw(tmp_path), tmp_path / "ds"
     import dataset_tools.convert as conv
@@ -146,6 +148,7 @@ def test_episodes_failing_the_check_twice_are_not_committed_and_a_rerun_repairs_
     _frames_are_their_own(ds, 1)
 
 
+@pytest.mark.e2e
 def test_verify_checks_every_frame_of_committed_episodes(tmp_path, drop_frame):
     """A dataset committed without the check (as before it existed) fails verification, with the
     episode named, although its first and last frames decode."""

@@ -326,6 +326,7 @@ def _column(ds, key) -> np.ndarray:
     return np.stack([np.asarray(x) for x in ds.hf_dataset[key]])
 
 
+@pytest.mark.e2e
 def test_flat_tactile_is_stored_interleaved_and_read_back_by_as_points(flat_conversion):
     ds = flat_conversion
     key = F.tactile_key("right_finger")

@@ -186,6 +186,7 @@ def _run_folder(tmp_path: Path, ca: list[str], rnd: list[str], seed0: int = 500)
     return run
 
 
+@pytest.mark.e2e
 def test_report_counts_outcomes_and_says_blocked_when_random_is_as_good(tmp_path):
     ca = ["success", "broken", "timeout", "dropped"]
     rnd = ["success", "timeout", "timeout", "jammed"]
@@ -217,6 +218,7 @@ def test_report_counts_outcomes_and_says_blocked_when_random_is_as_good(tmp_path
     assert saved["timings_s"]["train_full"] == 12.0
 
 
+@pytest.mark.e2e
 def test_report_not_blocked_when_contact_aware_clearly_beats_random(tmp_path):
     run = _run_folder(tmp_path, ["success"] * 12, ["timeout"] * 12)
     rep = R.write_report(run)
@@ -224,6 +226,7 @@ def test_report_not_blocked_when_contact_aware_clearly_beats_random(tmp_path):
     assert any("beats random" in v for v in rep["verdict"])
 
 
+@pytest.mark.e2e
 def test_higher_but_overlapping_success_is_still_blocked(tmp_path):
     # 3/4 against 1/4: higher, but the Wilson intervals overlap: not shown to beat random.
     run = _run_folder(tmp_path, ["success"] * 3 + ["timeout"], ["success"] + ["timeout"] * 3)
@@ -277,6 +280,7 @@ def test_verdict_says_when_the_gate_was_always_on_and_plans_matched_naive(tmp_pa
     assert not any("every imagined step" in v or "same costs" in v for v in rep["verdict"])
 
 
+@pytest.mark.e2e
 def test_figure_draws_a_planner_at_ten_of_ten(tmp_path):
     # Wilson's upper bound for 10 / 10 rounds to 0.9999999999999999, below the rate itself.
     assert R.wilson_interval(10, 10)[1] < 1.0
@@ -285,6 +289,7 @@ def test_figure_draws_a_planner_at_ten_of_ten(tmp_path):
     assert (run / "report.png").stat().st_size > 0
 
 
+@pytest.mark.e2e
 def test_in_domain_visual_encoder_and_the_new_rows_are_named_in_the_report(tmp_path):
     run = _run_folder(tmp_path, ["timeout"] * 2, ["timeout"] * 2)
     enc = run / "visual"

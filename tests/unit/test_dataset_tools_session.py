@@ -98,6 +98,7 @@ def test_second_writer_on_a_locked_root_is_refused_with_the_holder(tmp_path):
     assert [e["name"] for e in Journal.load(root).episodes] == ["a", "b"]
 
 
+@pytest.mark.e2e
 def test_lock_of_a_killed_writer_is_released(tmp_path):
     root = tmp_path / "ds"
     script = textwrap.dedent(
