@@ -567,6 +567,14 @@ def main(argv: list[str] | None = None) -> None:
     recipe = recipe_from_args(args)
     if recipe.goal not in ("expert", "demo"):
         raise SystemExit(f"feelworld-closed-loop: --goal must be expert or demo, got {recipe.goal!r}")
+    from lerobot_feelworld.eval.pretrain_visual import OBJECTIVES
+
+    if recipe.visual_objective not in OBJECTIVES:
+        # Checked here, before the raw and dataset stages run, not when the visual stage starts.
+        raise SystemExit(
+            f"feelworld-closed-loop: --visual-objective must be one of {', '.join(OBJECTIVES)}, "
+            f"got {recipe.visual_objective!r}"
+        )
     pipe = Pipeline(args.task, args.out.resolve(), recipe, args.planners, jobs=args.jobs)
     try:
         pipe.run()

@@ -273,3 +273,14 @@ def test_a_run_made_before_a_recipe_field_existed_resumes_and_a_changed_field_re
     (tmp_path / "recipe.json").write_text(json.dumps(old))
     with pytest.raises(RuntimeError, match="train_steps: 2 -> 3"):
         _planned(tmp_path, monkeypatch, train_steps=3, **old_defaults)
+
+
+def test_an_unknown_visual_objective_is_refused_before_any_stage_runs(tmp_path, monkeypatch):
+    ran = []
+    monkeypatch.setattr(CL.Pipeline, "run", lambda self: ran.append(self))
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit, match=r"--visual-objective must be one of vjepa, sigreg, got 'jepa'"):
+        CL.main(["--task", "chip", "--out", str(out), "--recipe", "smoke", "--visual-objective", "jepa"])
+    assert not ran and not out.exists()
+    CL.main(["--task", "chip", "--out", str(out), "--recipe", "smoke", "--visual-objective", "sigreg"])
+    assert len(ran) == 1 and ran[0].r.visual_objective == "sigreg"
