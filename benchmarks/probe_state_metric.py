@@ -1,11 +1,11 @@
 """Would a visual metric that follows the robot's state let a checkpoint plan? The visual term of
 Eq. 15 measured in a linear read-out of the visual latents instead of their L1 distance.
 
-A ridge map from a frame's visual latents (the checkpoint's own encoders and scale) to the robot's
-recorded state (`observation.state` as the policy normalises it: joints and gripper) is fitted on
+A ridge map from a frame's visual latents (the checkpoint's own encoders and scale) to a state of
+the robot (`--target`, below; by default what forward kinematics of its recorded joints gives) is fitted on
 twin episodes of the scripted expert with Gaussian noise on its actions (`--fit-seeds`, none of
 them probed or evaluated; the last one held out for the R^2). D_v then becomes the mean absolute
-difference of the read-outs of the predicted and the goal frame, in state standard deviations;
+difference of the read-outs of the predicted and the goal frame, in the target's units;
 the tactile and slip terms, the gate and the weights stay the checkpoint's. Both the model's cost
 (`WorldModel.cost`) and the twin's true cost (`LatentTwinOracle.cost`) are measured this way.
 
@@ -20,6 +20,25 @@ the tactile and slip terms, the gate and the weights stay the checkpoint's. Both
 
 This is a diagnostic, not the paper's method: the paper's D_v is the L1 distance of V-JEPA 2
 latents. The read-out uses the recorded robot state, which a real Imeta-Y1 recording has too.
+
+Seen on the 2-core CPU (2026-12-18): the closed-loop CPU recipe's full model on chip (realtime_cpu,
+random-initialised visual encoder, 2 x 2 grid, z-scored latents, residual heads, 400 steps; seed
+0 demonstrations), fitted on 30 noisy expert episodes (seeds 400100-400129, 1365 frames, 768
+latent dimensions), probed on seeds 400000-400001 at steps 5, 15, 25, 30, goal 3 ahead, 56
+candidates. Spearman: the model's cost against the twin's true cost; "true vs progress": the true
+cost against the oracle's state cost toward the goal (what a perfect model would rank):
+
+| D_v | held-out R^2 of the read-out | model vs true | true vs progress |
+| --- | --- | --- | --- |
+| the latents' L1 (the checkpoint's own) | | 0.160 | 0.766 |
+| read-out, `tool` (tool point, opening) | 0.84 / 0.94 / 0.99 (x, y, z), 0.90 | 0.002 | 0.399 |
+| read-out, `kinematic` (and the tool's axes; 20 fit seeds) | tool 0.67 / 0.43 / 0.97, opening 0.95, axes -5.0 to 0.58 | 0.086 | 0.382 |
+| read-out, `state` (joints and gripper, normalised) | -1.4 to 0.90 | -0.088 | 0.204 |
+
+A linear read-out ranks worse than the L1 it replaces, for a perfect model too. A likely reason
+(the candidates' spread was not measured): its error on a frame, 0.5-0.9 cm of tool point (R^2
+0.94 and 0.84 of a 2.0 and 2.3 cm spread), is as large as the differences between one plan's
+candidates, where the L1 over 768 dimensions averages such errors out.
 """
 
 from __future__ import annotations
@@ -42,6 +61,12 @@ from lerobot_feelworld.eval import ranking as R
 from lerobot_feelworld.world import WorldModel
 
 logger = logging.getLogger("probe_state_metric")
+# Read-out targets: "state", the recorded `observation.state` as the policy normalises it (joints,
+# gripper); "kinematic", the oracle's weighted tool point, opening and tool axes (what forward
+# kinematics of the recorded joints gives, 3 per cm, 10 per cm, 3 per unit); "privileged", those
+# and the object's position (1 per cm), which a real recording does not have; "tool", the tool
+# point and the opening only.
+TARGETS = ("state", "kinematic", "tool", "privileged")
 
 
 def seeds_of(text: str) -> list[int]:
@@ -51,10 +76,10 @@ def seeds_of(text: str) -> list[int]:
 
 @torch.no_grad()
 def fit_data(
-    policy, pre, env, seeds: list[int], steps: int, noise: float
+    policy, pre, env, seeds: list[int], steps: int, noise: float, target: str
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per seed: (latents (T, S * D_v), state (T, state_dim)) of the expert with noise on its
-    actions (`noise` action standard deviations per dimension)."""
+    """Per seed: (latents (T, S * D_v), target (T, k)) of the expert with noise on its actions
+    (`noise` action standard deviations per dimension); the target is one of `TARGETS`."""
     from lerobot_feelworld.sim.expert import Expert
 
     std = policy.action_std.double().numpy()
@@ -68,7 +93,12 @@ def fit_data(
             batch = {k: v for k, v in O.env_batch(obs, pre).items() if not k.startswith("observation.goal_")}
             enc = policy.world.encode(batch)
             xs.append(enc.visual[0].float().flatten().numpy())
-            ys.append(enc.state[0].float().reshape(-1).numpy())
+            if target == "state":
+                ys.append(enc.state[0].float().reshape(-1).numpy())
+            else:
+                s = O.privileged(env.sim)
+                parts = {"privileged": s, "kinematic": np.concatenate([s[:4], s[7:]]), "tool": s[:4]}
+                ys.append(parts[target])
             action = np.asarray(expert.act(), dtype=np.float64) + noise * std * rng.standard_normal(std.shape)
             obs, _, terminated, _, _ = env.step(action)
             if terminated:
@@ -78,8 +108,9 @@ def fit_data(
 
 
 def fit_readout(data, ridges=(1e-3, 1e-2, 1e-1, 1.0)) -> tuple[dict, dict]:
-    """Ridge from latents to state, its penalty chosen by the R^2 on the last seed; refitted on all.
-    Returns the map {x_mean, W, y_std} and the fit's report."""
+    """Ridge from latents to the target, its penalty chosen by the mean R^2 on the last seed (over
+    the target's dimensions that vary there); refitted on all. The read-out is in the target's own
+    units. Returns the map {x_mean, W} and the fit's report."""
 
     def fit(x, y, lam):
         mx, my = x.mean(0), y.mean(0)
@@ -92,24 +123,25 @@ def fit_readout(data, ridges=(1e-3, 1e-2, 1e-1, 1.0)) -> tuple[dict, dict]:
         resid = y - ((x - mx) @ w + my)
         return 1.0 - resid.var(0) / np.maximum(y.var(0), 1e-12)
 
+    def score(r):
+        varies = data[-1][1].std(0) > 1e-3 * np.concatenate([d[1] for d in data]).std(0).max()
+        return float(np.mean(r[varies]))
+
     x_tr = np.concatenate([d[0] for d in data[:-1]])
     y_tr = np.concatenate([d[1] for d in data[:-1]])
     x_te, y_te = data[-1]
     scores = {lam: r2(x_te, y_te, fit(x_tr, y_tr, lam)) for lam in ridges}
-    best = max(scores, key=lambda lam: float(np.mean(scores[lam])))
+    best = max(scores, key=lambda lam: score(scores[lam]))
     x_all, y_all = np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data])
     mx, _, w = fit(x_all, y_all, best)
-    y_std = np.maximum(y_all.std(0), 1e-6)
-    readout = {
-        "x_mean": torch.from_numpy(mx).float(),
-        "W": torch.from_numpy(w / y_std).float(),  # read-out in state standard deviations
-    }
+    readout = {"x_mean": torch.from_numpy(mx).float(), "W": torch.from_numpy(w).float()}
     report = {
         "frames": int(len(x_all)),
         "latent_dim": int(x_all.shape[1]),
         "ridge": best,
         "held_out_r2_per_state_dim": [round(float(v), 3) for v in scores[best]],
-        "held_out_r2_mean_by_ridge": {str(k): round(float(np.mean(v)), 3) for k, v in scores.items()},
+        "held_out_r2_mean_by_ridge": {str(k): round(score(v), 3) for k, v in scores.items()},
+        "target_std_per_dim": [round(float(v), 3) for v in y_all.std(0)],
     }
     return readout, report
 
@@ -168,6 +200,7 @@ def main() -> None:
     ap.add_argument(
         "--fit-noise", type=float, default=0.3, help="action noise, in action standard deviations"
     )
+    ap.add_argument("--target", choices=TARGETS, default="kinematic")
     ap.add_argument("--seeds", default="400000:400002", help="ranking-probe seeds ('' to skip)")
     ap.add_argument("--steps", default="5,15,25,30")
     ap.add_argument("--candidates", type=int, default=56)
@@ -194,7 +227,7 @@ def main() -> None:
     report: dict = {"policy_path": args.policy_path, "task": args.task, "extra": extra}
     t0 = time.perf_counter()
     readout, report["fit"] = fit_readout(
-        fit_data(policy, pre, env, seeds_of(args.fit_seeds), args.fit_steps, args.fit_noise)
+        fit_data(policy, pre, env, seeds_of(args.fit_seeds), args.fit_steps, args.fit_noise, args.target)
     )
     report["fit"]["seconds"] = round(time.perf_counter() - t0, 1)
     logger.info("fit: %s", report["fit"])
