@@ -70,8 +70,8 @@ TARGETS = ("state", "kinematic", "tool", "privileged")
 
 
 def seeds_of(text: str) -> list[int]:
-    a, _, b = text.partition(":")
-    return list(range(int(a), int(b))) if b else [int(x) for x in text.split(",") if x]
+    """A:B (a range) or a,b,c as `feelworld-oracle --seeds` takes them; '' is none."""
+    return O._seeds(text) if text else []
 
 
 @torch.no_grad()

@@ -49,6 +49,13 @@ def add_policy_override_help(p: argparse.ArgumentParser) -> None:
     )
 
 
+def parse_bool(text: str) -> bool:
+    """A boolean flag's value as LeRobot's command lines write it: true or false (any case)."""
+    if text.lower() not in ("true", "false"):
+        raise ValueError(f"expected true or false, got {text!r}")
+    return text.lower() == "true"
+
+
 def policy_overrides(extra: list[str], config) -> dict:
     """`--policy.<field>=<value>` arguments -> {field: value}, each value parsed to the type of
     the config's current value (JSON for lists; true / false for booleans). An unknown flag or
@@ -67,9 +74,7 @@ def policy_overrides(extra: list[str], config) -> dict:
         current = getattr(config, name)
         try:
             if isinstance(current, bool):
-                if text.lower() not in ("true", "false"):
-                    raise ValueError("expected true or false")
-                value = text.lower() == "true"
+                value = parse_bool(text)
             elif isinstance(current, int | float) and not isinstance(current, bool):
                 value = type(current)(text)
             elif isinstance(current, str) or (current is None and not text.startswith(("[", "{"))):

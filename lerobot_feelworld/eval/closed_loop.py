@@ -61,6 +61,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_feelworld import features as F
+from lerobot_feelworld.cli_common import parse_bool
 from lerobot_feelworld.presets import PRESETS
 
 logger = logging.getLogger(__name__)
@@ -535,11 +536,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def _flag_bool(text: str) -> bool:
-    if text.lower() in ("true", "1", "yes"):
-        return True
-    if text.lower() in ("false", "0", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+    try:
+        return parse_bool(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def policy_knobs() -> set[str]:
