@@ -5,7 +5,7 @@
 - `integration/`: components wired together on tiny data with LeRobot's own classes: the policy
   contract (factory, processors, save / load, select_action), model and planner wiring, the
   converter, the twin's env, the evaluation tools. Slow ones (0.6 s or more on a 2-core CPU) are
-  marked `e2e`, so that the fast lane stays under a minute.
+  marked `e2e`, so that the fast lane stays about a minute.
 - `e2e/`: the real command lines (`lerobot-train`, `feelworld-*`, `lerobot-eval`) end to end; every
   test there is marked `e2e`.
 
