@@ -20,6 +20,7 @@ from lerobot_feelworld.goals import parse_schedule
 from lerobot_feelworld.planning.costs import COSTS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
+from lerobot_feelworld.world_model.dynamics import CONDITIONINGS
 from lerobot_feelworld.world_model.kernels import PRECISIONS
 
 logger = logging.getLogger(__name__)
@@ -108,6 +109,11 @@ class FeelWorldConfig(PreTrainedConfig):
     ablation: str = "full"
     # Hard gate g_t = 1[c_hat_t >= gate_threshold] in rollouts and at inference (Eq. 12).
     gate_threshold: float = 0.5
+    # How the frame's state-and-action embedding c_t enters the dynamics (`world_model.dynamics`):
+    # "add" adds it once to every input token (the paper's); "adaln" modulates every sublayer of
+    # every block with it (AdaLN-zero: shift, scale, gate, zero-initialised; DiT, LeWM), so that
+    # the action acts in every block, not only through the residual stream.
+    action_conditioning: str = "add"
 
     # z-score every latent the model reads (observed, cached, goal) with per-dimension statistics
     # of the frozen encoders' latents over the training set (`world.LatentNorm`: the dataset's
@@ -263,6 +269,10 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(f"planner_chunk must be >= 0 candidates (0 = auto), got {self.planner_chunk}")
         if self.planner_cost not in COSTS:
             raise ValueError(f"planner_cost must be one of {COSTS}, got {self.planner_cost!r}")
+        if self.action_conditioning not in CONDITIONINGS:
+            raise ValueError(
+                f"action_conditioning must be one of {CONDITIONINGS}, got {self.action_conditioning!r}"
+            )
         if self.imagined_proprio not in IMAGINED_PROPRIO:
             raise ValueError(
                 f"imagined_proprio must be one of {IMAGINED_PROPRIO}, got {self.imagined_proprio!r}"

@@ -170,6 +170,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             imagined_proprio=cfg.imagined_proprio,
             dropout=cfg.dropout,
             residual=cfg.predict_residual,
+            action_conditioning=cfg.action_conditioning,
         )
 
     def _register_buffers(self) -> None:

@@ -177,3 +177,17 @@ def tiny_train_flags(
         "--wandb.enable=false",
         "--log_freq=1",
     ]
+
+
+def adaln_policy(seed: int = 0, scale: float = 0.2, **overrides) -> FeelWorldPolicy:
+    """A tiny policy with `action_conditioning="adaln"` whose zero-initialised modulation weights
+    are drawn at random (std `scale`): an untrained AdaLN-zero block is the identity, so the
+    paths that must agree under AdaLN (fast and plain, cached and not) are compared on blocks
+    that do compute something."""
+    pol = tiny_policy(seed, action_conditioning="adaln", **overrides)
+    g = torch.Generator().manual_seed(seed + 1)
+    with torch.no_grad():
+        for block in pol.model.dynamics.blocks:
+            for p in block.modulation.parameters():
+                p.copy_(torch.randn(p.shape, generator=g) * scale)
+    return pol

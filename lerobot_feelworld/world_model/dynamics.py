@@ -15,6 +15,19 @@ With g_t = 0 no information flows from touch into the visual stream. The `joint`
 "w/o hierarchical" ablation) replaces 1-3 by plain self-attention over the concatenated
 tokens, the `visual` mode drops the tactile tokens.
 
+Conditioning. The frame's state and action, q_t and a_t, enter through one embedding c_t (a
+small MLP), in one of two ways (`conditioning`):
+
+- "add": c_t is added once to every input token, and reaches the output only through the
+  residual stream (the paper's choice);
+- "adaln": AdaLN-zero, as in DiT (Peebles & Xie 2023) and LeWM / jepa-wms' predictors: every
+  sublayer of every block (each attention of steps 1-4 and the MLP) reads
+  norm(x) * (1 + scale) + shift and adds gate * sublayer(...) to the stream, with shift, scale
+  and gate per frame from c_t (SiLU, then one linear layer per block, zero-initialised, so that
+  an untrained block is the identity). The action then acts in every block. c_t is not added
+  to the tokens. A cross-attention modulates its query side only (its keys and values are the
+  other stream, already modulated by the same c_t).
+
 Time. The temporal attention encodes time with rotary position embeddings (RoPE) on its
 queries and keys, applied where the scores are formed, and attends a sliding window of the
 last `window` frames. Why:
@@ -49,6 +62,7 @@ from lerobot_feelworld.world_model.kernels import DEFAULT_KERNELS, Kernels
 from lerobot_feelworld.world_model.rope import rope_matrix, rotate  # noqa: F401 (re-exported)
 
 MODES = ("gated", "joint", "visual")
+CONDITIONINGS = ("add", "adaln")
 
 
 class Attention(nn.Module):
@@ -277,7 +291,9 @@ class TemporalAttention(nn.Module):
         return self.out(y)
 
 class Block(nn.Module):
-    def __init__(self, dim: int, heads: int, mlp_ratio: float, mode: str, dropout: float = 0.0):
+    def __init__(
+        self, dim: int, heads: int, mlp_ratio: float, mode: str, dropout: float = 0.0, adaln: bool = False
+    ):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -296,6 +312,14 @@ class Block(nn.Module):
         self.mlp = nn.Sequential(
             nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout), nn.Linear(hidden, dim)
         )
+        # AdaLN-zero (module docstring): (shift, scale, gate) of each sublayer from c_t, in the
+        # order spatial, [tactile_from_visual, visual_from_tactile,] temporal, mlp.
+        self.n_sublayers = 5 if mode == "gated" else 3
+        self.modulation = None
+        if adaln:
+            self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(dim, 3 * self.n_sublayers * dim))
+            nn.init.zeros_(self.modulation[1].weight)
+            nn.init.zeros_(self.modulation[1].bias)
 
     def forward(
         self,
@@ -306,42 +330,78 @@ class Block(nn.Module):
         start: int,
         window: int,
         kernels: Kernels = DEFAULT_KERNELS,
+        cond: Tensor | None = None,
     ) -> tuple[Tensor, Tensor | None]:
-        """zo (B, T, S, D), zt (B, T, M, D) or None, gate (B, T) or None; frames start ..."""
+        """zo (B, T, S, D), zt (B, T, M, D) or None, gate (B, T) or None, cond (B, T, D) the
+        frames' state-and-action embedding (read with AdaLN only); frames start ..."""
         s, m = zo.shape[2], 0 if zt is None else zt.shape[2]
+        mod = None
+        if self.modulation is not None:
+            if cond is None:
+                raise ValueError("an AdaLN block needs the frames' state-and-action embedding `cond` (B, T, D)")
+            # 3 x n_sublayers tensors (B, T, 1, D), broadcast over the frame's tokens.
+            mod = self.modulation(cond).unsqueeze(2).chunk(3 * self.n_sublayers, dim=-1)
         # Steps 1-3 and 5 are per frame and of fixed shape over a plan's imagined steps: with
         # `kernels.compile` they run through torch.compile there (step 4 keeps its cache in Python).
         imagined = zo.shape[1] == 1 and cache is not None and not torch.is_grad_enabled()
         mix, feed = (kernels.step(Block.mix), kernels.step(Block.feed)) if imagined else (Block.mix, Block.feed)
         fast = kernels.fast_paths
-        x = mix(self, zo, zt, gate, fast)
-        x = x + self.temporal(self.norm_time(x), cache, start, window, fast)
-        x = feed(self, x)
+        x = mix(self, zo, zt, gate, fast, mod)
+        i = self.n_sublayers - 2  # the temporal attention's modulation
+        h = _modulate(self.norm_time(x), mod, i)
+        x = _residual(x, self.temporal(h, cache, start, window, fast), mod, i)
+        x = feed(self, x, mod)
         return x[:, :, :s], (x[:, :, s:] if m else None)
 
-    def mix(self, zo: Tensor, zt: Tensor | None, gate: Tensor | None, fast: bool = True) -> Tensor:
+    def mix(
+        self,
+        zo: Tensor,
+        zt: Tensor | None,
+        gate: Tensor | None,
+        fast: bool = True,
+        mod: tuple[Tensor, ...] | None = None,
+    ) -> Tensor:
         """Steps 1-3 (or the joint self-attention): the tokens of each frame -> (B, T, S+M, D)."""
         b, t, s, d = zo.shape
         m = 0 if zt is None else zt.shape[2]
+        if mod is not None:  # per frame (B, T, 1, D) -> (B*T, 1, D), as the tokens below
+            mod = tuple(x.flatten(0, 1) for x in mod)
         if self.mode == "joint":
             x = torch.cat([zo, zt], dim=2).flatten(0, 1)  # (B*T, S+M, D)
-            h = self.norm_spatial(x)
-            x = x + self.spatial(h, h, fast)
+            h = _modulate(self.norm_spatial(x), mod, 0)
+            x = _residual(x, self.spatial(h, h, fast), mod, 0)
             return x.view(b, t, s + m, d)
         o = zo.flatten(0, 1)  # (B*T, S, D)
-        h = self.norm_spatial(o)
-        o = o + self.spatial(h, h, fast)
+        h = _modulate(self.norm_spatial(o), mod, 0)
+        o = _residual(o, self.spatial(h, h, fast), mod, 0)
         if self.mode != "gated":
             return o.view(b, t, s, d)
         tac = zt.flatten(0, 1)  # (B*T, M, D)
-        tac = tac + self.tactile_from_visual(self.norm_tq(tac), self.norm_tkv(o), fast)
+        y = self.tactile_from_visual(_modulate(self.norm_tq(tac), mod, 1), self.norm_tkv(o), fast)
+        tac = _residual(tac, y, mod, 1)
         g = gate.reshape(b * t, 1, 1).to(o.dtype)
-        o = o + g * self.visual_from_tactile(self.norm_vq(o), self.norm_vkv(tac), fast)
+        y = self.visual_from_tactile(_modulate(self.norm_vq(o), mod, 2), self.norm_vkv(tac), fast)
+        o = _residual(o, g * y, mod, 2)
         return torch.cat([o.view(b, t, s, d), tac.view(b, t, m, d)], dim=2)
 
-    def feed(self, x: Tensor) -> Tensor:
+    def feed(self, x: Tensor, mod: tuple[Tensor, ...] | None = None) -> Tensor:
         """Step 5: the MLP per token."""
-        return x + self.mlp(self.norm_mlp(x))
+        i = self.n_sublayers - 1
+        return _residual(x, self.mlp(_modulate(self.norm_mlp(x), mod, i)), mod, i)
+
+
+def _modulate(h: Tensor, mod: tuple[Tensor, ...] | None, i: int) -> Tensor:
+    """AdaLN's input of sublayer i: norm(x) * (1 + scale_i) + shift_i (h itself without AdaLN)."""
+    if mod is None:
+        return h
+    return h * (1 + mod[3 * i + 1]) + mod[3 * i]
+
+
+def _residual(x: Tensor, y: Tensor, mod: tuple[Tensor, ...] | None, i: int) -> Tensor:
+    """The residual update of sublayer i: x + gate_i * y (x + y without AdaLN)."""
+    if mod is None:
+        return x + y
+    return x + mod[3 * i + 2] * y
 
 
 class Dynamics(nn.Module):
@@ -367,9 +427,13 @@ class Dynamics(nn.Module):
         window: int,
         mode: str,
         dropout: float = 0.0,
+        conditioning: str = "add",
     ):
         super().__init__()
+        if conditioning not in CONDITIONINGS:
+            raise ValueError(f"conditioning must be one of {CONDITIONINGS}, got {conditioning!r}")
         self.mode = mode
+        self.conditioning = conditioning
         self.depth = depth
         if window < 1:
             raise ValueError(f"window must be >= 1 frame, got {window}")
@@ -380,9 +444,11 @@ class Dynamics(nn.Module):
         if self.n_sensors:
             self.tactile_in = nn.Linear(tactile_dim, dim)
             self.tactile_pos = nn.Parameter(torch.randn(1, 1, n_sensors, dim) * 0.02)
-        # Conditioning on proprioception q_t and the 7-D action a_t, added to every token.
+        # The embedding c_t of proprioception q_t and the 7-D action a_t: added to every token
+        # ("add") or modulating every block ("adaln"); see the module docstring.
         self.condition = nn.Sequential(nn.Linear(state_dim + action_dim, dim), nn.GELU(), nn.Linear(dim, dim))
-        self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, mode, dropout) for _ in range(depth))
+        adaln = conditioning == "adaln"
+        self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, mode, dropout, adaln) for _ in range(depth))
         self.norm_out = nn.LayerNorm(dim)
 
     def forward(
@@ -403,14 +469,16 @@ class Dynamics(nn.Module):
         """
         t = visual.shape[1]
         t0 = cache.length if cache is not None else 0
-        cond = self.condition(torch.cat([state, action], dim=-1)).unsqueeze(2)  # (B, T, 1, D)
-        zo = self.visual_in(visual) + self.visual_pos + cond
+        cond = self.condition(torch.cat([state, action], dim=-1))  # c_t (B, T, D)
+        # "add": c_t on every input token; "adaln": c_t modulates every block instead.
+        added = cond.unsqueeze(2) if self.conditioning == "add" else 0  # (B, T, 1, D)
+        zo = self.visual_in(visual) + self.visual_pos + added
         zt = None
         if self.n_sensors:
-            zt = self.tactile_in(tactile) + self.tactile_pos + cond
+            zt = self.tactile_in(tactile) + self.tactile_pos + added
         for i, block in enumerate(self.blocks):
             layer = cache.layers[i] if cache is not None else None
-            zo, zt = block(zo, zt, gate, layer, t0, self.window, kernels)
+            zo, zt = block(zo, zt, gate, layer, t0, self.window, kernels, cond)
         if cache is not None:
             cache.length = t0 + t
         zo = self.norm_out(zo)

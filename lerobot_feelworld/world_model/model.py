@@ -119,6 +119,7 @@ class FeelWorldModel(nn.Module):
         imagined_proprio: str = "action",
         dropout: float = 0.0,
         residual: bool = False,
+        action_conditioning: str = "add",
     ):
         super().__init__()
         if attention not in MODES:
@@ -160,6 +161,8 @@ class FeelWorldModel(nn.Module):
             window=temporal_window,
             mode=attention if self.use_tactile else "visual",
             dropout=dropout,
+            # "add" (c_t on the input tokens) or "adaln" (AdaLN-zero in every block), `dynamics`.
+            conditioning=action_conditioning,
         )
         self.visual_head = nn.Linear(dim, visual_dim)  # H_v
         if self.use_tactile:

@@ -24,7 +24,7 @@ from lerobot_feelworld.world_model.dynamics import TemporalAttention, rope_matri
 from lerobot_feelworld.world_model.kernels import CPU_CHUNK_ELEMENTS, REFERENCE_KERNELS, Kernels
 from lerobot_feelworld.world_model.model import Frames
 
-from helpers import plan_latents, tiny_policy, training_batch
+from helpers import adaln_policy, plan_latents, tiny_policy, training_batch
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,6 +35,11 @@ def _context(pol, seed=0):
         frames = pol.world.encode(batch)
     c = pol.config.n_context
     return frames.slice(slice(0, c)), batch[F.ACTION_KEY][:, : c - 1], frames, batch
+
+
+# Action conditioning: "add", and AdaLN-zero with its modulation drawn at random (an untrained
+# AdaLN-zero block is the identity, on which every path would agree).
+BUILDERS = {"add": tiny_policy, "adaln": adaln_policy}
 
 
 def _goal(frames):
@@ -67,8 +72,11 @@ def test_softmax_last_equals_softmax(n):
         ("visual_only", "visual_only"),
     ],
 )
-def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost):
-    pol = tiny_policy(ablation=ablation, planner_cost=cost, cem_samples=32, cem_iterations=3, cem_horizon=4)
+@pytest.mark.parametrize("conditioning", BUILDERS)
+def test_fast_paths_plan_what_the_plain_path_plans(ablation, cost, conditioning):
+    pol = BUILDERS[conditioning](
+        ablation=ablation, planner_cost=cost, cem_samples=32, cem_iterations=3, cem_horizon=4
+    )
     assert pol.world.kernels.fast_paths is True  # the default
     fast, plain = plan_latents(pol), plan_latents(pol, fast_paths=False)
     assert torch.allclose(fast.best, plain.best, atol=1e-5)
@@ -129,9 +137,10 @@ def test_planner_chunk_is_validated():
         tiny_policy(planner_chunk=-1)
 
 
-def test_fast_rollout_equals_plain_over_three_windows():
+@pytest.mark.parametrize("conditioning", BUILDERS)
+def test_fast_rollout_equals_plain_over_three_windows(conditioning):
     """Past the window the ring overwrites its oldest slot and the shared context is trimmed."""
-    pol = tiny_policy()
+    pol = BUILDERS[conditioning]()
     ctx, past, _, _ = _context(pol)
     steps = 3 * pol.model.dynamics.window
     plan = torch.randn(2 * 5, steps, 7, generator=torch.Generator().manual_seed(3))
@@ -143,10 +152,11 @@ def test_fast_rollout_equals_plain_over_three_windows():
         assert torch.allclose(getattr(out[True], name), getattr(out[False], name), atol=1e-5), name
 
 
-def test_training_loss_and_gradients_are_the_same_on_both_paths():
+@pytest.mark.parametrize("conditioning", BUILDERS)
+def test_training_loss_and_gradients_are_the_same_on_both_paths(conditioning):
     """Training reads the masked SDPA temporal attention on the fast path, the explicit mask on
     the plain one; the rollout term takes the plain single-frame path either way (gradients)."""
-    pol = tiny_policy(rollout_steps=2)
+    pol = BUILDERS[conditioning](rollout_steps=2)
     batch = training_batch(pol.config, batch=2, seed=4)
     pol.train()
     grads = {}
