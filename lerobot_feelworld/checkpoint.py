@@ -5,12 +5,15 @@ not match the model its config builds, weights whose digest differs from the one
 from __future__ import annotations
 
 import hashlib
+import logging
 
 import torch
 from lerobot.utils.device_utils import resolve_safetensors_device
 from safetensors import safe_open
 from safetensors.torch import load_model as load_model_as_safetensor
 from torch import Tensor, nn
+
+logger = logging.getLogger(__name__)
 
 SAFETENSORS_FILE = "model.safetensors"
 DIGEST_KEY = "feelworld_weights_sha256"  # in the safetensors header's metadata
@@ -51,9 +54,15 @@ def _listed(names: list[str]) -> str:
 
 
 def load_checked(
-    module: nn.Module, model_file: str, expected: set[str], map_location: str, may_be_infinite: tuple[str, ...]
+    module: nn.Module,
+    model_file: str,
+    expected: set[str],
+    map_location: str,
+    may_be_infinite: tuple[str, ...],
+    optional: tuple[str, ...] = (),
 ) -> None:
-    """Load `model_file` into `module` (whose checkpoint holds exactly the keys `expected`)."""
+    """Load `model_file` into `module` (whose checkpoint holds exactly the keys `expected`; those
+    in `optional`, buffers newer than some checkpoints, may be missing: they keep their value)."""
     try:
         with safe_open(model_file, framework="pt") as f:
             found = set(f.keys())
@@ -67,6 +76,10 @@ def load_checked(
             f"them ({saved[:16]}...): the file was changed or corrupted after saving; refusing to load it"
         )
     missing, unexpected = sorted(expected - found), sorted(found - expected)
+    absent = [k for k in missing if k in optional]
+    if absent:
+        logger.warning("checkpoint %s predates %s: kept at their defaults", model_file, ", ".join(absent))
+        missing = [k for k in missing if k not in optional]
     if missing or unexpected:
         raise ValueError(
             f"checkpoint {model_file} does not match the FeelWorld model built from its config: "

@@ -13,6 +13,10 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from lerobot_feelworld.planning.action_space import JointSpace, clip_sequences
+
+__all__ = ["CEMResult", "cem", "clip_sequences"]
+
 # objective(actions (B, N, H, A)) -> costs (B, N), or (costs, {name: (B, N)}) for diagnostics.
 Objective = Callable[[Tensor], Tensor | tuple[Tensor, dict[str, Tensor]]]
 
@@ -26,36 +30,10 @@ class CEMResult:
     # Per iteration: best cost so far, the iteration's best cost, and the diagnostics of the
     # iteration's best candidate, each (B,).
     history: list[dict[str, Tensor]] = field(default_factory=list)
-
-
-def clip_sequences(
-    cand: Tensor,
-    *,
-    low: Tensor | None = None,
-    high: Tensor | None = None,
-    start: Tensor | None = None,
-    max_delta: Tensor | None = None,
-) -> Tensor:
-    """Clip candidate sequences (B, N, H, A) to [low, high] (A,) and, with `max_delta` (A,),
-    to a change of at most max_delta per step, starting from `start` (B, A).
-
-    Steps are clipped in order, each against the clipped step before it, so the sequence that
-    is evaluated is one the robot can execute. Bounds win over the change limit where the two
-    disagree (a start outside the bounds).
-    """
-    if max_delta is None:
-        return cand if low is None and high is None else cand.clamp(min=low, max=high)
-    if start is None:
-        raise ValueError("a per-step change limit needs the start action (B, A) it counts from")
-    prev = start.unsqueeze(1)  # (B, 1, A)
-    steps = []
-    for k in range(cand.shape[2]):
-        step = torch.minimum(torch.maximum(cand[:, :, k], prev - max_delta), prev + max_delta)
-        if low is not None or high is not None:
-            step = step.clamp(min=low, max=high)
-        steps.append(step)
-        prev = step
-    return torch.stack(steps, dim=2)
+    # The same in the space's own variables (`action_space`): (B, H, D). In joint space they are
+    # the commands; a warm start shifts these.
+    best_variables: Tensor | None = None
+    mean_variables: Tensor | None = None
 
 
 def cem(
@@ -68,7 +46,7 @@ def cem(
     elites: int,
     iterations: int,
     init_std: float | Tensor = 1.0,
-    min_std: float = 0.0,
+    min_std: float | Tensor = 0.0,
     init_mean: Tensor | None = None,
     low: Tensor | None = None,
     high: Tensor | None = None,
@@ -77,13 +55,17 @@ def cem(
     generator: torch.Generator | None = None,
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float32,
+    space=None,
 ) -> CEMResult:
     """Minimise `objective` over action sequences.
 
-    Each iteration samples N sequences from N(mean, std^2), clips them (`clip_sequences`: to
-    [low, high] (A,) and, with `max_delta`, to that change per step from `start` (B, A)),
-    evaluates them all in one call, and refits mean and std to the K lowest-cost ones (std
-    floored at `min_std`). `init_mean` (B, H, A) is mu_0 (default 0). The best sequence over
+    Each iteration samples N sequences of the space's variables from N(mean, std^2), bounds
+    them (`space.clip`), turns them into commands (`space.to_command`, (B, N, H, A)), evaluates
+    them all in one call, and refits mean and std to the K lowest-cost ones (std floored at
+    `min_std`). `space` is an `action_space` object; None is `JointSpace` with `low`, `high`
+    (A,), `start` (B, A) and `max_delta` (A,) (`clip_sequences`). `init_mean` (B, H, D) is mu_0
+    (default 0). `best` and `mean` of the result are commands; `best_variables` and
+    `mean_variables` the same in the space's variables. The best sequence over
     all iterations is returned, so that more iterations never give a worse result (Algorithm 1
     returns the best of the last iteration; keeping the best so far can only lower the cost).
 
@@ -92,7 +74,9 @@ def cem(
     """
     if not 1 <= elites <= samples:
         raise ValueError(f"elites must be in [1, samples={samples}], got {elites}")
-    shape = (batch, horizon, action_dim)
+    if space is None:
+        space = JointSpace(action_dim, low=low, high=high, start=start, max_delta=max_delta)
+    shape = (batch, horizon, space.dim)
     mean = (
         torch.zeros(shape, device=device, dtype=dtype)
         if init_mean is None
@@ -100,13 +84,14 @@ def cem(
     )
     std = torch.as_tensor(init_std, device=device, dtype=dtype).expand(shape).clone()
     best = mean.clone()
+    best_command = space.to_command(space.clip(mean.unsqueeze(1)))[:, 0]
     best_cost = torch.full((batch,), float("inf"), device=device, dtype=dtype)
     history: list[dict[str, Tensor]] = []
     rows = torch.arange(batch, device=device)
     for _ in range(iterations):
         noise = torch.randn((batch, samples, *shape[1:]), generator=generator, device=device, dtype=dtype)
-        cand = mean.unsqueeze(1) + std.unsqueeze(1) * noise  # (B, N, H, A)
-        cand = clip_sequences(cand, low=low, high=high, start=start, max_delta=max_delta)
+        z = space.clip(mean.unsqueeze(1) + std.unsqueeze(1) * noise)  # (B, N, H, D)
+        cand = space.to_command(z)  # (B, N, H, A)
         out = objective(cand)
         costs, info = out if isinstance(out, tuple) else (out, {})
         costs = costs.to(dtype)
@@ -119,15 +104,20 @@ def cem(
             )
         costs = torch.where(finite, costs, torch.full_like(costs, float("inf")))
         elite_cost, elite_idx = costs.topk(elites, dim=1, largest=False)  # (B, K)
-        elite = cand[rows[:, None], elite_idx]  # (B, K, H, A)
+        elite = z[rows[:, None], elite_idx]  # (B, K, H, D)
         mean = elite.mean(dim=1)
         std = elite.std(dim=1, unbiased=False).clamp(min=min_std) if elites > 1 else std.clamp(min=min_std)
         it_best = elite_cost[:, 0]
         improved = it_best < best_cost
         best = torch.where(improved[:, None, None], elite[:, 0], best)
+        best_command = torch.where(improved[:, None, None], cand[rows, elite_idx[:, 0]], best_command)
         best_cost = torch.where(improved, it_best, best_cost)
         record = {"best_cost": best_cost.clone(), "iteration_best_cost": it_best}
         for name, value in info.items():
             record[name] = value[rows, elite_idx[:, 0]]
         history.append(record)
-    return CEMResult(best=best, best_cost=best_cost, mean=mean, std=std, history=history)
+    mean_command = mean if isinstance(space, JointSpace) else space.to_command(space.clip(mean.unsqueeze(1)))[:, 0]
+    return CEMResult(
+        best=best_command, best_cost=best_cost, mean=mean_command, std=std, history=history,
+        best_variables=best, mean_variables=mean,
+    )  # fmt: skip

@@ -55,13 +55,17 @@ def plan(
     init_mean: Tensor | None = None,
     start: Tensor | None = None,
     max_delta: Tensor | None = None,
-    init_std: Tensor | None = None,
+    init_std: Tensor | float | None = None,
+    min_std: Tensor | float | None = None,
+    space=None,
     reference: bool = False,
 ) -> CEMResult:
     """Plan H actions for each of the B context rows (B, C) toward `goal` (a `world.Goal`).
 
     low / high (A,), start (B, A), max_delta (A,), init_mean (B, H, A) and init_std ((A,), which
-    replaces `settings.cem_init_std`) are in normalised action units (see `cem.cem`)."""
+    replaces `settings.cem_init_std`) are in normalised action units (see `cem.cem`). `space` (an
+    `action_space` object, with `init_std` / `min_std` and `init_mean` in its variables) replaces
+    the joint space those make."""
     b = context.visual.shape[0]
     action_dim = past_actions.shape[-1]
     if reference:
@@ -92,7 +96,7 @@ def plan(
         elites=settings.cem_elites,
         iterations=settings.cem_iterations,
         init_std=settings.cem_init_std if init_std is None else init_std,
-        min_std=settings.cem_min_std,
+        min_std=settings.cem_min_std if min_std is None else min_std,
         init_mean=init_mean,
         low=low,
         high=high,
@@ -101,4 +105,5 @@ def plan(
         generator=generator,
         device=context.visual.device,
         dtype=context.visual.dtype,
+        space=space,
     )

@@ -183,12 +183,12 @@ def test_cem_init_std_in_step_units_reaches_the_cem(monkeypatch):
 
     monkeypatch.setattr(latent_planner, "cem", spy)
     delta = [0.1, 0.2, 0.1, 0.1, 0.1, 0.1, 4.0]
-    pol = tiny_policy(cem_init_std=0.5, cem_init_std_unit="step", action_max_delta=delta)
+    pol = tiny_policy(cem_init_std=0.5, cem_init_std_unit="step", action_max_delta=delta, planner_action_space="joint")
     batch = training_batch(pol.config, batch=1)
     pol.set_goal({k: v[0] for k, v in observation(batch, 3).items()})
     pol.predict_action_chunk(observation(batch, 0))
     torch.testing.assert_close(seen[-1], 0.5 * torch.tensor(delta) / pol.action_std)
-    pol = tiny_policy(cem_init_std=0.5)
+    pol = tiny_policy(cem_init_std=0.5, planner_action_space="joint")
     pol.set_goal({k: v[0] for k, v in observation(batch, 3).items()})
     pol.predict_action_chunk(observation(batch, 0))
     assert seen[-1] == 0.5  # normalised units: the number itself

@@ -70,7 +70,9 @@ def _pose_in_action_units(state_norm: torch.Tensor) -> torch.Tensor:
 # Where the search starts
 @pytest.mark.e2e
 def test_first_iteration_samples_are_centred_on_the_current_pose(monkeypatch):
-    pol, batch = make(cem_samples=4000, cem_elites=4, cem_iterations=1, cem_init_std=0.05)
+    pol, batch = make(
+        cem_samples=4000, cem_elites=4, cem_iterations=1, cem_init_std=0.05, planner_action_space="joint"
+    )
     spy = CEMSpy(monkeypatch)
     obs = observation(batch, 0)
     obs[F.STATE_KEY] = torch.tensor([[0.8, -1.2, 0.3, 1.1, -0.4, 0.6, -0.9]])  # normalised
@@ -84,10 +86,10 @@ def test_first_iteration_samples_are_centred_on_the_current_pose(monkeypatch):
 
 def test_init_mean_choices(monkeypatch):
     spy = CEMSpy(monkeypatch)
-    pol, batch = make(cem_init_mean="dataset_mean")
+    pol, batch = make(cem_init_mean="dataset_mean", planner_action_space="joint")
     pol.select_action(observation(batch, 0))
     assert torch.equal(spy.kwargs[-1]["init_mean"], torch.zeros(1, pol.config.cem_horizon, 7))
-    pol, batch = make(cem_init_mean="last_action", n_action_steps=1)
+    pol, batch = make(cem_init_mean="last_action", n_action_steps=1, planner_action_space="joint")
     obs = observation(batch, 0)
     first = pol.select_action(obs)
     assert torch.allclose(
@@ -112,9 +114,13 @@ def test_clip_sequences_by_hand():
     assert out.flatten().tolist() == [0.25, 1.0, 0.25, 0.5]
 
 
-def test_samples_respect_normalised_bounds_and_the_per_step_limit(monkeypatch):
+@pytest.mark.parametrize("space", ["joint", "tool"])
+def test_samples_respect_normalised_bounds_and_the_per_step_limit(monkeypatch, space):
     delta = [0.05, 0.1, 0.05, 0.1, 0.05, 0.1, 2.0]  # dataset units per control step
-    pol, batch = make(action_max_delta=delta, cem_samples=64, cem_init_std=3.0)
+    pol, batch = make(
+        action_max_delta=delta, cem_samples=64, cem_init_std=3.0, tool_init_std=3.0, tool_step_bound=20.0,
+        planner_action_space=space,
+    )  # fmt: skip
     spy = CEMSpy(monkeypatch)
     obs = observation(batch, 0)
     pol.select_action(obs)
@@ -126,7 +132,7 @@ def test_samples_respect_normalised_bounds_and_the_per_step_limit(monkeypatch):
         assert (cand >= low - 1e-6).all() and (cand <= high + 1e-6).all()
         steps = torch.cat([start.expand(*cand.shape[:2], 1, 7), cand], dim=2).diff(dim=2)
         assert (steps.abs() <= d + 1e-5).all()
-        assert (steps.abs() > 0.99 * d).any()  # the limit binds
+        assert (steps.abs() > 0.99 * d).any()  # the limit binds (in tool space: a 20-unit step bound)
     # In dataset units, after the post-processor: within the dataset's range.
     _, post = make_feelworld_pre_post_processors(pol.config, dataset_stats=stats(pol.config))
     pol.reset()

@@ -120,11 +120,16 @@ def test_policy_candidates_are_one_batched_call():
     assert calls == [1] + [16] * (pol.config.cem_horizon * pol.config.cem_iterations)
 
 
-def test_warm_start_shifts_the_previous_mean():
-    pol, batch = _policy(cem_warm_start=True)
+@pytest.mark.parametrize("space", ["joint", "tool"])
+def test_warm_start_shifts_the_previous_mean(space):
+    pol, batch = _policy(cem_warm_start=True, planner_action_space=space)
     pol.select_action(observation(batch, 0))
-    mean = pol.last_plan.mean
+    mean = pol.last_plan.mean_variables  # in the space's variables (tool space: displacements)
     assert torch.equal(pol._warm_mean[:, :-2], mean[:, 2:])
+    if space == "tool":  # the tail holds: no displacement after the plan's end
+        assert torch.equal(pol._warm_mean[:, -2:], torch.zeros_like(pol._warm_mean[:, -2:]))
+    else:
+        assert torch.equal(pol.last_plan.mean, mean)
     pol.reset()
     assert pol._warm_mean is None
 
