@@ -17,6 +17,7 @@ from lerobot.optim import AdamWConfig
 from lerobot_feelworld import features as F
 from lerobot_feelworld import folded
 from lerobot_feelworld.goals import parse_schedule
+from lerobot_feelworld.planning.action_space import ACTION_SPACES
 from lerobot_feelworld.planning.costs import COSTS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
@@ -166,12 +167,34 @@ class FeelWorldConfig(PreTrainedConfig):
     cem_return: str = "best"
     # mu_0 of Algorithm 1, the same at every step of the horizon (the Imeta-Y1 action is an
     # absolute joint / gripper target, so "stay where you are" is the neutral plan):
-    # "auto" = "state" when the state and the action have the same layout, else "last_action";
-    # "state" = the robot's current state q_t; "last_action" = the last executed action (the
-    # current state before the first one, if sizes match; else the dataset's mean action);
-    # "dataset_mean" = the normalised zero, i.e. the dataset's mean action.
+    # "auto" = "last_action"; "last_action" = the last executed command (the current state before
+    # the first one, if sizes match; else the dataset's mean action), as the twin oracle centres
+    # it: while the gripper squeezes, the measured opening is about 6 mm wider than the command,
+    # so a plan centred on the measured state lets go; "state" = the robot's measured state q_t;
+    # "dataset_mean" = the normalised zero, i.e. the dataset's mean action. Tool space always
+    # counts its displacements from the last command (the state before the first one).
     cem_init_mean: str = "auto"
-    cem_min_std: float = 0.05  # floor of the refitted std, normalised units
+    cem_min_std: float = 0.05  # floor of the refitted std, normalised units (joint space)
+    # The space the CEM searches (`planning.action_space`): "tool", per planned step a bounded
+    # tool-point displacement (x, y, z; yaw with `tool_sample_yaw`) and a gripper change, turned
+    # into absolute joint targets by the arm's IK (`kinematics`), as the field's manipulation
+    # planners sample end-effector deltas; "joint", the absolute joint / gripper targets
+    # themselves (the paper's Algorithm 1); "auto" = "tool" for the Imeta-Y1's 7-D action, else
+    # "joint". The model and the robot see joint targets either way.
+    planner_action_space: str = "auto"
+    # Tool space: sigma_0 and the per-step bound in units of the data's per-step change (the 90th
+    # percentile of the training actions' moving steps, `step_stats`, kept with the checkpoint):
+    # tool point (m), yaw (rad), gripper (mm).
+    tool_init_std: float = 0.5
+    tool_step_bound: float = 1.5
+    tool_sample_yaw: bool = False
+    # Tool space: floor of the refitted std of the displacement, in mm (below the USB socket's
+    # 0.2 mm clearance), and of the gripper change, in mm.
+    tool_min_std_mm: float = 0.1
+    tool_min_std_gripper_mm: float = 0.2
+    # Tool space: damped-least-squares iterations per planned step (each from the previous step's
+    # joints; `benchmarks/bench_plan.py` measures their share of a replan).
+    tool_ik_iters: int = 2
     planner_cost: str = "contact_aware"  # Table III: "contact_aware", "visual_only", "naive"
     # w_tau and w_s of Eq. 15 (the paper gives no values). On z-scored latents the gated terms
     # charge a touching candidate its tactile distance to the goal and a candidate that does not
@@ -320,6 +343,15 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(
                 "cem_init_std_unit='step' needs action_max_delta (the per-step bound it is a unit of)"
             )
+        if self.planner_action_space not in ACTION_SPACES:
+            raise ValueError(
+                f"planner_action_space must be one of {ACTION_SPACES}, got {self.planner_action_space!r}"
+            )
+        for name in ("tool_init_std", "tool_step_bound", "tool_min_std_mm", "tool_min_std_gripper_mm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.tool_ik_iters < 1:
+            raise ValueError(f"tool_ik_iters must be >= 1, got {self.tool_ik_iters}")
         if self.cem_init_mean not in CEM_INIT_MEANS:
             raise ValueError(f"cem_init_mean must be one of {CEM_INIT_MEANS}, got {self.cem_init_mean!r}")
         if self.action_max_delta is not None and any(not d > 0 for d in self.action_max_delta):

@@ -26,7 +26,7 @@ from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 from lerobot_feelworld.goals import GoalStore
 from lerobot_feelworld.history import History
 from lerobot_feelworld.observation_guard import ObservationGuard
-from lerobot_feelworld.planning import latent_planner
+from lerobot_feelworld.planning import action_space, latent_planner
 from lerobot_feelworld.planning.cem import CEMResult
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 
@@ -77,6 +77,12 @@ class FeelWorldPolicy(PreTrainedPolicy):
             if dataset_meta is not None and dataset_stats is dataset_meta.stats:
                 self._contract_dataset_stats(dataset_meta, state_dim)
             self._set_stats(folded.contract_stats(dataset_stats, state_dim))
+        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None and action_dim == 7:
+            from lerobot_feelworld.step_stats import dataset_tool_step_scale
+
+            scale = dataset_tool_step_scale(dataset_meta.root)
+            if scale is not None:
+                self.tool_step_scale.copy_(torch.tensor([scale.position_m, scale.yaw_rad, scale.gripper_mm]))
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
             self.check_latent_cache(Path(dataset_meta.root))
         self.latent_windows = None  # in_memory_latents: the cache's training windows
@@ -184,6 +190,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.register_buffer("action_std", torch.ones(action_dim))
         self.register_buffer("dataset_action_min", torch.full((action_dim,), float("-inf")))
         self.register_buffer("dataset_action_max", torch.full((action_dim,), float("inf")))
+        # The training data's per-step change of the tool point (m), its yaw (rad) and the gripper
+        # (mm) (`step_stats`): the tool-space planner's unit. Zeros: not known (the defaults of
+        # `action_space.ToolStepScale`).
+        self.register_buffer("tool_step_scale", torch.zeros(3))
         visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
         self.goal = GoalStore(
             visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity
@@ -345,13 +355,17 @@ class FeelWorldPolicy(PreTrainedPolicy):
 
     # The dataset's action range may be unbounded (inf) where no statistics were given.
     _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")
+    # Buffers that checkpoints written before them lack; loading one keeps the default and logs it.
+    _OPTIONAL_BUFFERS = ("tool_step_scale",)
 
     @classmethod
     def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
         """Load weights, refusing a checkpoint that cannot be read, has missing or unexpected
         weights, or holds NaN / inf weights (`checkpoint.load_checked`)."""
         expected = set(model.checkpoint_state_dict())
-        checkpoint.load_checked(model, model_file, expected, map_location, cls._MAY_BE_INFINITE)
+        checkpoint.load_checked(
+            model, model_file, expected, map_location, cls._MAY_BE_INFINITE, optional=cls._OPTIONAL_BUFFERS
+        )
         return model
 
     def non_finite_weights(self) -> list[str]:
@@ -420,7 +434,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             [self.world.goal(self.goal.observation(o, self.camera_keys)) for o in observations]
         )
 
-    def _ensure_goal(self) -> None:
+    def _ensure_goal(self, batch: dict | None = None) -> None:
         if self.goal.is_set:
             return
         cfg = self.config
@@ -439,35 +453,16 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 "y" if len(entries) == 1 else "ies",
             )
             return
-        if cfg.goal_dataset_root is None and cfg.goal_dataset_repo_id is None:
-            raise RuntimeError(
-                "FeelWorld has no planning goal: call policy.set_goal(observation), or set "
-                "--policy.goal_dataset_root / --policy.goal_dataset_repo_id (with goal_episode, goal_frame; "
-                "without goal_episode the first successful episode, or episode 0, is chosen), or "
-                "--policy.goal_image_dir (goal images and clouds from files)"
-            )
-        from lerobot_feelworld.goals import goal_from_dataset, goal_schedule_from_dataset
+        from lerobot_feelworld.goals import goal_from_dataset, goal_schedule_from_dataset, goal_source
 
+        # Without goal flags, the checkpoint's training dataset (its train_config.json) gives the goal.
+        source = goal_source(cfg.goal_dataset_repo_id, cfg.goal_dataset_root, cfg.pretrained_path)
+        where = dict(repo_id=source.repo_id, root=source.root, episode=cfg.goal_episode, keys=self.goal_keys)
+        where |= dict(env_task=None if batch is None else batch.get("task"), source=source)
         if cfg.goal_schedule != "final":
-            self.set_goal_schedule(
-                goal_schedule_from_dataset(
-                    repo_id=cfg.goal_dataset_repo_id,
-                    root=cfg.goal_dataset_root,
-                    episode=cfg.goal_episode,
-                    schedule=cfg.goal_schedule,
-                    keys=self.goal_keys,
-                )
-            )
+            self.set_goal_schedule(goal_schedule_from_dataset(schedule=cfg.goal_schedule, **where))
             return
-        self.set_goal(
-            goal_from_dataset(
-                repo_id=cfg.goal_dataset_repo_id,
-                root=cfg.goal_dataset_root,
-                episode=cfg.goal_episode,
-                frame=cfg.goal_frame,
-                keys=self.goal_keys,
-            )
-        )
+        self.set_goal(goal_from_dataset(frame=cfg.goal_frame, **where))
 
     def _goal_from_observation(self, batch: dict[str, Tensor]) -> None:
         """At an episode's start, a goal carried in the observation (`observation.goal_image.<camera>`
@@ -498,6 +493,22 @@ class FeelWorldPolicy(PreTrainedPolicy):
         return (state - shift) / scale
 
     @property
+    def action_space_kind(self) -> str:
+        """`planner_action_space` resolved ("tool" or "joint")."""
+        return action_space.resolve_kind(self.config.planner_action_space, self.action_mean.shape[0])
+
+    @property
+    def tool_scale(self) -> action_space.ToolStepScale:
+        """The tool space's unit: the training data's per-step change (`tool_step_scale`), each part
+        that is not known taken from `ToolStepScale`'s defaults."""
+        default = action_space.ToolStepScale()
+        values = self.tool_step_scale.tolist()
+        parts = ("position_m", "yaw_rad", "gripper_mm")
+        return action_space.ToolStepScale(
+            **{k: (v if v > 0 else getattr(default, k)) for k, v in zip(parts, values, strict=True)}
+        )
+
+    @property
     def max_delta(self) -> Tensor | None:
         """`action_max_delta` (dataset units) in normalised units, (A,), or None."""
         bound = self.config.step_bound(self.action_std.shape[0])
@@ -510,7 +521,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         """mu_0 (B, A) of Algorithm 1 for `cem_init_mean` (see the config)."""
         mode = self.config.cem_init_mean
         if mode == "auto":
-            mode = "state" if pose is not None else "last_action"
+            mode = "last_action"
         zeros = self.action_mean.new_zeros(b, self.action_mean.shape[0])
         if mode == "state":
             return pose
@@ -539,9 +550,6 @@ class FeelWorldPolicy(PreTrainedPolicy):
         pose = self.state_as_action(context.state[:, -1])
         start = last_action if last_action is not None else pose
         mu0 = self.initial_mean(pose, last_action, b)
-        init_mean = mu0.unsqueeze(1).expand(b, cfg.cem_horizon, -1)
-        if cfg.cem_warm_start and self._warm_mean is not None and self._warm_mean.shape[0] == b:
-            init_mean = self._warm_mean
         max_delta = self.max_delta
         if max_delta is not None and start is None:
             logger.warning(
@@ -551,9 +559,25 @@ class FeelWorldPolicy(PreTrainedPolicy):
             max_delta = None
         low, high = self.action_bounds
         world, goal, settings = self.planning_world or self.world, self.goal.get(), self.planner_settings()
-        init_std = None
+        init_std = cfg.cem_init_std
         if cfg.cem_init_std_unit == "step":  # sigma_0 in units of what one step can do
             init_std = cfg.cem_init_std * self.max_delta
+        kind = self.action_space_kind
+        if kind == "tool" and start is None:
+            raise ValueError(
+                "tool-space planning counts from the last command: neither a last action nor a state in "
+                "the action's layout is known (use planner_action_space=joint)"
+            )
+        space, init_std, min_std = action_space.build_space(
+            kind, start if kind == "tool" else mu0, self.action_mean, self.action_std,
+            low=low, high=high, max_delta=max_delta, scale=self.tool_scale,
+            tool=action_space.ToolSettings.from_config(cfg), joint_init_std=init_std, joint_min_std=cfg.cem_min_std,
+        )  # fmt: skip
+        if kind == "joint":  # the joint space's bounds count from the last command, its mean is mu_0
+            space.start = start
+        init_mean = space.hold(b, cfg.cem_horizon, mu0)
+        if cfg.cem_warm_start and self._warm_mean is not None and self._warm_mean.shape[0] == b:
+            init_mean = self._warm_mean
         result = latent_planner.plan(
             world,
             context,
@@ -567,12 +591,18 @@ class FeelWorldPolicy(PreTrainedPolicy):
             generator=generator,
             init_mean=init_mean,
             init_std=init_std,
+            min_std=min_std,
+            space=space,
         )
         if cfg.cem_warm_start:
             # Departure from Algorithm 1 (option): next replan starts from this mean shifted by
-            # the executed steps, the tail holding the mean's last action.
-            shifted = result.mean[:, cfg.n_action_steps :]
-            tail = result.mean[:, -1:].expand(-1, cfg.n_action_steps, -1)
+            # the executed steps, the tail holding the mean's last step (in the space's variables:
+            # in tool space the displacements, which count from the last command).
+            mean = result.mean_variables
+            shifted = mean[:, cfg.n_action_steps :]
+            tail = mean[:, -1:].expand(-1, cfg.n_action_steps, -1)
+            if kind == "tool":
+                tail = torch.zeros_like(tail)  # hold: no further displacement
             self._warm_mean = torch.cat([shifted, tail], dim=1)
         self.last_plan = result
         if cfg.plan_trace_path is not None:
@@ -616,7 +646,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.eval()
         if not len(self.history):
             self._goal_from_observation(batch)
-        self._ensure_goal()
+        self._ensure_goal(batch)
         first = not len(self.history)
         self.observe(batch)
         cfg = self.config
