@@ -46,6 +46,7 @@ from lerobot_feelworld.cli_common import (
 )
 from lerobot_feelworld.eval.protocol import Protocol, StateWeights
 from lerobot_feelworld.goals import GoalStore, parse_schedule, schedule_frames
+from lerobot_feelworld.planning import action_space
 from lerobot_feelworld.planning.costs import planning_cost
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
 from lerobot_feelworld.sim.snapshot import TwinSnapshot
@@ -298,6 +299,14 @@ def expert_states(
     return states, outcome
 
 
+def expert_step_scale(sim, seeds: list[int]) -> action_space.ToolStepScale:
+    """The tool space's unit from the scripted expert's actions on `seeds`: what a dataset of its
+    demonstrations gives the policy as `tool_step_scale` (`step_stats.tool_step_scale`)."""
+    from lerobot_feelworld.step_stats import tool_step_scale
+
+    return tool_step_scale([np.stack(expert_run(sim, s)[1]) for s in seeds])
+
+
 def action_stats(sim, seeds: list[int]) -> tuple[Tensor, Tensor]:
     """Per-dimension mean and std (A,) of the scripted expert's actions on `seeds`: what a
     dataset of its demonstrations gives the policy as `action` statistics (std floored at 1e-8,
@@ -321,8 +330,11 @@ class OraclePlanner:
         p: Protocol,
         stats: tuple[Tensor, Tensor] | None = None,
         weights: StateWeights = DEFAULT_WEIGHTS,
+        scale: action_space.ToolStepScale | None = None,
     ):
         self.sim, self.p, self.weights = sim, p, weights
+        self.scale = scale if scale is not None else action_space.ToolStepScale()
+        self.kind = action_space.resolve_kind(p.planner_action_space, 7)
         self.expert_states, self.expert_outcome = expert_states(sim, seed, weights=weights)
         sim.reset(seed)  # after the expert's private run: the episode's start
         self.frames = schedule_frames(p.goal_schedule, len(self.expert_states))
@@ -363,17 +375,25 @@ class OraclePlanner:
                               round(float(np.linalg.norm(now[4:7] - target[4:7])), 2)])  # fmt: skip
         hold = oracle.to_normalised(torch.from_numpy(sim.command.astype(np.float32))).view(1, 7)
         start = hold if self.last is None else self.last
-        mean = self.warm if self.warm is not None else start.unsqueeze(1).expand(1, p.cem_horizon, 7)
+        space, init_std, min_std = action_space.build_space(
+            self.kind, start, oracle.action_mean, oracle.action_std, low=self.low, high=self.high,
+            max_delta=self.step_bound, scale=self.scale, tool=action_space.ToolSettings.from_config(p),
+            joint_init_std=self.init_std, joint_min_std=p.cem_min_std,
+        )  # fmt: skip
+        mean = self.warm if self.warm is not None else space.hold(1, p.cem_horizon, start)
         dummy = Frames(visual=torch.zeros(1, 1, 1, 1), tactile=None, state=torch.zeros(1, 1, 7), contact=None)
         result = plan(
             oracle, dummy, torch.zeros(1, 0, 7), self.store.get(), self.settings, low=self.low, high=self.high,
             generator=self.generator, init_mean=mean, start=start, max_delta=self.step_bound,
-            init_std=self.init_std,
+            init_std=init_std, min_std=min_std, space=space,
         )  # fmt: skip
         chosen = result.best if p.cem_return == "best" else result.mean
         if p.cem_warm_start:
-            tail = result.mean[:, -1:].expand(-1, p.n_action_steps, -1)
-            self.warm = torch.cat([result.mean[:, p.n_action_steps :], tail], dim=1)
+            mean_z = result.mean_variables
+            tail = mean_z[:, -1:].expand(-1, p.n_action_steps, -1)
+            if self.kind == "tool":
+                tail = torch.zeros_like(tail)  # hold: no displacement after the plan's end
+            self.warm = torch.cat([mean_z[:, p.n_action_steps :], tail], dim=1)
         self.queue = [a for a in chosen[0, : p.n_action_steps]]
 
     def act(self) -> np.ndarray:
@@ -393,6 +413,7 @@ def run_episode(
     sim=None,
     stats: tuple[Tensor, Tensor] | None = None,
     weights: StateWeights = DEFAULT_WEIGHTS,
+    scale: action_space.ToolStepScale | None = None,
 ) -> dict:
     """One closed-loop episode of the oracle planner on the twin's `seed`.
 
@@ -401,7 +422,7 @@ def run_episode(
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = sim or TwinSim(task)
-    planner = OraclePlanner(sim, seed, p, stats, weights)
+    planner = OraclePlanner(sim, seed, p, stats, weights, scale)
     t0 = time.perf_counter()
     outcome, actions = "running", []
     for _ in range(p.episode_length):
@@ -430,8 +451,8 @@ def _episode(job: tuple) -> dict:
     """`run_episode` in a worker process (its own twin)."""
     torch.set_num_threads(1)
     logging.getLogger("lerobot_feelworld.sim.safety").setLevel(logging.WARNING)
-    task, seed, protocol, stats, weights = job
-    return run_episode(task, seed, protocol, None, stats, weights)
+    task, seed, protocol, stats, weights, scale = job
+    return run_episode(task, seed, protocol, None, stats, weights, scale)
 
 
 @contextlib.contextmanager
@@ -586,17 +607,19 @@ def main(argv: list[str] | None = None) -> None:
 
     sim = TwinSim(args.task)
     stats = action_stats(sim, _seeds(args.stats_seeds))
+    scale = expert_step_scale(sim, _seeds(args.stats_seeds))
     seeds = _seeds(args.seeds)
     rows = []
     with _pool(args.jobs) as pool:
-        runs = pool.map(_episode, [(args.task, s, protocol, stats, weights) for s in seeds]) if pool else (
-            run_episode(args.task, s, protocol, sim, stats, weights) for s in seeds)  # fmt: skip
+        runs = pool.map(_episode, [(args.task, s, protocol, stats, weights, scale) for s in seeds]) if pool else (
+            run_episode(args.task, s, protocol, sim, stats, weights, scale) for s in seeds)  # fmt: skip
         for row in tqdm(runs, total=len(seeds), desc=f"oracle {args.task}"):
             rows.append(row)
             logger.info(
                 "seed %d: %s in %d steps (%.0f s)", row["seed"], row["outcome"], row["steps"], row["seconds"]
             )
-    stats_record = {"seeds": args.stats_seeds, "mean": stats[0].tolist(), "std": stats[1].tolist()}
+    stats_record = {"seeds": args.stats_seeds, "mean": stats[0].tolist(), "std": stats[1].tolist(),
+                    "tool_step_scale": scale.__dict__}  # fmt: skip
     write_report(args, "state", protocol.__dict__, weights.__dict__, stats_record, rows)
 
 

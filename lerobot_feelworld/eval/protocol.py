@@ -47,3 +47,13 @@ class Protocol:
     cem_warm_start: bool = False
     n_action_steps: int = 2
     episode_length: int = 50
+    # The space the CEM searches (`planning.action_space`; the policy config's fields of the same
+    # names): "tool" (bounded tool-point displacements and gripper changes, in units of the
+    # expert's per-step change, through the arm's IK) or "joint" (absolute joint targets).
+    planner_action_space: str = "tool"
+    tool_init_std: float = 0.5
+    tool_step_bound: float = 1.5
+    tool_sample_yaw: bool = False
+    tool_min_std_mm: float = 0.1
+    tool_min_std_gripper_mm: float = 0.2
+    tool_ik_iters: int = 2

@@ -95,6 +95,13 @@ class TwinOracleConfig(_ReferenceConfig):
     cem_return: str = Protocol.cem_return
     cem_warm_start: bool = Protocol.cem_warm_start
     n_action_steps: int = Protocol.n_action_steps
+    planner_action_space: str = Protocol.planner_action_space
+    tool_init_std: float = Protocol.tool_init_std
+    tool_step_bound: float = Protocol.tool_step_bound
+    tool_sample_yaw: bool = Protocol.tool_sample_yaw
+    tool_min_std_mm: float = Protocol.tool_min_std_mm
+    tool_min_std_gripper_mm: float = Protocol.tool_min_std_gripper_mm
+    tool_ik_iters: int = Protocol.tool_ik_iters
     # The state cost's weights per cm of tool point and opening and per rad of the tool's axes.
     state_weights: list[float] = field(default_factory=lambda: list(astuple(StateWeights())))
     # Seeds of the scripted expert's runs whose action statistics normalise the plan (as a

@@ -91,6 +91,7 @@ class TwinOraclePolicy(_ReferencePolicy):
         self.weights = O.StateWeights(*config.state_weights)
         self.sim = TwinSim(config.task)  # the private twin the planner steps (no rendering)
         self.stats = O.action_stats(self.sim, list(config.stats_seeds))
+        self.scale = O.expert_step_scale(self.sim, list(config.stats_seeds))
 
     def reset(self) -> None:
         self.planner = None  # the next observation starts an episode: a new goal schedule
@@ -117,7 +118,7 @@ class TwinOraclePolicy(_ReferencePolicy):
             return self._latent_action(seed, snapshot).to(self._anchor.device)
         if self.planner is None or seed != self._seed:
             self.sim.reset(seed)
-            self.planner = OraclePlanner(self.sim, seed, self.protocol, self.stats, self.weights)
+            self.planner = OraclePlanner(self.sim, seed, self.protocol, self.stats, self.weights, self.scale)
             self._seed = seed
         snapshot.restore(self.sim)  # the env's twin, bit for bit
         action = torch.from_numpy(self.planner.act()).float().view(1, -1)
