@@ -255,7 +255,10 @@ class FeelWorldConfig(PreTrainedConfig):
     # above the untouched object) and "every:3" with a budget of 4 succeeds (`feelworld-oracle`,
     # measured rows in the project notes): recipes that plan a grasp should set "every:3".
     goal_schedule: str = "final"
-    goal_budget: int = 4
+    # 0 = the schedule's spacing (K of every:K: an entry is current no longer than the expert took
+    # to get there from the one before; 4 for final / phases), `goals.resolve_budget`. A budget
+    # of 4 on every:3 made the lifted subgoal current at about step 40 of 50.
+    goal_budget: int = 0
     goal_reach: float = 0.0
     goal_capacity: int = 32  # entries a checkpoint can hold (the size of its goal buffers)
     # Opt-in per-replan trace (Fig. 6): path of a JSON-lines file to which every replan appends
@@ -329,9 +332,10 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(
                 "give one goal source: goal_image_dir or goal_dataset_root / goal_dataset_repo_id, not both"
             )
-        if self.goal_budget < 1 or self.goal_capacity < 1:
+        if self.goal_budget < 0 or self.goal_capacity < 1:
             raise ValueError(
-                f"goal_budget and goal_capacity must be >= 1, got {self.goal_budget}, {self.goal_capacity}"
+                f"goal_budget must be >= 0 (0 = the schedule's spacing) and goal_capacity >= 1, got "
+                f"{self.goal_budget}, {self.goal_capacity}"
             )
         if self.cem_return not in CEM_RETURNS:
             raise ValueError(f"cem_return must be one of {CEM_RETURNS}, got {self.cem_return!r}")

@@ -9,6 +9,7 @@ outcome (the twin's demos) and `feelworld-record` for what it records.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 from collections import Counter
@@ -97,21 +98,164 @@ def choose_goal_episode(records: list[dict], num_episodes: int) -> GoalChoice:
     return GoalChoice(first, f"the first successful episode in {EPISODES_FILE}" + (after if first else ""))
 
 
-def _goal_episode(repo_id: str | None, root: str | Path | None, episode: int | None):
-    """The goal episode of a LeRobot dataset, opened: (dataset, episode, why it was chosen).
-    `episode=None` chooses it (`choose_goal_episode`), warning when the choice shows a failure."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+# The flags that set a goal, as error messages name them.
+GOAL_FLAGS = (
+    "--policy.goal_dataset_root=DIR (and/or --policy.goal_dataset_repo_id=ID; with --policy.goal_episode=N, "
+    "--policy.goal_frame=F, --policy.goal_schedule=...) or --policy.goal_image_dir=DIR"
+)
+TRAIN_CONFIG_FILE = "train_config.json"  # what lerobot-train writes into pretrained_model/
 
-    name = repo_id or Path(root).name
+
+class GoalSource(NamedTuple):
+    """Where a policy's goal episode comes from: a LeRobot dataset (`repo_id` and/or local
+    `root`) and, for messages, why it is that one."""
+
+    repo_id: str | None
+    root: str | None
+    origin: str  # "--policy.goal_dataset_root" or "the training dataset of <checkpoint>"
+    default: bool  # chosen from the checkpoint's training dataset, not given by a flag
+
+
+def train_config_paths(pretrained_path: str | Path) -> list[Path]:
+    """Where a checkpoint's `train_config.json` may be: inside `pretrained_model/` (where
+    lerobot-train's `save_checkpoint` writes it) or beside it."""
+    p = Path(pretrained_path)
+    return [p / TRAIN_CONFIG_FILE, p.parent / TRAIN_CONFIG_FILE]
+
+
+def training_dataset(pretrained_path: str | Path) -> GoalSource:
+    """The dataset a `lerobot-train` checkpoint was trained on, from its `train_config.json`
+    (`dataset.repo_id`, `dataset.root`). A missing file or dataset entry is refused naming the
+    paths tried and the goal flags."""
+    tried = train_config_paths(pretrained_path)
+    found = next((t for t in tried if t.is_file()), None)
+    if found is None:
+        raise FileNotFoundError(
+            f"FeelWorld has no planning goal: the checkpoint {pretrained_path} has no {TRAIN_CONFIG_FILE} "
+            f"(tried {', '.join(str(t) for t in tried)}) to say its training dataset; set {GOAL_FLAGS}"
+        )
+    try:
+        dataset = json.loads(found.read_text()).get("dataset") or {}
+    except (json.JSONDecodeError, AttributeError) as e:
+        raise ValueError(f"{found}: expected LeRobot's training config (a JSON object), cannot read it ({e})") from None
+    repo_id, root = dataset.get("repo_id"), dataset.get("root")
+    if not isinstance(repo_id, str) and not root:
+        raise ValueError(
+            f"{found}: its 'dataset' names no repo_id or root (a multi-dataset or streamed run?); set {GOAL_FLAGS}"
+        )
+    return GoalSource(
+        repo_id if isinstance(repo_id, str) else None,
+        str(root) if root else None,
+        f"the training dataset of the checkpoint ({found})",
+        default=True,
+    )
+
+
+def goal_source(
+    repo_id: str | None, root: str | None, pretrained_path: str | Path | None
+) -> GoalSource:
+    """The goal dataset a policy uses: the one its goal flags name, else its checkpoint's
+    training dataset (`training_dataset`). Without either, a `RuntimeError` naming the flags."""
+    if repo_id is not None or root is not None:
+        return GoalSource(repo_id, root, "--policy.goal_dataset_root / --policy.goal_dataset_repo_id", False)
+    if pretrained_path is None:
+        raise RuntimeError(
+            "FeelWorld has no planning goal: call policy.set_goal(observation), or set "
+            f"{GOAL_FLAGS} (without goal_episode the first successful episode, or episode 0, is chosen); "
+            "a checkpoint loaded with --policy.path takes its training dataset's goal by default"
+        )
+    return training_dataset(pretrained_path)
+
+
+def _goal_meta(source: GoalSource):
+    """The LeRobot metadata of the goal dataset; a dataset that cannot be opened (moved, not on
+    this machine, offline) is refused naming the path tried and the goal flags."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    name = source.repo_id or Path(source.root).name
+    where = Path(source.root) if source.root else HF_LEROBOT_HOME / name
+    info = where / "meta" / "info.json"
+    if source.root is not None and not info.is_file():
+        raise FileNotFoundError(
+            f"goal dataset not found: {info.resolve()} does not exist ({source.origin}); "
+            f"copy the dataset there or set {GOAL_FLAGS}"
+        )
+    try:
+        return LeRobotDatasetMetadata(name, root=source.root)
+    except Exception as e:  # the Hub client's errors when offline or the id is unknown
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise FileNotFoundError(
+            f"goal dataset {name} cannot be opened (tried {info}; {source.origin}): {first}; set {GOAL_FLAGS}"
+        ) from e
+
+
+def episode_task(meta, episode: int) -> str | None:
+    """The task an episode of a LeRobot dataset records (its first one), None if none."""
+    if not 0 <= episode < meta.total_episodes:
+        raise IndexError(f"goal_episode {episode} is not an episode of the goal dataset ({meta.total_episodes} episodes)")
+    tasks = meta.episodes[episode].get("tasks") if meta.episodes is not None else None
+    return str(tasks[0]) if tasks else None
+
+
+@functools.cache
+def twin_task_names() -> dict[str, str]:
+    """The twin's task descriptions (what `imeta_y1_sim` gives as the observation's task and
+    what its demonstrations record) -> the `--env.task` names."""
+    from lerobot_feelworld.sim.tasks import TASKS
+
+    return {cls().description: name for name, cls in TASKS.items()}
+
+
+def check_goal_task(goal_task: str | None, env_tasks, where: str) -> None:
+    """Refuse a goal episode of another task than the twin's (`env_tasks`: the observation's
+    `task`, a string or one per env). Outside the twin (the robot's task is free text) a
+    different task is only warned about."""
+    if goal_task is None or env_tasks is None:
+        return
+    env_tasks = [env_tasks] if isinstance(env_tasks, str) else list(env_tasks)
+    names = twin_task_names()
+    for task in {t for t in env_tasks if t and t != goal_task}:
+        if task in names:
+            shown = f"'{names[goal_task]}'" if goal_task in names else f"{goal_task!r}"
+            raise ValueError(
+                f"the planning goal is {where}, an episode of task {shown}, but --env.task={names[task]}: "
+                f"give a goal of that task ({GOAL_FLAGS}) or run --env.task with the goal's task"
+            )
+        logger.warning("Planning goal: %s records task %r, this run's task is %r", where, goal_task, task)
+
+
+def _goal_episode(
+    repo_id: str | None,
+    root: str | Path | None,
+    episode: int | None,
+    env_task=None,
+    source: GoalSource | None = None,
+):
+    """The goal episode of a LeRobot dataset, opened: (dataset, episode, why it was chosen).
+    `episode=None` chooses it (`choose_goal_episode`), warning when the choice shows a failure.
+    With `env_task` (the observation's task), a goal of another twin task is refused
+    (`check_goal_task`)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    source = source or GoalSource(repo_id, None if root is None else str(root), "the goal dataset", False)
+    meta = _goal_meta(source)
+    name = source.repo_id or Path(source.root).name
     if episode is None:
-        meta = LeRobotDatasetMetadata(name, root=root)
         choice = choose_goal_episode(episode_records(meta.root), meta.total_episodes)
         episode, why = choice.episode, choice.reason
         if choice.warn:
-            logger.warning("Planning goal from episode %d of %s: %s", episode, root or repo_id, why)
+            logger.warning("Planning goal from episode %d of %s: %s", episode, source.root or source.repo_id, why)
     else:
         why = "given by goal_episode"
-    return LeRobotDataset(name, root=root, episodes=[episode]), episode, why
+    check_goal_task(episode_task(meta, episode), env_task, f"episode {episode} of {source.root or source.repo_id}")
+    return LeRobotDataset(name, root=source.root, episodes=[episode], video_backend=_video_backend()), episode, why
+
+
+def _video_backend() -> str:
+    from lerobot_feelworld.video import video_backend
+
+    return video_backend()
 
 
 GOAL_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -157,15 +301,25 @@ def goal_observations_from_files(
 
 
 def goal_from_dataset(
-    *, repo_id: str | None, root: str | Path | None, episode: int | None, frame: int, keys: list[str]
+    *,
+    repo_id: str | None,
+    root: str | Path | None,
+    episode: int | None,
+    frame: int,
+    keys: list[str],
+    env_task=None,
+    source: GoalSource | None = None,
 ) -> dict[str, Tensor]:
     """Observation `keys` of frame `frame` (negative counts from the end, -1 = last frame) of
     episode `episode` of a LeRobot dataset (local `root`, or `repo_id` from the Hub cache).
 
     `episode=None` chooses it (`choose_goal_episode`): the first successful episode when the
-    dataset records outcomes, else episode 0; the log says which and why.
+    dataset records outcomes, else episode 0; the log says which and why. `env_task` and
+    `source` as `_goal_episode` takes them.
     """
-    ds, episode, why = _goal_episode(repo_id, root, episode)
+    ds, episode, why = _goal_episode(repo_id, root, episode, env_task, source)
+    if source is not None:
+        root, repo_id = source.root, source.repo_id
     n = ds.num_frames
     if not -n <= frame < n:
         raise IndexError(f"goal frame {frame} is outside episode {episode} of {root or repo_id} ({n} frames)")
@@ -173,7 +327,9 @@ def goal_from_dataset(
     missing = [k for k in keys if k not in item]
     if missing:
         raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
-    logger.info("Planning goal: episode %d frame %d of %s (%s)", episode, frame % n, root or repo_id, why)
+    logger.info(
+        "Planning goal: episode %d frame %d of %s (%s)%s", episode, frame % n, root or repo_id, why, _how(source)
+    )
     return {k: item[k] for k in keys}
 
 
@@ -194,6 +350,14 @@ def goal_from_files(images: dict[str, str | Path], tactile: dict[str, str | Path
     return obs
 
 
+def _how(source: GoalSource | None) -> str:
+    """The end of the goal's log line where the goal was chosen by default: whence, and how to
+    change it."""
+    if source is None or not source.default:
+        return ""
+    return f"; chosen by default from {source.origin}; to change it, set {GOAL_FLAGS}"
+
+
 # Goal schedules: which frames of a demonstration become the planner's successive goals.
 SCHEDULES = ("final", "phases", "every:K")
 PRE_CONTACT_FRAMES = 2  # the "pre-grasp" phase goal: this many frames before the first contact
@@ -208,6 +372,20 @@ def parse_schedule(spec: str) -> tuple[str, int]:
     if kind == "every" and k.isdigit() and int(k) >= 1:
         return "every", int(k)
     raise ValueError(f"goal_schedule must be one of {SCHEDULES} (K >= 1 frames), got {spec!r}")
+
+
+DEFAULT_BUDGET = 4  # control steps per entry of a `final` or `phases` schedule
+
+
+def resolve_budget(budget: int, spec: str) -> int:
+    """`goal_budget` with 0 resolved: the spacing K of an `every:K` schedule (an entry stays
+    current no longer than the expert took to get from the one before), else `DEFAULT_BUDGET`."""
+    if budget < 0:
+        raise ValueError(f"goal_budget must be >= 0 (0 = the schedule's spacing), got {budget}")
+    if budget:
+        return budget
+    kind, k = parse_schedule(spec)
+    return k if kind == "every" else DEFAULT_BUDGET
 
 
 def schedule_frames(spec: str, n_frames: int, contact=None, gripper=None) -> list[int]:
@@ -241,11 +419,20 @@ def schedule_frames(spec: str, n_frames: int, contact=None, gripper=None) -> lis
 
 
 def goal_schedule_from_dataset(
-    *, repo_id: str | None, root: str | Path | None, episode: int | None, schedule: str, keys: list[str]
+    *,
+    repo_id: str | None,
+    root: str | Path | None,
+    episode: int | None,
+    schedule: str,
+    keys: list[str],
+    env_task=None,
+    source: GoalSource | None = None,
 ) -> list[dict[str, Tensor]]:
     """The observations `keys` of the frames `schedule_frames` picks from an episode of a LeRobot
     dataset (`episode=None`: chosen as `goal_from_dataset` does)."""
-    ds, episode, why = _goal_episode(repo_id, root, episode)
+    ds, episode, why = _goal_episode(repo_id, root, episode, env_task, source)
+    if source is not None:
+        root, repo_id = source.root, source.repo_id
     layout = folded.dataset_layout(ds.meta.features)  # a stock-recorded dataset: split its state
     table = ds.hf_dataset.with_format("numpy")
     columns = {k: table[k] for k in (F.CONTACT_KEY, F.STATE_KEY) if k in ds.meta.features}
@@ -261,12 +448,13 @@ def goal_schedule_from_dataset(
             raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
         out.append({k: item[k] for k in keys})
     logger.info(
-        "Planning goals (%s): frames %s of episode %d of %s (%s)",
+        "Planning goals (%s): frames %s of episode %d of %s (%s)%s",
         schedule,
         frames,
         episode,
         root or repo_id,
         why,
+        _how(source),
     )
     return out
 
@@ -324,12 +512,19 @@ class GoalStore(nn.Module):
     def advance(self, observed_visual: Tensor, steps: int, budget: int, reach: float) -> int:
         """After `steps` more control steps toward the current entry, and with the observed
         visual latent (B, S, D), move on if the budget is spent or the entry is reached.
-        Returns the entry to plan toward."""
+        Returns the entry to plan toward.
+
+        A spent budget carries its overshoot into the next entry (steps - budget), so that with
+        replans every n steps the schedule keeps the pace of one entry per `budget` steps (with
+        a budget of 3 and replans every 2 steps, entries last 4, 2, 4, 2, ... steps, not 4, 4);
+        a reached entry starts the next one afresh."""
         self.steps += steps
         if self.index + 1 < len(self):
             distance = float((observed_visual - self.visual[self.index]).abs().mean())
-            if self.steps >= budget or distance < reach:
+            if distance < reach:
                 self.index, self.steps = self.index + 1, 0
+            elif self.steps >= budget:
+                self.index, self.steps = self.index + 1, self.steps - budget
         return self.index
 
     def observation(self, observation: dict, camera_keys: list[str]) -> dict[str, Tensor]:

@@ -23,7 +23,7 @@ from torch import Tensor
 from lerobot_feelworld import checkpoint, folded, latent_cache, plan_timing
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
-from lerobot_feelworld.goals import GoalStore
+from lerobot_feelworld.goals import GoalStore, resolve_budget
 from lerobot_feelworld.history import History
 from lerobot_feelworld.observation_guard import ObservationGuard
 from lerobot_feelworld.planning import action_space, latent_planner
@@ -392,10 +392,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if cfg.in_memory_latents:
             batch = self._training_windows(batch)
         if self.training and cfg.normalize_latents and not bool(self.latent_norm.is_set):
-            # No statistics from the dataset (images, not cached latents): from the first batch.
+            # No latent statistics in the dataset (images, not cached latents): from the first batch.
             with torch.no_grad():
                 self.latent_norm.fit(self.world.raw_latents(batch), self.sensors)
-            logger.info("Latent statistics fitted on the first training batch")
+            logger.info(
+                "Latent statistics fitted on the first training batch (%d samples): the dataset has none",
+                batch[F.STATE_KEY].shape[0],
+            )
         frames = self.world.encode(batch)
         b, w = frames.visual.shape[:2]
         if w != cfg.window:
@@ -652,7 +655,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
         cfg = self.config
         if not first:  # the control steps spent toward the current goal entry since the last replan
             steps = self._observed - self._observed_at_plan
-            self.goal.advance(self.history.frames[-1].visual[:, -1], steps, cfg.goal_budget, cfg.goal_reach)
+            budget = resolve_budget(cfg.goal_budget, cfg.goal_schedule)
+            self.goal.advance(self.history.frames[-1].visual[:, -1], steps, budget, cfg.goal_reach)
         self._observed_at_plan = self._observed
         context, past_actions = self.history.context()
         result = self.plan(context, past_actions, last_action=self.history.last_action)

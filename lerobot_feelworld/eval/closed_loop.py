@@ -142,7 +142,7 @@ class Recipe:
     # the world model grasps (`feelworld-oracle`: chip 10/10, fruit 9/10); "final" is the single
     # final goal, a myopic trap for a grasp.
     goal_schedule: str = "every:3"
-    goal_budget: int = 4
+    goal_budget: int = 0  # 0 = the schedule spacing (goals.resolve_budget)
     # The ranking probe (`ranking` stage): seeds (the first evaluation seeds), control steps of
     # each probed episode, CEM-like candidates per state and the top-K of the overlap.
     probe_seeds: int = 2

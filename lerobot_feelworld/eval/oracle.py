@@ -45,7 +45,7 @@ from lerobot_feelworld.cli_common import (
     policy_overrides,
 )
 from lerobot_feelworld.eval.protocol import Protocol, StateWeights
-from lerobot_feelworld.goals import GoalStore, parse_schedule, schedule_frames
+from lerobot_feelworld.goals import GoalStore, parse_schedule, resolve_budget, schedule_frames
 from lerobot_feelworld.planning import action_space
 from lerobot_feelworld.planning.costs import planning_cost
 from lerobot_feelworld.planning.latent_planner import PlannerSettings, plan
@@ -337,10 +337,13 @@ class OraclePlanner:
         self.kind = action_space.resolve_kind(p.planner_action_space, 7)
         self.expert_states, self.expert_outcome = expert_states(sim, seed, weights=weights)
         sim.reset(seed)  # after the expert's private run: the episode's start
-        self.frames = schedule_frames(p.goal_schedule, len(self.expert_states))
+        # Frame f of the expert's run is its state after f control steps (frame 0: the start), as a
+        # dataset's frames and the env's `goal_from_expert` schedule index them.
+        self.expert_frames = [privileged(sim, weights), *self.expert_states]
+        self.frames = schedule_frames(p.goal_schedule, len(self.expert_frames))
         self.store = GoalStore((1, STATE_DIM), [], 0, capacity=len(self.frames))
         self.store.set_schedule(
-            [Goal(torch.from_numpy(self.expert_states[f]).view(1, STATE_DIM)) for f in self.frames]
+            [Goal(torch.from_numpy(self.expert_frames[f]).view(1, STATE_DIM)) for f in self.frames]
         )
         self.oracle = TwinOracle(sim, *(stats or (None, None)), weights=weights)
         self.settings = PlannerSettings(
@@ -367,7 +370,7 @@ class OraclePlanner:
         p, sim, weights, oracle = self.p, self.sim, self.weights, self.oracle
         if self.steps:
             now = torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM)
-            self.store.advance(now, p.n_action_steps, p.goal_budget, p.goal_reach)
+            self.store.advance(now, p.n_action_steps, resolve_budget(p.goal_budget, p.goal_schedule), p.goal_reach)
         self.goal_index.append(self.store.index)
         now, target = privileged(sim, weights), self.store.get().visual.view(-1).numpy()
         self.tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / weights.tool), 2),

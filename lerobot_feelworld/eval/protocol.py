@@ -32,7 +32,7 @@ class Protocol:
     """The planning protocol measured: the policy's knobs, by the config's names."""
 
     goal_schedule: str = "every:3"
-    goal_budget: int = 4
+    goal_budget: int = 0  # 0 = the schedule's spacing (`goals.resolve_budget`)
     goal_reach: float = 0.25  # mean |s - g| of the weighted state
     cem_samples: int = 48
     cem_horizon: int = 4

@@ -232,3 +232,55 @@ def test_the_twins_expert_schedule_reaches_the_policy():
         ref.close()
     with pytest.raises(ValueError, match="goal_schedule"):
         ImetaY1SimEnv("chip", goal_from_expert=True, goal_schedule="every:0", **kw)
+
+
+# Pace: the env, the oracle and the policy take the same expert step for an entry
+def test_budget_zero_is_the_schedule_spacing_and_overshoot_carries():
+    from lerobot_feelworld.goals import resolve_budget
+
+    assert resolve_budget(0, "every:3") == 3 and resolve_budget(0, "final") == 4 and resolve_budget(5, "every:3") == 5
+    store = GoalStore((2, 4), [], 0, capacity=16)
+    store.set_schedule([Goal(torch.full((2, 4), float(i))) for i in range(10)])
+    far = torch.full((1, 2, 4), 100.0)
+    seen = [store.advance(far, steps=2, budget=3, reach=0.0) for _ in range(9)]  # replans every 2 steps
+    # after 2, 4, ..., 18 steps: entry floor(t / 3), the expert's pace (not one entry per 4 steps)
+    assert seen == [t // 3 for t in range(2, 20, 2)]
+
+
+def test_the_oracle_and_the_env_take_the_expert_state_after_k_steps():
+    """Entry i of every:3 is the expert's state after 3 (i + 1) control steps in the oracle and
+    in the env's goal_from_expert schedule, as frame 3 (i + 1) of a recorded demonstration."""
+    import numpy as np
+
+    from lerobot_feelworld.eval import oracle as O
+    from lerobot_feelworld.sim.core import TwinSim
+    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+    from lerobot_feelworld.sim.expert import Expert
+
+    sim = TwinSim("chip")
+    try:
+        planner = O.OraclePlanner(sim, 7, O.Protocol(goal_schedule="every:3"))
+        sim.reset(7)
+        expert = Expert(sim, None, np.random.default_rng(7))
+        by_hand = []
+        for _ in range(6):
+            sim.step(expert.act())
+            by_hand.append(O.privileged(sim))
+        np.testing.assert_allclose(planner.store.get(0).visual.view(-1).numpy(), by_hand[2], atol=1e-6)
+        np.testing.assert_allclose(planner.store.get(1).visual.view(-1).numpy(), by_hand[5], atol=1e-6)
+    finally:
+        sim.close()
+    env = ImetaY1SimEnv("chip", image_height=32, image_width=32, goal_from_expert=True, goal_schedule="every:3")
+    steps = []
+    real = env._goal_entry
+
+    def spy():
+        steps.append(env.sim.time_ticks // 5)  # control steps done (5 ticks each)
+        return real()
+
+    env._goal_entry = spy
+    try:
+        env.reset(seed=7)
+    finally:
+        env.close()
+    assert steps[:4] == [3, 6, 9, 12]

@@ -157,10 +157,26 @@ def test_the_initial_std_unit_reaches_the_planner(sim, monkeypatch):
     mean, std = torch.zeros(7), torch.tensor([0.05, 0.1, 0.1, 0.2, 1.0, 0.25, 10.0])
     for unit in ("normalised", "step"):
         p = O.Protocol(cem_samples=3, cem_elites=1, cem_iterations=1, cem_horizon=1, episode_length=1,
-                       cem_init_std=0.3, cem_init_std_unit=unit)  # fmt: skip
+                       cem_init_std=0.3, cem_init_std_unit=unit, planner_action_space="joint")  # fmt: skip
         O.run_episode("chip", 500008, p, sim, (mean, std))
     torch.testing.assert_close(seen[0], torch.full((7,), 0.3))
     torch.testing.assert_close(seen[1], 0.3 * torch.tensor(F.IMETA_Y1_MAX_STEP_DELTA) / std)
+    # Tool space: sigma_0 is tool_init_std in units of the data's step, the floor in mm of it.
+    seen_min = []
+
+    def spy_tool(*args, **kwargs):
+        seen.append(kwargs["init_std"])
+        seen_min.append(kwargs["min_std"])
+        assert type(kwargs["space"]).__name__ == "ToolSpace"
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(O, "plan", spy_tool)
+    p = O.Protocol(cem_samples=3, cem_elites=1, cem_iterations=1, cem_horizon=1, episode_length=1,
+                   tool_init_std=0.7, tool_min_std_mm=0.3, planner_action_space="tool")  # fmt: skip
+    scale = O.action_space.ToolStepScale(position_m=0.01, yaw_rad=0.05, gripper_mm=4.0)
+    O.run_episode("chip", 500008, p, sim, (mean, std), scale=scale)
+    assert seen[2] == 0.7
+    torch.testing.assert_close(seen_min[0], torch.tensor([0.03, 0.03, 0.03, 0.05]))  # 0.3 mm / 1 cm; 0.2 / 4 mm
 
 
 @pytest.mark.e2e
