@@ -137,7 +137,9 @@ def training_dataset(pretrained_path: str | Path) -> GoalSource:
     try:
         dataset = json.loads(found.read_text()).get("dataset") or {}
     except (json.JSONDecodeError, AttributeError) as e:
-        raise ValueError(f"{found}: expected LeRobot's training config (a JSON object), cannot read it ({e})") from None
+        raise ValueError(
+            f"{found}: expected LeRobot's training config (a JSON object), cannot read it ({e})"
+        ) from None
     repo_id, root = dataset.get("repo_id"), dataset.get("root")
     if not isinstance(repo_id, str) and not root:
         raise ValueError(
@@ -151,9 +153,7 @@ def training_dataset(pretrained_path: str | Path) -> GoalSource:
     )
 
 
-def goal_source(
-    repo_id: str | None, root: str | None, pretrained_path: str | Path | None
-) -> GoalSource:
+def goal_source(repo_id: str | None, root: str | None, pretrained_path: str | Path | None) -> GoalSource:
     """The goal dataset a policy uses: the one its goal flags name, else its checkpoint's
     training dataset (`training_dataset`). Without either, a `RuntimeError` naming the flags."""
     if repo_id is not None or root is not None:
@@ -193,7 +193,9 @@ def _goal_meta(source: GoalSource):
 def episode_task(meta, episode: int) -> str | None:
     """The task an episode of a LeRobot dataset records (its first one), None if none."""
     if not 0 <= episode < meta.total_episodes:
-        raise IndexError(f"goal_episode {episode} is not an episode of the goal dataset ({meta.total_episodes} episodes)")
+        raise IndexError(
+            f"goal_episode {episode} is not an episode of the goal dataset ({meta.total_episodes} episodes)"
+        )
     tasks = meta.episodes[episode].get("tasks") if meta.episodes is not None else None
     return str(tasks[0]) if tasks else None
 
@@ -245,11 +247,19 @@ def _goal_episode(
         choice = choose_goal_episode(episode_records(meta.root), meta.total_episodes)
         episode, why = choice.episode, choice.reason
         if choice.warn:
-            logger.warning("Planning goal from episode %d of %s: %s", episode, source.root or source.repo_id, why)
+            logger.warning(
+                "Planning goal from episode %d of %s: %s", episode, source.root or source.repo_id, why
+            )
     else:
         why = "given by goal_episode"
-    check_goal_task(episode_task(meta, episode), env_task, f"episode {episode} of {source.root or source.repo_id}")
-    return LeRobotDataset(name, root=source.root, episodes=[episode], video_backend=_video_backend()), episode, why
+    check_goal_task(
+        episode_task(meta, episode), env_task, f"episode {episode} of {source.root or source.repo_id}"
+    )
+    return (
+        LeRobotDataset(name, root=source.root, episodes=[episode], video_backend=_video_backend()),
+        episode,
+        why,
+    )
 
 
 def _video_backend() -> str:
@@ -328,7 +338,12 @@ def goal_from_dataset(
     if missing:
         raise KeyError(f"goal dataset {root or repo_id} has no {missing} (has {sorted(item)})")
     logger.info(
-        "Planning goal: episode %d frame %d of %s (%s)%s", episode, frame % n, root or repo_id, why, _how(source)
+        "Planning goal: episode %d frame %d of %s (%s)%s",
+        episode,
+        frame % n,
+        root or repo_id,
+        why,
+        _how(source),
     )
     return {k: item[k] for k in keys}
 
