@@ -9,6 +9,15 @@ The cache is a derived LeRobot dataset (v3.0, same fps, same episodes and frames
     observation.state, action, observation.contact, observation.slip   copied unchanged
     meta/feelworld_latents.json          which encoders made it (`FeelWorldPolicy.encoder_fingerprint()`),
                                          from which dataset, with which policy config
+    meta/stats.json                      LeRobot's statistics, with the latents' mean and std
+                                         recomputed exactly (`exact_latent_stats`)
+
+LeRobot's writer computes each feature's std as sqrt(E[x^2] - E[x]^2) in float32 over all but
+the last axis: on latents whose mean is thousands of times their spread (a tactile encoder's,
+seen 1 900-4 000x with the tiny preset) that loses most digits (seen: stds off by 22-40%). The
+cache therefore replaces the latents' mean and std in `meta/stats.json` with float64 statistics
+of the stored values, per last-axis dimension over frames and tokens, before its last commit;
+`world.LatentNorm` reads them.
 
 Images and point clouds are left out: training reads the latents instead of decoding video and
 running the encoders every step. The policy refuses a cache whose recorded encoders differ from
@@ -163,6 +172,61 @@ def _cache_frames(src, items: list[dict], lat: dict[str, np.ndarray], copied: li
         yield frame
 
 
+def exact_latent_stats(root: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Mean and population std (D,) of every latent feature of the dataset at `root`, per
+    last-axis dimension over frames and every other axis (a visual latent's tokens), from its
+    parquet files in float64 (sums shifted by the first file's mean, so nothing cancels)."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    features = json.loads((Path(root) / "meta" / "info.json").read_text())["features"]
+    keys = [k for k in features if k.startswith((VISUAL_LATENT_KEY, TACTILE_LATENT_PREFIX))]
+    files = sorted((Path(root) / "data").rglob("*.parquet"))
+    acc: dict[str, list] = {}  # key -> [shift, n, sum(x - shift), sum((x - shift)^2)]
+    for path in files:
+        table = pq.read_table(path, columns=keys)
+        for key in keys:
+            col = table.column(key).combine_chunks()
+            while True:  # (S, D) are `datasets` Array2D (an extension of nested lists), (D,) lists
+                if isinstance(col, pa.ExtensionArray):
+                    col = col.storage
+                elif pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type):
+                    col = col.flatten()
+                else:
+                    break
+            x = col.to_numpy(zero_copy_only=False).astype(np.float64).reshape(-1, features[key]["shape"][-1])
+            if key not in acc:
+                acc[key] = [x.mean(0), 0, 0.0, 0.0]
+            d = x - acc[key][0]
+            acc[key][1] += x.shape[0]
+            acc[key][2] = acc[key][2] + d.sum(0)
+            acc[key][3] = acc[key][3] + (d**2).sum(0)
+    out = {}
+    for key, (shift, n, s1, s2) in acc.items():
+        mean = s1 / n
+        out[key] = {"mean": shift + mean, "std": np.sqrt(np.maximum(s2 / n - mean**2, 0.0))}
+    return out
+
+
+def _write_exact_latent_stats(root: Path) -> None:
+    """`exact_latent_stats` into `meta/stats.json` (mean and std; LeRobot's other entries kept)."""
+    import json
+    import os
+
+    path = Path(root) / "meta" / "stats.json"
+    stats = json.loads(path.read_text())
+    exact = exact_latent_stats(root)
+    for key, values in exact.items():
+        stats[key]["mean"] = values["mean"].tolist()
+        stats[key]["std"] = values["std"].tolist()
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(stats, indent=4))
+    os.replace(tmp, path)
+    logger.info("latent statistics of %s recomputed in float64 (%s)", path, ", ".join(exact))
+
+
 def cache_latents(
     repo_id: str,
     root: Path,
@@ -255,6 +319,10 @@ def cache_latents(
         finally:
             if bar is not None:
                 bar.close()
+        # Every episode is in: exact latent statistics, committed with the cache (the session's
+        # last commit snapshots stats.json, so a rerun's rollback keeps them).
+        session.commit()
+        _write_exact_latent_stats(out_root)
     journal = session.journal
     return {
         "root": str(out_root),

@@ -33,9 +33,14 @@ class LatentNorm(nn.Module):
     reads (observed, cached, goal) is z-scored with them, so that the dynamics' inputs, the
     losses, the context noise of Eq. 13 and the planner's distances all work on a known scale
     (the paper's latents come from LayerNorm'd ViT features; a tactile autoencoder's latents
-    can vary by 1e-4). Visual statistics (D_v,) over tokens and frames, tactile (d_tau,) over
-    sensors and frames. Set from the dataset's statistics (a latent cache has them) or fitted on
-    the first training batch; identity until set, or when `enabled` is False."""
+    can vary by 1e-4). Visual statistics (D_v,) pooled over tokens and frames, tactile (d_tau,)
+    pooled over sensors and frames.
+
+    Set from the dataset's statistics of a latent cache (`set_from_dataset_stats`), which LeRobot
+    keeps per dimension (D,) (LeRobot 0.6.1 pools every axis but the last) or per token (S, D)
+    (LeRobot's per-axis-0 statistics, as for a one-frame episode), both reduced to (D,) here;
+    fitted on the first training batch (`fit`) only when the dataset has no latent statistics
+    (images, not a cache). Identity until set, or when `enabled` is False."""
 
     def __init__(self, visual_dim: int, tactile_dim: int, enabled: bool = True):
         super().__init__()
@@ -57,23 +62,47 @@ class LatentNorm(nn.Module):
         self.is_set.fill_(True)
 
     def set_from_dataset_stats(self, stats: dict, sensors: list[str]) -> bool:
-        """From LeRobot's dataset statistics of the cached latents, where the dataset has them."""
-        v = stats.get(F.VISUAL_LATENT_KEY)
-        if v is None or v.get("mean") is None:
+        """From LeRobot's dataset statistics of the cached latents; False (nothing set) where the
+        dataset has none. Statistics given per token (S, D) or per sensor are pooled with equal
+        weights (`pool_statistics`: the cache's per-token and per-sensor counts are equal, one per
+        frame). Raises where the dataset has latent statistics that do not fit this model (another
+        width, or a sensor missing): fitting on a batch instead would hide it."""
+        keys = [F.VISUAL_LATENT_KEY] + ([F.tactile_latent_key(s) for s in sensors] if sensors else [])
+        have = [k for k in keys if (stats.get(k) or {}).get("mean") is not None]
+        if not have:
             return False
-        as_t = lambda x: torch.as_tensor(x, dtype=torch.float32).reshape(-1)  # noqa: E731
-        v_mean, v_std = as_t(v["mean"]), as_t(v["std"])
-        if v_mean.numel() != self.visual_mean.numel():
-            return False  # per-token statistics of another layout: fit instead
-        t = [stats.get(F.tactile_latent_key(s)) for s in sensors]
-        if sensors and all(x is not None and x.get("mean") is not None for x in t):
-            means = torch.stack([as_t(x["mean"]) for x in t])
-            second = torch.stack([as_t(x["std"]) ** 2 + as_t(x["mean"]) ** 2 for x in t]).mean(0)
-            t_mean = means.mean(0)
-            self._store(v_mean, v_std, t_mean, (second - t_mean**2).clamp(min=0).sqrt())
+        if len(have) < len(keys):
+            missing = sorted(set(keys) - set(have))
+            raise ValueError(
+                f"the dataset's statistics have latent statistics for {have} but not for {missing}: "
+                "recompute the latent cache's statistics (feelworld-cache-latents) or its meta/stats.json"
+            )
+        v_mean, v_std = self._pooled(stats, [F.VISUAL_LATENT_KEY], self.visual_mean.numel())
+        if sensors:
+            t_mean, t_std = self._pooled(stats, keys[1:], self.tactile_mean.numel())
+            self._store(v_mean, v_std, t_mean, t_std)
         else:
             self._store(v_mean, v_std)
         return True
+
+    @staticmethod
+    def _pooled(stats: dict, keys: list[str], dim: int) -> tuple[Tensor, Tensor]:
+        """The (dim,) mean and std of the rows of every key's statistics, pooled."""
+        means, stds = [], []
+        for key in keys:
+            mean = torch.as_tensor(stats[key]["mean"], dtype=torch.float64)
+            std = torch.as_tensor(stats[key]["std"], dtype=torch.float64)
+            if mean.shape[-1:] != (dim,) or std.shape != mean.shape:
+                raise ValueError(
+                    f"dataset statistics of '{key}': expected a mean and std of width {dim} (the "
+                    f"encoder's latent width), per dimension or per token, found mean "
+                    f"{tuple(mean.shape)} and std {tuple(std.shape)}: the cache was written by "
+                    "another encoder than this policy's"
+                )
+            means.append(mean.reshape(-1, dim))
+            stds.append(std.reshape(-1, dim))
+        mean, std = pool_statistics(torch.cat(means), torch.cat(stds))
+        return mean.float(), std.float()
 
     @torch.no_grad()
     def fit(self, latents: dict[str, Tensor], sensors: list[str]) -> None:
@@ -105,6 +134,14 @@ class LatentNorm(nn.Module):
 
     def raw_tactile(self, x: Tensor) -> Tensor:
         return x * self.tactile_std.to(x.device) + self.tactile_mean.to(x.device) if self.active else x
+
+
+def pool_statistics(means: Tensor, stds: Tensor) -> tuple[Tensor, Tensor]:
+    """Means and population stds (K, D) of K groups of equal size -> the mean and std (D,) of
+    their union: mean of the means; variance = mean of the variances + variance of the means."""
+    mean = means.mean(0)
+    var = (stds**2).mean(0) + ((means - mean) ** 2).mean(0)
+    return mean, var.clamp(min=0).sqrt()
 
 
 @dataclass
