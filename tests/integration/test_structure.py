@@ -45,7 +45,7 @@ def _reaches_inside(path: Path) -> list[str]:
 def test_no_caller_reaches_inside_the_policy():
     files = [
         f
-        for pkg in ("lerobot_feelworld", "dataset_tools", "benchmarks")
+        for pkg in ("lerobot_feelworld", "dataset_tools", "benchmarks", "diagnostics")
         for f in sorted((ROOT / pkg).rglob("*.py"))
         if f.name != "modeling_feelworld.py"
     ]

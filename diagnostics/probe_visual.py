@@ -13,7 +13,7 @@ pixels (each camera at `--pixel-size`, flattened). A ridge regression (standardi
 ridge chosen on the last quarter of the training episodes) is fitted on `--train-episodes` and
 scored on `--heldout-episodes`: R^2 per target group (mean over its coordinates).
 
-    python benchmarks/probe_visual.py --raw-dir RAW --dataset-root DATASET --repo-id ID \\
+    python diagnostics/probe_visual.py --raw-dir RAW --dataset-root DATASET --repo-id ID \\
         --train-episodes 0:36 --heldout-episodes 36:48 --encoder sigreg=ENC_DIR [--json out.json]
 
 Measured (2-core CPU, one thread; chip, 48 episodes x 48 frames at 96 px, failure share 0.3,

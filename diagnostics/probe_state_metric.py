@@ -9,7 +9,7 @@ difference of the read-outs of the predicted and the goal frame, in the target's
 the tactile and slip terms, the gate and the weights stay the checkpoint's. Both the model's cost
 (`WorldModel.cost`) and the twin's true cost (`LatentTwinOracle.cost`) are measured this way.
 
-    python benchmarks/probe_state_metric.py --policy-path CKPT --task chip --out probe.json \\
+    python diagnostics/probe_state_metric.py --policy-path CKPT --task chip --out probe.json \\
         [--seeds 400000:400002 --goal-ahead 3] [--episodes 400000:400010] [--oracle-episodes 400000]
 
 - the ranking probe (`feelworld-ranking-probe`'s `run`) on `--seeds`, once with the latent L1 and

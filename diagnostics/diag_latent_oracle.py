@@ -3,7 +3,7 @@ the twin as its dynamics in the checkpoint's latent space (`eval.oracle.LatentTw
 `feelworld-oracle --cost latent` runs it), with the tool point, gripper opening and object
 tracked against the scripted expert's run on the same seed, one JSON line per control step.
 
-    python benchmarks/diag_latent_oracle.py --policy-path CKPT --seed 500000 --out diag.json \\
+    python diagnostics/diag_latent_oracle.py --policy-path CKPT --seed 500000 --out diag.json \\
         [--policy.planner_cost=visual_only] [--policy.cem_return=mean]
 
 The protocol is `twin_oracle`'s default (N 48 / K 8 / I 4 / H 4, every:3 goals with a budget of 4);

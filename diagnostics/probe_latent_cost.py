@@ -1,6 +1,6 @@
 """Can a visual encoder's latents rank a planner's candidates at all? The "perfect model" row.
 
-    python benchmarks/probe_latent_cost.py --dataset-root runs/chip/dataset --repo-id local/feelworld_closed_loop_chip \
+    python diagnostics/probe_latent_cost.py --dataset-root runs/chip/dataset --repo-id local/feelworld_closed_loop_chip \
         --tactile-encoder runs/chip/tactile/tactile_encoder.safetensors --vision-encoder random enc_vjepa
 
 For each visual encoder (`random` = the preset's random initialisation, or a `feelworld-pretrain-
