@@ -18,9 +18,18 @@ find_python312() {
 
 # System packages. Offscreen rendering of the MuJoCo twin (MUJOCO_GL=egl): Debian's libegl1 and libgl1 (with their
 # recommended Mesa drivers). MUJOCO_GL=osmesa with libosmesa6 works too.
-if command -v apt-get >/dev/null 2>&1 && ! ldconfig -p | grep -q 'libEGL.so.1 '; then
-  SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
-  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq libegl1 libgl1
+# Video decoding: FFmpeg's shared libraries (Debian's ffmpeg package, FFmpeg 4 to 8 on current Debian and Ubuntu), which
+# the torchcodec that LeRobot installs loads; without them every LeRobot command that reads a dataset logs torchcodec's
+# loading traceback and falls back to PyAV (docs/video_decoding.md: the choice and its measured decode speed).
+apt_install() {  # apt_install [apt-get options] PACKAGE...: as root, or with sudo
+  local sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
+  echo "Installing system packages: $*"
+  $sudo apt-get update -qq && $sudo apt-get install -y -qq -o DPkg::Lock::Timeout=300 "$@" >/dev/null
+}
+has_lib() { ldconfig -p | grep -F "$1" >/dev/null; }  # grep reads it all: no SIGPIPE under pipefail
+if command -v apt-get >/dev/null 2>&1; then
+  has_lib 'libEGL.so.1 ' || apt_install libegl1 libgl1
+  has_lib 'libavcodec.so.' || apt_install --no-install-recommends ffmpeg
 fi
 if [ ! -x .venv/bin/python ]; then
   PY="$(find_python312)" || { echo "error: LeRobot 0.6 needs Python 3.12; no python3.12 found (tried PATH and pyenv)" >&2; exit 1; }
