@@ -86,6 +86,45 @@ IMETA_Y1_ACTION_HIGH: tuple[float, ...] = (3.0, 0.2, 4.1, 1.7, 2.0, 3.0, 80.0)
 # that what is executed equals what was planned.
 IMETA_Y1_MAX_STEP_DELTA: tuple[float, ...] = (0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 16.0)
 
+# Floor of every normalisation std of the state and the action, as a fraction of the joint's (or
+# the gripper's) range: a joint the demonstrations never move (joint 5: std 4e-6 rad) would
+# otherwise put any other command tens of sigma away (LeRobot divides by std + 1e-8).
+STD_FLOOR_FRACTION = 1e-3
+
+
+def std_floor(dim: int) -> tuple[float, ...] | None:
+    """The std floor (dim,) of an Imeta-Y1 state / action of `dim` values (one arm or two), None
+    for any other width."""
+    if dim % STATE_DIM:
+        return None
+    span = [STD_FLOOR_FRACTION * (hi - lo) for lo, hi in zip(IMETA_Y1_ACTION_LOW, IMETA_Y1_ACTION_HIGH, strict=True)]
+    return tuple(span * (dim // STATE_DIM))
+
+
+def floor_stats(stats: Mapping | None) -> dict | None:
+    """Dataset statistics with the std of the state and the action floored at `std_floor` (the
+    policy and its pre-processor normalise with the same floored values); others unchanged."""
+    if stats is None:
+        return None
+    out = dict(stats)
+    for key in (STATE_KEY, ACTION_KEY):
+        entry = stats.get(key)
+        if not isinstance(entry, Mapping) or entry.get("std") is None:
+            continue
+        std = entry["std"]
+        import numpy as np
+        import torch
+
+        as_tensor = isinstance(std, torch.Tensor)
+        value = np.asarray(std.detach().cpu() if as_tensor else std, dtype=np.float64)
+        floor = std_floor(value.shape[-1]) if value.ndim else None
+        if floor is None:
+            continue
+        floored = np.maximum(value, np.asarray(floor))
+        out[key] = {**entry, "std": torch.as_tensor(floored, dtype=std.dtype) if as_tensor else floored.astype(value.dtype)}
+    return out
+
+
 # Label keys: binary flags that must never be mean/std normalised like a state.
 LABEL_KEYS: tuple[str, ...] = (CONTACT_KEY, SLIP_KEY)
 

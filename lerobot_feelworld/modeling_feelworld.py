@@ -76,7 +76,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             state_dim = self.config.input_features[F.STATE_KEY].shape[0]
             if dataset_meta is not None and dataset_stats is dataset_meta.stats:
                 self._contract_dataset_stats(dataset_meta, state_dim)
-            self._set_stats(folded.contract_stats(dataset_stats, state_dim))
+            self._set_stats(F.floor_stats(folded.contract_stats(dataset_stats, state_dim)))
         if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None and action_dim == 7:
             from lerobot_feelworld.step_stats import dataset_tool_step_scale
 
@@ -98,9 +98,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
         the dict LeRobot passed here: without this its state stats are the folded width while the
         pre-processor has already split the state to the joints. Training from scratch and
         resuming cut them in the processor factory and keep the checkpoint's, as before."""
+        stats = dataset_meta.stats
+        floored = F.floor_stats(stats)  # as the pre-processor factory floors them
+        for key in (F.STATE_KEY, F.ACTION_KEY):
+            if key in stats:
+                stats[key] = floored[key]
         if folded.dataset_layout(dataset_meta.features) is None:
             return
-        stats = dataset_meta.stats
         cut = folded.contract_stats(stats, state_dim)
         if cut is not None and F.STATE_KEY in stats:
             stats[F.STATE_KEY] = cut[F.STATE_KEY]

@@ -160,6 +160,7 @@ def make_feelworld_pre_post_processors(
     state = config.input_features.get(F.STATE_KEY)
     # A folded state (stock-recorded datasets) is split before normalising: the joints' statistics.
     dataset_stats = folded.contract_stats(dataset_stats, state.shape[0] if state is not None else F.STATE_DIM)
+    dataset_stats = F.floor_stats(dataset_stats)  # the policy floors the same std (`features.std_floor`)
     steps = make_default_policy_processor_steps(config, dataset_stats)
     normalised = {
         k: ft for k, ft in {**config.input_features, **config.output_features}.items() if is_normalised_key(k)
