@@ -105,6 +105,7 @@ def test_changing_only_the_action_changes_every_blocks_output():
             assert torch.equal(y1, y2)  # zeroed modulation: the check above would fail
 
 
+@pytest.mark.e2e
 def test_the_frames_embedding_modulates_every_block_in_training_and_planning(monkeypatch):
     """Every block's modulation reads c_t of its own frames: teacher forcing (W-1 frames), the
     rollout loss's context prefix and its imagined steps, and a plan's cached context and each
@@ -161,3 +162,26 @@ def test_block_forward_without_an_embedding_is_refused_under_adaln():
     block = Block(16, 2, 2.0, "visual", adaln=True)
     with pytest.raises(ValueError, match="cond"):
         block(torch.zeros(1, 2, 3, 16), None, None, None, 0, 2)
+
+
+@pytest.mark.e2e
+def test_cached_rollout_equals_full_recompute_under_adaln():
+    """A plan's imagined steps on the cached context (keys of frames modulated by their own
+    actions) equal the whole sequence recomputed at every step, on both kernel paths."""
+    from lerobot_feelworld.world_model.kernels import Kernels
+
+    pol = adaln_policy()
+    frames, actions = _inputs(pol)
+    c = pol.config.n_context
+    ctx, past = frames.slice(slice(0, c)), actions[:, : c - 1]
+    plan = torch.randn(2 * 3, pol.model.dynamics.window + 2, 7, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        reference = pol.model.rollout_reference(ctx, past, plan)
+        for fast in (True, False):
+            cached = pol.model.rollout(ctx, past, plan, kernels=Kernels(fast_paths=fast))
+            for name in ("visual", "tactile", "contact_logit", "slip_logit"):
+                got, want = getattr(cached, name), getattr(reference, name)
+                assert torch.allclose(got, want, atol=1e-4), (fast, name)
+        # and the plan matters: another plan, other predictions
+        other = pol.model.rollout(ctx, past, plan.flip(0))
+    assert not torch.allclose(other.visual, cached.visual, atol=1e-3)
