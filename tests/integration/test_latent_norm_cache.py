@@ -68,7 +68,9 @@ def _policy(cache, caplog):
     from lerobot.policies.factory import make_policy
 
     meta = LeRobotDatasetMetadata(REPO, root=cache)
-    cfg = FeelWorldConfig(preset="tiny", device="cpu", cameras=CAMS, n_context=3, rollout_steps=2, push_to_hub=False)
+    cfg = FeelWorldConfig(
+        preset="tiny", device="cpu", cameras=CAMS, n_context=3, rollout_steps=2, push_to_hub=False
+    )
     torch.manual_seed(0)
     with caplog.at_level(logging.INFO, logger="lerobot_feelworld"):
         policy = make_policy(cfg, ds_meta=meta)
@@ -86,7 +88,9 @@ def test_the_policy_takes_the_caches_statistics(cache, caplog):
     v = values[F.VISUAL_LATENT_KEY]
     assert v.ndim == 3 and v.shape[1] > 1  # (frames, S tokens, D): several tokens to pool over
     v = v.reshape(-1, v.shape[-1])
-    t = np.concatenate([values[F.tactile_latent_key(s)].reshape(-1, norm.tactile_mean.numel()) for s in sensors])
+    t = np.concatenate(
+        [values[F.tactile_latent_key(s)].reshape(-1, norm.tactile_mean.numel()) for s in sensors]
+    )
     for got, want in (
         (norm.visual_mean, v.mean(0)),
         (norm.visual_std, v.std(0)),
@@ -136,7 +140,9 @@ def test_the_caches_stats_file_holds_the_exact_statistics_and_a_rerun_keeps_them
     before = path.read_bytes()
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    policy = build_policy(LeRobotDatasetMetadata("t/ds", root=cache.parent / "ds").features, preset="tiny", cameras=CAMS)
+    policy = build_policy(
+        LeRobotDatasetMetadata("t/ds", root=cache.parent / "ds").features, preset="tiny", cameras=CAMS
+    )
     res = cache_latents("t/ds", cache.parent / "ds", cache, policy, out_repo_id=REPO, progress=False)
     assert res["cached_now"] == 0
     assert path.read_bytes() == before
@@ -179,7 +185,9 @@ def test_statistics_of_another_width_or_a_missing_sensor_are_refused():
     good = {"mean": torch.zeros(d_t), "std": torch.ones(d_t)}
     wide = {F.VISUAL_LATENT_KEY: {"mean": torch.zeros(4, d_v + 1), "std": torch.ones(4, d_v + 1)}}
     with pytest.raises(ValueError, match="width"):
-        norm.set_from_dataset_stats({**wide, **{F.tactile_latent_key(s): good for s in SENSORS}}, list(SENSORS))
+        norm.set_from_dataset_stats(
+            {**wide, **{F.tactile_latent_key(s): good for s in SENSORS}}, list(SENSORS)
+        )
     visual = {F.VISUAL_LATENT_KEY: {"mean": torch.zeros(d_v), "std": torch.ones(d_v)}}
     with pytest.raises(ValueError, match=SENSORS[1]):
         norm.set_from_dataset_stats({**visual, F.tactile_latent_key(SENSORS[0]): good}, list(SENSORS))
