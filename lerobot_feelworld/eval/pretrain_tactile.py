@@ -5,7 +5,7 @@ Trains `PointCloudEncoder` (the layers of the policy's `TactileEncoder`) and a
 encoder, as in the policy), with the squared Chamfer distance as the reconstruction loss.
 Writes into `--out`:
 
-- `tactile_encoder.safetensors`: the encoder, loadable with `--policy.tactile_encoder=PATH`;
+- `tactile_encoder.safetensors`: the encoder, loadable with `--policy.tactile_encoder=PATH` (the file, or `--out` itself);
 - `tactile_decoder.safetensors`: the decoder (latents -> clouds), for `feelworld-eval
   --tactile-decoder`, with the fingerprint of the encoder it belongs to;
 - `pretrain_tactile.json`: settings and the reconstruction Chamfer distance (mm) on the
@@ -29,10 +29,11 @@ from lerobot_feelworld.eval import data as D
 from lerobot_feelworld.eval import metrics as M
 from lerobot_feelworld.eval.decoders import PointCloudEncoder, TactileDecoder, save_module
 from lerobot_feelworld.eval.fit import fit
+from lerobot_feelworld.world_model.encoders import TACTILE_ENCODER_FILE
 
 logger = logging.getLogger(__name__)
 
-ENCODER_FILE = "tactile_encoder.safetensors"
+ENCODER_FILE = TACTILE_ENCODER_FILE  # what --policy.tactile_encoder=OUT finds in the folder
 DECODER_FILE = "tactile_decoder.safetensors"
 
 

@@ -76,7 +76,9 @@ class TwinOracleConfig(_ReferenceConfig):
     goal schedule on the episode's seed; the protocol's knobs below replace the checkpoint's
     own (so both costs run one protocol). The upper bound of that checkpoint's representation."""
 
-    task: str = "chip"  # the env's task (checked against the channel)
+    # The twin's task. None: the env's, read from its `twin_state` channel at the first step (a
+    # given task that differs from the channel's is refused, naming both flags).
+    task: str | None = None
     cost: str = "state"  # "state": privileged state cost; "latent": a checkpoint's latent cost
     checkpoint: str | None = None  # the feelworld checkpoint of cost=latent (a local folder)
     # The private twin's render size for cost=latent (None: the checkpoint's input image size).
@@ -113,7 +115,7 @@ class TwinOracleConfig(_ReferenceConfig):
         from lerobot_feelworld.goals import parse_schedule
         from lerobot_feelworld.sim.tasks import TASKS
 
-        if self.task not in TASKS:
+        if self.task is not None and self.task not in TASKS:
             raise ValueError(f"twin_oracle: task must be one of {sorted(TASKS)}, got {self.task!r}")
         if self.cost not in ("state", "latent"):
             raise ValueError(f"twin_oracle: cost must be 'state' or 'latent', got {self.cost!r}")

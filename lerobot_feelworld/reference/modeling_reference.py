@@ -72,7 +72,6 @@ class TwinOraclePolicy(_ReferencePolicy):
     def __init__(self, config: TwinOracleConfig, **kwargs: Any):
         super().__init__(config, **kwargs)
         from lerobot_feelworld.eval import oracle as O
-        from lerobot_feelworld.sim.core import TwinSim
 
         self.protocol = O.Protocol(
             **{f: getattr(config, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"}
@@ -80,16 +79,30 @@ class TwinOraclePolicy(_ReferencePolicy):
         self.planner = None
         self._seed: int | None = None
         self.latent = None
+        self.sim = None
+        self.task: str | None = None  # the task its twin is built for
+        if config.task is not None:
+            self._build(config.task)
+
+    def _build(self, task: str) -> None:
+        """The private twin of `task` (and, for cost=latent, the checkpoint's setup on it)."""
+        from lerobot_feelworld.eval import oracle as O
+        from lerobot_feelworld.sim.core import TwinSim
+
+        config = self.config
+        if self.sim is not None:
+            self.sim.close()
+        self.task, self.planner, self._seed = task, None, None
         if config.cost == "latent":
             # The checkpoint plans with the protocol's knobs, rendering in a private env.
             knobs = {
                 f: getattr(self.protocol, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"
             }
-            self.latent = O.latent_setup(config.checkpoint, config.task, config.image_size, knobs)
+            self.latent = O.latent_setup(config.checkpoint, task, config.image_size, knobs)
             self.sim = self.latent.env.sim
             return
         self.weights = O.StateWeights(*config.state_weights)
-        self.sim = TwinSim(config.task)  # the private twin the planner steps (no rendering)
+        self.sim = TwinSim(task)  # the private twin the planner steps (no rendering)
         self.stats = O.action_stats(self.sim, list(config.stats_seeds))
         self.scale = O.expert_step_scale(self.sim, list(config.stats_seeds))
 
@@ -113,6 +126,15 @@ class TwinOraclePolicy(_ReferencePolicy):
             raise ValueError(
                 f"twin_oracle plans one episode at a time: --eval.batch_size=1, got a batch of {words.shape[0]}"
             )
+        task = channel_task(words[0].cpu().numpy())
+        if self.config.task is not None and task != self.config.task:
+            raise ValueError(
+                f"twin_oracle: --policy.task={self.config.task}, but the env's twin_state channel carries "
+                f"task {task} (--env.task={task}): leave out --policy.task (the oracle takes the env's task) "
+                "or give both the same task"
+            )
+        if task != self.task:
+            self._build(task)
         seed, snapshot = decode_channel(words[0].cpu().numpy(), self.sim)
         if self.latent is not None:
             return self._latent_action(seed, snapshot).to(self._anchor.device)
@@ -140,6 +162,35 @@ class TwinOraclePolicy(_ReferencePolicy):
         snapshot.restore(env.sim)  # the env's twin, bit for bit
         batch = env_batch(env._observation(), setup.pre)  # its observation, goals included, rendered
         return setup.post(policy.select_action(batch)).reshape(1, -1).float()
+
+
+def channel_task(words) -> str:
+    """The task (`--env.task` name) whose twin wrote a `twin_state` channel, read from its header
+    (`sim.snapshot.encode_channel`: float64 values as 16-bit words; header value 2 is the task's
+    index in sorted task names). Words that are not such a channel raise ValueError."""
+    import numpy as np
+
+    from lerobot_feelworld.sim.snapshot import _HEADER, CHANNEL_VERSION
+    from lerobot_feelworld.sim.tasks import TASKS
+
+    w = np.asarray(words, dtype=np.float64).reshape(-1)
+    head = w[: 4 * _HEADER]
+    if (
+        w.size % 4
+        or head.size < 4 * _HEADER
+        or not np.all((head >= 0) & (head <= 65535) & (head == np.round(head)))
+    ):
+        raise ValueError(
+            "twin_state channel: expected 16-bit words (whole numbers in [0, 65535]), got other values"
+        )
+    version, _, index = head.astype(np.uint16).view(np.float64)[:3]
+    names = sorted(TASKS)
+    if version != CHANNEL_VERSION or not (index == int(index) and 0 <= index < len(names)):
+        raise ValueError(
+            f"twin_state channel: version {version:g} (this twin: {CHANNEL_VERSION}), task index {index:g} "
+            f"(known tasks: {names}): not a channel of this twin"
+        )
+    return names[int(index)]
 
 
 class RandomActionsPolicy(_ReferencePolicy):

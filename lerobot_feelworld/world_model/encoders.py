@@ -46,6 +46,65 @@ def state_fingerprint(module: nn.Module) -> str:
 PRETRAINING_RECORD = "feelworld_pretraining.json"
 
 
+# Written by `feelworld-pretrain-tactile --out DIR` (`eval/pretrain_tactile.py`).
+TACTILE_ENCODER_FILE = "tactile_encoder.safetensors"
+WEIGHT_SUFFIXES = (".safetensors", ".bin", ".pt", ".pth", ".json")  # a file, not a Hub id
+VISION_EXPECTS = (
+    "a V-JEPA 2 folder (config.json and model.safetensors, as feelworld-pretrain-visual --out writes it), "
+    "the .safetensors file inside such a folder, or a Hub id (org/name)"
+)
+
+
+def resolve_vision_source(source: str | Path | None) -> str | None:
+    """`--policy.vision_encoder` as `VJEPA2Model.from_pretrained` takes it: a local folder holding
+    a `config.json` as it is, the `.safetensors` file inside such a folder as that folder, a Hub id
+    (`org/name`, no such local path) as it is. Any other path raises, saying what is expected."""
+    if source is None:
+        return None
+    path = Path(source)
+    if path.is_dir():
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(
+                f"vision_encoder={source}: the folder has no config.json; expected {VISION_EXPECTS}"
+            )
+        return str(source)
+    if path.is_file():
+        if path.suffix == ".safetensors" and (path.parent / "config.json").is_file():
+            logger.info(
+                "vision_encoder=%s: loading the V-JEPA 2 folder %s that holds it", source, path.parent
+            )
+            return str(path.parent)
+        raise ValueError(
+            f"vision_encoder={source}: a file with no config.json beside it; expected {VISION_EXPECTS}"
+        )
+    text = str(source)
+    is_hub_id = (
+        text.count("/") == 1 and not text.startswith((".", "/", "~")) and path.suffix not in WEIGHT_SUFFIXES
+    )
+    if not is_hub_id:
+        raise FileNotFoundError(f"vision_encoder={source}: no such file or folder; expected {VISION_EXPECTS}")
+    return text
+
+
+def resolve_tactile_weights(weights: str | Path | None) -> Path | None:
+    """`--policy.tactile_encoder` as a file: the safetensors file itself, or the folder
+    `feelworld-pretrain-tactile --out` wrote (its `tactile_encoder.safetensors`). Any other path
+    raises, saying what is expected."""
+    if weights is None:
+        return None
+    path = Path(weights)
+    expects = f"a {TACTILE_ENCODER_FILE} file or the folder holding it (feelworld-pretrain-tactile --out)"
+    if path.is_dir():
+        if not (path / TACTILE_ENCODER_FILE).is_file():
+            raise FileNotFoundError(
+                f"tactile_encoder={weights}: the folder has no {TACTILE_ENCODER_FILE}; expected {expects}"
+            )
+        return path / TACTILE_ENCODER_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"tactile encoder weights not found: {path}; expected {expects}")
+    return path
+
+
 def pixel_values(images: Tensor, image_size: int, mean: Tensor, std: Tensor) -> Tensor:
     """images (B, 3, H, W) in [0, 1] -> V-JEPA 2's input (B, 1, 3, S, S): resized to S, ImageNet
     normalised, one frame (V-JEPA 2 repeats it to fill its tubelet of 2 frames)."""
@@ -96,6 +155,7 @@ class VisionEncoder(nn.Module):
         super().__init__()
         from transformers import VJEPA2Config, VJEPA2Model
 
+        source = resolve_vision_source(source)
         self.source = source
         self.image_size = image_size
         self.pool_grid = pool_grid
@@ -177,9 +237,7 @@ class TactileEncoder(nn.Module):
         if weights is not None:
             from safetensors.torch import load_file
 
-            path = Path(weights)
-            if not path.is_file():
-                raise FileNotFoundError(f"tactile encoder weights not found: {path}")
+            path = resolve_tactile_weights(weights)
             state = load_file(str(path))
             missing, unexpected = self.load_state_dict(state, strict=False)
             if missing or unexpected:

@@ -166,3 +166,35 @@ def test_lerobot_eval_with_twin_oracle_lifts_the_chip(tmp_path):
     assert lines[-1]["seed"] == 500000 and lines[-1]["outcome"] == "success", lines[-1]
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["pc_success"] == 100.0
+
+
+def test_twin_oracle_takes_its_task_from_the_channel():
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_feelworld.reference.modeling_reference import channel_task
+
+    sims = {task: TwinSim(task) for task in ("chip", "usb")}
+    try:
+        words = {}
+        for task, sim in sims.items():
+            sim.reset(7)
+            words[task] = torch.from_numpy(encode_channel(sim, 7)).float()  # LeRobot's cast
+            assert channel_task(words[task].numpy()) == task
+        with pytest.raises(ValueError, match="16-bit words"):
+            channel_task(np.full(64, 0.5))
+        usb_env = EnvConfig.get_choice_class("imeta_y1_sim")(task="usb", twin_state=True, **SMALL)
+        # Without --policy.task nothing task-specific is built before the env's channel is seen.
+        policy = make_policy(lerobot_policy_feelworld.TwinOracleConfig(device="cpu", **FAST), env_cfg=usb_env)
+        assert policy.config.task is None and policy.sim is None
+        # A given task that differs from the channel's is refused, naming both flags.
+        given = make_policy(
+            lerobot_policy_feelworld.TwinOracleConfig(device="cpu", task="chip", **FAST), env_cfg=usb_env
+        )
+        assert given.task == "chip"
+        with pytest.raises(
+            ValueError, match=r"--policy\.task=chip, but .* carries task usb \(--env\.task=usb\)"
+        ):
+            given.select_action({"observation.twin_state": words["usb"].view(1, -1)})
+    finally:
+        for sim in sims.values():
+            sim.close()
