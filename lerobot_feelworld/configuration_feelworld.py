@@ -18,7 +18,7 @@ from lerobot_feelworld import features as F
 from lerobot_feelworld import folded
 from lerobot_feelworld.goals import parse_schedule
 from lerobot_feelworld.planning.action_space import ACTION_SPACES
-from lerobot_feelworld.planning.costs import COSTS
+from lerobot_feelworld.planning.costs import BEFORE_CONTACT, COSTS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
 from lerobot_feelworld.world_model.dynamics import CONDITIONINGS
@@ -204,6 +204,11 @@ class FeelWorldConfig(PreTrainedConfig):
     # 1.0, 0.77 with 0.1 and 0.80 on its visual term alone.
     w_tactile: float = 0.1
     w_slip: float = 0.1
+    # A step with no predicted contact, in the contact-aware cost (`planning.costs.BEFORE_CONTACT`):
+    # "zero" pays nothing for touch (the paper's Eq. 15, which pays a candidate for not touching
+    # near a grasp), "free_pad" pays w_tau times the distance from an untouched pad's tactile
+    # latent (`free_pad_tactile`, the mean over the training frames without contact) to the goal's.
+    tactile_before_contact: str = "zero"
     # Departure from Algorithm 1 (off by default): start each replan from the previous mean,
     # shifted by the executed steps, instead of mu_0 = 0.
     cem_warm_start: bool = False
@@ -346,6 +351,10 @@ class FeelWorldConfig(PreTrainedConfig):
         if self.cem_init_std_unit == "step" and self.action_max_delta is None:
             raise ValueError(
                 "cem_init_std_unit='step' needs action_max_delta (the per-step bound it is a unit of)"
+            )
+        if self.tactile_before_contact not in BEFORE_CONTACT:
+            raise ValueError(
+                f"tactile_before_contact must be one of {BEFORE_CONTACT}, got {self.tactile_before_contact!r}"
             )
         if self.planner_action_space not in ACTION_SPACES:
             raise ValueError(

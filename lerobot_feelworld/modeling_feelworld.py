@@ -198,6 +198,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
         # (mm) (`step_stats`): the tool-space planner's unit. Zeros: not known (the defaults of
         # `action_space.ToolStepScale`).
         self.register_buffer("tool_step_scale", torch.zeros(3))
+        # An untouched pad's tactile latent (M, d_tau), the mean over the training frames without
+        # contact (`tactile_before_contact='free_pad'`), and how many frames it averages (0: none).
+        self.register_buffer("free_pad_tactile", torch.zeros(max(len(self.sensors), 1), self.config.sizes.tactile_dim))
+        self.register_buffer("free_pad_frames", torch.zeros(()))
         visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
         self.goal = GoalStore(
             visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity
@@ -360,7 +364,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
     # The dataset's action range may be unbounded (inf) where no statistics were given.
     _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")
     # Buffers that checkpoints written before them lack; loading one keeps the default and logs it.
-    _OPTIONAL_BUFFERS = ("tool_step_scale",)
+    _OPTIONAL_BUFFERS = ("tool_step_scale", "free_pad_tactile", "free_pad_frames")
 
     @classmethod
     def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
@@ -404,6 +408,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
                 batch[F.STATE_KEY].shape[0],
             )
         frames = self.world.encode(batch)
+        if self.training:
+            self._measure_free_pad(frames)
         b, w = frames.visual.shape[:2]
         if w != cfg.window:
             raise ValueError(
@@ -426,6 +432,22 @@ class FeelWorldPolicy(PreTrainedPolicy):
             focal_gamma=cfg.focal_gamma,
         )
         return total, {name: float(value.detach()) for name, value in terms.items()}
+
+    @torch.no_grad()
+    def _measure_free_pad(self, frames: Frames) -> None:
+        """Add the tactile latents of the frames without contact (B, W, M, d) to the running mean
+        `free_pad_tactile` (an untouched pad, for `tactile_before_contact='free_pad'`)."""
+        if frames.tactile is None or frames.contact is None:
+            return
+        free = frames.contact.reshape(-1) < 0.5
+        n = int(free.sum())
+        if not n:
+            return
+        latents = frames.tactile.reshape(-1, *frames.tactile.shape[2:])[free].double()  # (n, M, d)
+        total = self.free_pad_frames + n
+        mean = self.free_pad_tactile.double() * (self.free_pad_frames / total) + latents.sum(0) / total
+        self.free_pad_tactile.copy_(mean.to(self.free_pad_tactile.dtype))
+        self.free_pad_frames.copy_(total)
 
     # Goals
     @torch.no_grad()
@@ -566,6 +588,13 @@ class FeelWorldPolicy(PreTrainedPolicy):
             max_delta = None
         low, high = self.action_bounds
         world, goal, settings = self.planning_world or self.world, self.goal.get(), self.planner_settings()
+        if settings.tactile_before_contact == "free_pad":
+            if not float(self.free_pad_frames):
+                raise ValueError(
+                    "tactile_before_contact='free_pad' needs an untouched pad's tactile latent, measured in "
+                    "training: this checkpoint saw no frame without contact (use tactile_before_contact=zero)"
+                )
+            self.world.free_tactile = self.free_pad_tactile
         init_std = cfg.cem_init_std
         if cfg.cem_init_std_unit == "step":  # sigma_0 in units of what one step can do
             init_std = cfg.cem_init_std * self.max_delta

@@ -177,6 +177,9 @@ class WorldModel:
         self.n_context = n_context
         self.kernels = kernels
         self.norm = norm
+        # An untouched pad's tactile latent (M, d_tau) for `tactile_before_contact='free_pad'`
+        # (the policy's `free_pad_tactile`, measured on its training data), or None.
+        self.free_tactile: Tensor | None = None
 
     # Sizes
     @property
@@ -341,6 +344,8 @@ class WorldModel:
             w_tactile=settings.w_tactile,
             w_slip=settings.w_slip,
             threshold=settings.gate_threshold,
+            before_contact=settings.tactile_before_contact,
+            free_tactile=self.free_tactile,
         )
 
 

@@ -44,7 +44,7 @@ from lerobot_feelworld.cli_common import (
     one_line_errors,
     policy_overrides,
 )
-from lerobot_feelworld.eval.protocol import Protocol, StateWeights
+from lerobot_feelworld.eval.protocol import ALIGN_MM, Protocol, StateWeights
 from lerobot_feelworld.goals import GoalStore, parse_schedule, resolve_budget, schedule_frames
 from lerobot_feelworld.planning import action_space
 from lerobot_feelworld.planning.costs import planning_cost
@@ -63,6 +63,10 @@ logger = logging.getLogger(__name__)
 # drifts; see the project notes); opening 10 succeeded on the five seeds where 3 had failed.
 STATE_DIM = 13
 TERMINAL = ("success", "broken", "bruised", "jammed")
+# Outcomes a candidate must not reach: the state cost cannot see them (a jammed plug sits where an
+# inserting one would), so each imagined step spent in one costs `FAILURE_COST` on top.
+FAILURES = ("broken", "bruised", "jammed", "dropped")
+FAILURE_COST = 100.0
 DEFAULT_WEIGHTS = StateWeights()  # the measured weights (`StateWeights`'s defaults)
 
 
@@ -80,6 +84,7 @@ def privileged(sim, w: StateWeights = DEFAULT_WEIGHTS) -> np.ndarray:
 @dataclass
 class OraclePrediction:
     visual: Tensor  # (N, H, 1, STATE_DIM): the privileged state after each imagined step
+    failed: Tensor | None = None  # (N, H): 1 where the twin's outcome is one of `FAILURES`
     contact_logit: None = None
     slip_logit: None = None
     tactile: None = None
@@ -119,14 +124,16 @@ class TwinOracle:
     def imagine(self, snapshot: TwinSnapshot, plan: Tensor) -> OraclePrediction:
         actions = self.to_twin(plan.detach().cpu()).double().numpy()
         out = np.empty((actions.shape[0], actions.shape[1], 1, STATE_DIM), np.float32)
+        failed = np.zeros(actions.shape[:2], np.float32)
         for i, seq in enumerate(actions):
             snapshot.restore(self.sim)
             for k, action in enumerate(seq):
                 self.sim.step(action)
                 out[i, k, 0] = privileged(self.sim, self.weights)
+                failed[i, k] = self.sim.outcome() in FAILURES
         self.n_imagined += actions.shape[0] * actions.shape[1]
         snapshot.restore(self.sim)
-        return OraclePrediction(visual=torch.from_numpy(out))
+        return OraclePrediction(visual=torch.from_numpy(out), failed=torch.from_numpy(failed))
 
     def imagine_reference(self, context: Frames, past_actions: Tensor, plan: Tensor) -> OraclePrediction:
         return self.imagine(self.prepare_context(context, past_actions), plan)
@@ -134,9 +141,14 @@ class TwinOracle:
     def cost(
         self, pred: OraclePrediction, rows: int, goal: Goal, settings
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """The planner's own Eq. 15 in its visual-only form on the privileged state."""
+        """The planner's own Eq. 15 in its visual-only form on the privileged state, plus
+        `FAILURE_COST` for every imagined step spent broken, bruised, jammed or dropped."""
         visual = pred.visual.view(rows, -1, *pred.visual.shape[1:])
-        return planning_cost(visual, goal.visual, mode="visual_only")
+        total, parts = planning_cost(visual, goal.visual, mode="visual_only")
+        if pred.failed is not None:
+            failure = FAILURE_COST * pred.failed.view(rows, -1, pred.failed.shape[-1]).sum(-1)
+            total, parts = total + failure, {**parts, "failure": failure}
+        return total, parts
 
     def chunk(self, samples: int, device_type: str) -> int:
         return samples
@@ -231,6 +243,7 @@ class LatentTwinOracle:
             view(pred.visual), goal.visual, mode=settings.planner_cost, tactile=view(pred.tactile),
             goal_tactile=goal.tactile, contact_prob=view(pred.contact), slip_prob=view(pred.slip),
             w_tactile=settings.w_tactile, w_slip=settings.w_slip, threshold=settings.gate_threshold,
+            before_contact=settings.tactile_before_contact, free_tactile=self.world.free_tactile,
         )  # fmt: skip
 
     def chunk(self, samples: int, device_type: str) -> int:
@@ -366,9 +379,40 @@ class OraclePlanner:
         # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
         self.tracking: list[list[float]] = []
 
+    def local_scale(self) -> action_space.ToolStepScale:
+        """The tool space's unit at this replan (`Protocol.tool_scale_from_goal`)."""
+        p = self.p
+        if not p.tool_scale_from_goal:
+            return self.scale
+        i, k = self.store.index, max(resolve_budget(p.goal_budget, p.goal_schedule), 1)
+        tool = slice(0, 3)  # the tool point in cm x the weight (`privileged`)
+        to_m = 0.01 / self.weights.tool
+        current = self.store.get(i).visual.view(-1)[tool].numpy()
+        following = self.store.get(min(i + 1, len(self.store) - 1)).visual.view(-1)[tool].numpy()
+        now = privileged(self.sim, self.weights)[tool]
+        pace = max(float(np.linalg.norm(following - current)) / k, float(np.linalg.norm(current - now)) / p.cem_horizon)
+        position = float(np.clip(pace * to_m, p.tool_min_scale_mm / 1000.0, self.scale.position_m))
+        return action_space.ToolStepScale(position, self.scale.yaw_rad, self.scale.gripper_mm)
+
+    def misaligned(self) -> bool:
+        """Whether the next entry lowers the object straight down (by more than 0.5 mm, moving it
+        less than 1 mm horizontally: an insertion's descent) while the object is further than
+        `goal_align_mm` (horizontal) from the current entry's (`Protocol`)."""
+        align = self.p.goal_align_mm if self.p.goal_align_mm >= 0 else ALIGN_MM.get(self.sim.task.name, 0.0)
+        i = self.store.index
+        if not align or i + 1 >= len(self.store):
+            return False
+        obj = slice(4, 7)  # the object's position in cm (weight 1), `privileged`
+        current = self.store.get(i).visual.view(-1)[obj].numpy()
+        following = self.store.get(i + 1).visual.view(-1)[obj].numpy()
+        if following[2] > current[2] - 0.05 or np.linalg.norm(following[:2] - current[:2]) > 0.1:
+            return False
+        now = privileged(self.sim, self.weights)[obj]
+        return float(np.linalg.norm(now[:2] - current[:2])) * 10.0 > align
+
     def replan(self) -> None:
         p, sim, weights, oracle = self.p, self.sim, self.weights, self.oracle
-        if self.steps:
+        if self.steps and not self.misaligned():
             now = torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM)
             self.store.advance(now, p.n_action_steps, resolve_budget(p.goal_budget, p.goal_schedule), p.goal_reach)
         self.goal_index.append(self.store.index)
@@ -380,7 +424,7 @@ class OraclePlanner:
         start = hold if self.last is None else self.last
         space, init_std, min_std = action_space.build_space(
             self.kind, start, oracle.action_mean, oracle.action_std, low=self.low, high=self.high,
-            max_delta=self.step_bound, scale=self.scale, tool=action_space.ToolSettings.from_config(p),
+            max_delta=self.step_bound, scale=self.local_scale(), tool=action_space.ToolSettings.from_config(p),
             joint_init_std=self.init_std, joint_min_std=p.cem_min_std,
         )  # fmt: skip
         mean = self.warm if self.warm is not None else space.hold(1, p.cem_horizon, start)

@@ -27,6 +27,11 @@ class StateWeights:
         return cls(*values)
 
 
+# The tasks whose schedule waits for alignment before it descends (mm): the USB socket's
+# clearance is 0.2 mm per side.
+ALIGN_MM = {"usb": 0.3}
+
+
 @dataclass
 class Protocol:
     """The planning protocol measured: the policy's knobs, by the config's names."""
@@ -50,6 +55,16 @@ class Protocol:
     # The space the CEM searches (`planning.action_space`; the policy config's fields of the same
     # names): "tool" (bounded tool-point displacements and gripper changes, in units of the
     # expert's per-step change, through the arm's IK) or "joint" (absolute joint targets).
+    # An entry that lowers the object (an insertion's descent) becomes current only once the
+    # object is within this many mm (horizontal) of the current entry's: the schedule does not
+    # descend while misaligned. 0 = off; -1 = the task's default (`ALIGN_MM`).
+    goal_align_mm: float = -1.0
+    # Tool space: the displacement's unit at each replan is the pace the schedule asks for there,
+    # max(the expert's step between the current entry and the next, the distance to the current
+    # entry over the horizon), within [tool_min_scale_mm, the data's per-step change]: near the
+    # socket the expert moves 1-3 mm a step, not the 12 mm of its approach. False: the data's.
+    tool_scale_from_goal: bool = True
+    tool_min_scale_mm: float = 0.5
     planner_action_space: str = "tool"
     tool_init_std: float = 0.5
     tool_step_bound: float = 1.5

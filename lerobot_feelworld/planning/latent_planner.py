@@ -35,6 +35,7 @@ class PlannerSettings:
     w_tactile: float
     w_slip: float
     gate_threshold: float
+    tactile_before_contact: str = "zero"
 
     @classmethod
     def from_config(cls, config) -> PlannerSettings:

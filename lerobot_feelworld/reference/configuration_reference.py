@@ -97,6 +97,9 @@ class TwinOracleConfig(_ReferenceConfig):
     cem_return: str = Protocol.cem_return
     cem_warm_start: bool = Protocol.cem_warm_start
     n_action_steps: int = Protocol.n_action_steps
+    goal_align_mm: float = Protocol.goal_align_mm
+    tool_scale_from_goal: bool = Protocol.tool_scale_from_goal
+    tool_min_scale_mm: float = Protocol.tool_min_scale_mm
     planner_action_space: str = Protocol.planner_action_space
     tool_init_std: float = Protocol.tool_init_std
     tool_step_bound: float = Protocol.tool_step_bound

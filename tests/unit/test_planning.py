@@ -143,3 +143,63 @@ def test_gate_g0_comes_from_the_sensor():
     pol.reset()
     b = pol.select_action(obs_contact)
     assert not torch.equal(a, b)
+
+
+# tactile_before_contact: the cost without the no-touch bonus
+def test_free_pad_charges_ungated_steps_the_untouched_pads_distance_by_hand():
+    from lerobot_feelworld.planning.costs import planning_cost
+
+    g = torch.Generator().manual_seed(0)
+    visual, goal_v = torch.randn(2, 3, 4, 5, generator=g), torch.randn(4, 5, generator=g)
+    tactile, goal_t = torch.randn(2, 3, 2, 6, generator=g), torch.randn(2, 6, generator=g)
+    free = torch.randn(2, 6, generator=g)
+    contact = torch.tensor([[0.9, 0.1, 0.8], [0.2, 0.3, 0.1]])
+    kw = dict(mode="contact_aware", tactile=tactile, goal_tactile=goal_t, contact_prob=contact,
+              slip_prob=torch.zeros(2, 3), w_tactile=0.5, w_slip=0.0)  # fmt: skip
+    zero, _ = planning_cost(visual, goal_v, **kw)
+    free_cost, parts = planning_cost(visual, goal_v, **kw, before_contact="free_pad", free_tactile=free)
+    d_free = (free - goal_t).abs().mean()
+    ungated = torch.tensor([1.0, 3.0])  # steps below the 0.5 threshold per candidate
+    torch.testing.assert_close(free_cost - zero, 0.5 * d_free * ungated)
+    # visual-only and naive are unchanged by it
+    for mode in ("visual_only", "naive"):
+        a, _ = planning_cost(visual, goal_v, **{**kw, "mode": mode})
+        b, _ = planning_cost(visual, goal_v, **{**kw, "mode": mode}, before_contact="free_pad", free_tactile=free)
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="untouched"):
+        planning_cost(visual, goal_v, **kw, before_contact="free_pad")
+    with pytest.raises(ValueError, match="tactile_before_contact"):
+        planning_cost(visual, goal_v, **kw, before_contact="nope")
+
+
+def test_training_measures_the_free_pad_and_the_policy_plans_with_it(monkeypatch):
+    from lerobot_feelworld.planning import costs
+
+    pol = tiny_policy(tactile_before_contact="free_pad")
+    batch = training_batch(pol.config, batch=2)
+    pol.train()
+    pol.forward(batch)  # fits the latent statistics on this first batch, then measures
+    with torch.no_grad():
+        frames = pol.world.encode(batch)  # what forward encoded (the encoders are frozen)
+    free = frames.contact.reshape(-1) < 0.5
+    assert free.any()
+    expected = frames.tactile.reshape(-1, *frames.tactile.shape[2:])[free].mean(0)
+    torch.testing.assert_close(pol.free_pad_tactile, expected, atol=1e-5, rtol=1e-4)
+    assert float(pol.free_pad_frames) == float(free.sum())
+    seen = []
+    real = costs.planning_cost
+
+    def spy(*a, **kw):
+        seen.append((kw["before_contact"], kw["free_tactile"]))
+        return real(*a, **kw)
+
+    monkeypatch.setattr("lerobot_feelworld.world.planning_cost", spy)
+    pol.eval()
+    one = {k: v[:1] for k, v in batch.items()}
+    pol.set_goal(observation(one, 4))
+    pol.select_action(observation(one, 0))
+    assert seen and seen[-1][0] == "free_pad" and torch.equal(seen[-1][1], pol.free_pad_tactile)
+    unmeasured = tiny_policy(tactile_before_contact="free_pad")
+    unmeasured.set_goal(observation(one, 4))
+    with pytest.raises(ValueError, match="no frame without contact"):
+        unmeasured.select_action(observation(one, 0))
