@@ -99,13 +99,15 @@ class FeelWorldPolicy(PreTrainedPolicy):
         pre-processor has already split the state to the joints. Training from scratch and
         resuming cut them in the processor factory and keep the checkpoint's, as before."""
         stats = dataset_meta.stats
-        floored = F.floor_stats(stats)  # as the pre-processor factory floors them
-        for key in (F.STATE_KEY, F.ACTION_KEY):
-            if key in stats:
-                stats[key] = floored[key]
+        # The joints' std floored, as the pre-processor factory floors them (after the cut: a
+        # folded state's width is not the joints').
+        cut = F.floor_stats(folded.contract_stats(stats, state_dim))
+        if F.ACTION_KEY in stats:
+            stats[F.ACTION_KEY] = cut[F.ACTION_KEY]
         if folded.dataset_layout(dataset_meta.features) is None:
+            if F.STATE_KEY in stats:
+                stats[F.STATE_KEY] = cut[F.STATE_KEY]
             return
-        cut = folded.contract_stats(stats, state_dim)
         if cut is not None and F.STATE_KEY in stats:
             stats[F.STATE_KEY] = cut[F.STATE_KEY]
             logger.info(
