@@ -44,7 +44,7 @@ from lerobot_feelworld.cli_common import (
     one_line_errors,
     policy_overrides,
 )
-from lerobot_feelworld.eval.protocol import ALIGN_MM, Protocol, StateWeights
+from lerobot_feelworld.eval.protocol import ALIGN_MM, GOAL_PACE, TOOL_SCALES, Protocol, StateWeights
 from lerobot_feelworld.goals import GoalStore, parse_schedule, resolve_budget, schedule_frames
 from lerobot_feelworld.planning import action_space
 from lerobot_feelworld.planning.costs import planning_cost
@@ -376,15 +376,20 @@ class OraclePlanner:
         self.last: Tensor | None = None
         self.steps = 0
         self.goal_index: list[int] = []
+        self.held = False  # the schedule waits for alignment at this replan (`misaligned`)
         # per replan: |tool - goal tool| cm, opening - goal's cm, |object - goal's| cm
         self.tracking: list[list[float]] = []
 
     def local_scale(self) -> action_space.ToolStepScale:
-        """The tool space's unit at this replan (`Protocol.tool_scale_from_goal`)."""
+        """The tool space's unit at this replan (`Protocol.tool_scale_from_goal`); while the
+        schedule waits for alignment (`misaligned`), the pace of the current entry alone."""
         p = self.p
-        if not p.tool_scale_from_goal:
+        kind = p.tool_scale if p.tool_scale != "auto" else ("goal" if self.sim.task.name in GOAL_PACE else "data")
+        if kind == "data":
             return self.scale
         i, k = self.store.index, max(resolve_budget(p.goal_budget, p.goal_schedule), 1)
+        if self.held:
+            k = float("inf")  # the next entry's step does not count while held
         tool = slice(0, 3)  # the tool point in cm x the weight (`privileged`)
         to_m = 0.01 / self.weights.tool
         current = self.store.get(i).visual.view(-1)[tool].numpy()
@@ -412,7 +417,8 @@ class OraclePlanner:
 
     def replan(self) -> None:
         p, sim, weights, oracle = self.p, self.sim, self.weights, self.oracle
-        if self.steps and not self.misaligned():
+        self.held = self.steps > 0 and self.misaligned()
+        if self.steps and not self.held:
             now = torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM)
             self.store.advance(now, p.n_action_steps, resolve_budget(p.goal_budget, p.goal_schedule), p.goal_reach)
         self.goal_index.append(self.store.index)
@@ -650,6 +656,8 @@ def main(argv: list[str] | None = None) -> None:
             )
         if protocol.cem_return not in ("best", "mean"):
             raise ValueError(f"--policy.cem_return must be best or mean, got {protocol.cem_return!r}")
+        if protocol.tool_scale not in TOOL_SCALES:
+            raise ValueError(f"--policy.tool_scale must be one of {TOOL_SCALES}, got {protocol.tool_scale!r}")
     from lerobot_feelworld.sim.core import TwinSim
 
     sim = TwinSim(args.task)

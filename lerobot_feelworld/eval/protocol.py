@@ -30,6 +30,8 @@ class StateWeights:
 # The tasks whose schedule waits for alignment before it descends (mm): the USB socket's
 # clearance is 0.2 mm per side.
 ALIGN_MM = {"usb": 0.3}
+GOAL_PACE = ("usb",)
+TOOL_SCALES = ("auto", "data", "goal")
 
 
 @dataclass
@@ -59,11 +61,13 @@ class Protocol:
     # object is within this many mm (horizontal) of the current entry's: the schedule does not
     # descend while misaligned. 0 = off; -1 = the task's default (`ALIGN_MM`).
     goal_align_mm: float = -1.0
-    # Tool space: the displacement's unit at each replan is the pace the schedule asks for there,
-    # max(the expert's step between the current entry and the next, the distance to the current
-    # entry over the horizon), within [tool_min_scale_mm, the data's per-step change]: near the
-    # socket the expert moves 1-3 mm a step, not the 12 mm of its approach. False: the data's.
-    tool_scale_from_goal: bool = True
+    # Tool space: the displacement's unit at each replan. "data": the data's per-step change (the
+    # expert's 90th percentile, 12 mm); "goal": the pace the schedule asks for there, max(the
+    # expert's step between the current entry and the next, the distance to the current entry
+    # over the horizon), within [tool_min_scale_mm, the data's]: near the socket the expert moves
+    # 1-3 mm a step, not the 12 mm of its approach; "auto": "goal" for the tasks of `GOAL_PACE`
+    # (usb), "data" otherwise (chip seed 500003 missed with "goal", lifted with "data").
+    tool_scale: str = "auto"
     tool_min_scale_mm: float = 0.5
     planner_action_space: str = "tool"
     tool_init_std: float = 0.5

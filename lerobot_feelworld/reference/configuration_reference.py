@@ -98,7 +98,7 @@ class TwinOracleConfig(_ReferenceConfig):
     cem_warm_start: bool = Protocol.cem_warm_start
     n_action_steps: int = Protocol.n_action_steps
     goal_align_mm: float = Protocol.goal_align_mm
-    tool_scale_from_goal: bool = Protocol.tool_scale_from_goal
+    tool_scale: str = Protocol.tool_scale
     tool_min_scale_mm: float = Protocol.tool_min_scale_mm
     planner_action_space: str = Protocol.planner_action_space
     tool_init_std: float = Protocol.tool_init_std
@@ -139,6 +139,8 @@ class TwinOracleConfig(_ReferenceConfig):
             )
         if self.cem_return not in ("best", "mean"):
             raise ValueError(f"twin_oracle: cem_return must be best or mean, got {self.cem_return!r}")
+        if self.tool_scale not in ("auto", "data", "goal"):
+            raise ValueError(f"twin_oracle: tool_scale must be auto, data or goal, got {self.tool_scale!r}")
         if len(self.state_weights) != 3 or min(self.state_weights) <= 0:
             raise ValueError(
                 f"twin_oracle: state_weights takes three positive numbers, got {self.state_weights}"
