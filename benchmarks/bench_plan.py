@@ -214,6 +214,52 @@ def bench_preset(preset: str, settings: PlannerSettings, kernels: Kernels, devic
     return row
 
 
+def bench_action_spaces(preset: str, settings: PlannerSettings, kernels: Kernels, device, repeat: int = 3) -> dict:
+    """One replan in joint space and in tool space (`planning.action_space`) on the fast paths,
+    and the tool space's own work (integrating the displacements and the batched IK for the
+    N x H candidates of every iteration) timed alone: its share of a tool-space replan."""
+    from lerobot_feelworld.planning.action_space import ToolSettings, ToolStepScale, build_space
+
+    model, ctx, past, goal, _, _ = build(preset, device)
+    ready = torch.tensor([0.0, -1.818, 1.422, -1.159, 0.0, -1.571, 40.0], device=device)  # the twin's ready pose
+    mean, std = ready.clone(), torch.tensor([0.06, 0.1, 0.09, 0.16, 4e-3, 0.25, 13.9], device=device)
+    start = torch.zeros(1, 7, device=device)  # normalised: the ready pose
+    row = {}
+    spaces = {}
+    for kind in ("joint", "tool"):
+        space, init_std, min_std = build_space(
+            kind, start, mean, std, low=None, high=None, max_delta=None, scale=ToolStepScale(),
+            tool=ToolSettings(), joint_init_std=settings.cem_init_std, joint_min_std=settings.cem_min_std,
+        )  # fmt: skip
+        spaces[kind] = space
+
+        def replan(space=space, init_std=init_std, min_std=min_std):
+            w = world(model, kernels)
+            return plan(w, ctx, past, goal, settings, generator=torch.Generator().manual_seed(0), start=start,
+                        init_mean=space.hold(1, settings.cem_horizon, start), init_std=init_std, min_std=min_std,
+                        space=space)  # fmt: skip
+
+        replan()  # warm-up
+        row[f"{kind}_ms_per_replan"] = timed(replan, device, repeat=repeat) * 1e3
+    tool = spaces["tool"]
+    z = torch.randn(1, settings.cem_samples, settings.cem_horizon, tool.dim, generator=torch.Generator().manual_seed(0))
+
+    def convert():
+        for _ in range(settings.cem_iterations):
+            tool.to_command(tool.clip(z.to(device)))
+
+    convert()
+    row["tool_space_ms_per_replan"] = timed(convert, device, repeat=repeat) * 1e3
+    row["tool_space_share"] = row["tool_space_ms_per_replan"] / row["tool_ms_per_replan"]
+    print(
+        f"[{preset}] action spaces at N {settings.cem_samples} H {settings.cem_horizon} I {settings.cem_iterations}: "
+        f"joint {row['joint_ms_per_replan']:.1f} ms/replan, tool {row['tool_ms_per_replan']:.1f} ms/replan "
+        f"(x{row['tool_ms_per_replan'] / row['joint_ms_per_replan']:.2f}); the tool space's IK and integration "
+        f"{row['tool_space_ms_per_replan']:.1f} ms = {100 * row['tool_space_share']:.1f}% of a tool-space replan"
+    )
+    return row
+
+
 def bench_training(preset: str, device, precision: str, batch_size: int, steps: int) -> dict:
     """World-model training steps from latents (what `feelworld-cache-latents` gives): forward
     with teacher forcing and the R = 4 rollout, backward, AdamW; samples/s."""
@@ -296,6 +342,8 @@ def main() -> None:
     ap.add_argument("--train", action="store_true", help="also time world-model training steps from latents")
     ap.add_argument("--train-batch-size", type=int, default=8)
     ap.add_argument("--json", help="also write the results to this file")
+    ap.add_argument("--action-spaces", action="store_true",
+                    help="also time a replan in joint and in tool space and the tool space's IK share")  # fmt: skip
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -327,6 +375,8 @@ def main() -> None:
     }
     for preset in args.presets:
         results["presets"][preset] = bench_preset(preset, settings, kernels, device, peak, args)
+        if args.action_spaces:
+            results["presets"][preset]["action_spaces"] = bench_action_spaces(preset, settings, kernels, device)
         if args.train:
             results["presets"][preset]["training"] = bench_training(
                 preset, device, precision, args.train_batch_size, steps=3
