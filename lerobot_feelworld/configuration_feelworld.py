@@ -192,8 +192,8 @@ class FeelWorldConfig(PreTrainedConfig):
     # 0.2 mm clearance), and of the gripper change, in mm.
     tool_min_std_mm: float = 0.1
     tool_min_std_gripper_mm: float = 0.2
-    # Tool space: damped-least-squares iterations per planned step (each from the previous step's
-    # joints; `benchmarks/bench_plan.py` measures their share of a replan).
+    # Tool space: damped-least-squares iterations on all planned steps at once (from a first-order
+    # guess; `benchmarks/bench_plan.py` measures their share of a replan).
     tool_ik_iters: int = 2
     planner_cost: str = "contact_aware"  # Table III: "contact_aware", "visual_only", "naive"
     # w_tau and w_s of Eq. 15 (the paper gives no values). On z-scored latents the gated terms

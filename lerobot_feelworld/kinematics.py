@@ -45,13 +45,17 @@ _ORIGIN_R = torch.stack([_rpy_matrix(j[2]) for j in ARM_JOINTS])  # (6, 3, 3)
 _AXES = torch.tensor([j[3] for j in ARM_JOINTS], dtype=torch.float64)  # (6, 3)
 
 
-def _axis_rotation(axis: Tensor, angle: Tensor) -> Tensor:
-    """Rotation matrices (..., 3, 3) about the unit `axis` (3,) by `angle` (...) (Rodrigues)."""
-    x, y, z = axis.tolist()
-    k = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=angle.dtype, device=angle.device)
-    s, c = torch.sin(angle)[..., None, None], torch.cos(angle)[..., None, None]
-    eye = torch.eye(3, dtype=angle.dtype, device=angle.device)
-    return eye + s * k + (1 - c) * (k @ k)
+# Every Y1 joint turns about its frame's z axis (+z or -z): the rotation is Rz(sign * q).
+if not all(abs(a[0]) == 0 and abs(a[1]) == 0 and abs(a[2]) == 1 for a in _AXES.tolist()):
+    raise RuntimeError("kinematics: every joint axis must be +-z of its frame (URDF)")
+_SIGNS = _AXES[:, 2].tolist()
+
+
+def _z_rotation(angle: Tensor) -> Tensor:
+    """Rotation matrices (..., 3, 3) about z by `angle` (...)."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    zero, one = torch.zeros_like(angle), torch.ones_like(angle)
+    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], -1).view(*angle.shape, 3, 3)
 
 
 def _chain(q: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -68,7 +72,7 @@ def _chain(q: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         rot = rot @ _ORIGIN_R[i].to(dev)
         positions.append(p)
         axes.append(rot @ _AXES[i].to(dev))
-        rot = rot @ _axis_rotation(_AXES[i], q[..., i])
+        rot = rot @ _z_rotation(_SIGNS[i] * q[..., i])
     tcp = p + rot[..., :, 2] * TCP_FROM_LINK6
     return torch.stack(positions, -2), torch.stack(axes, -2), tcp, rot
 
@@ -124,6 +128,19 @@ def ik(
         dq = (jac.transpose(-1, -2) @ torch.linalg.solve(jac @ jac.transpose(-1, -2) + eye, err)).squeeze(-1)
         q = torch.minimum(torch.maximum(q + dq.clamp(-max_joint_step, max_joint_step), low_t), high_t)
     return q
+
+
+def linear_ik(pos: Tensor, rot: Tensor, q0: Tensor, damping: float = 1e-4) -> Tensor:
+    """One damped-least-squares step from `q0` (B, 6) toward poses pos (B, ..., 3) / rot
+    (B, ..., 3, 3), all with the Jacobian at q0: the starting guess for `ik` on many nearby
+    targets at once (a plan's steps), (B, ..., 6)."""
+    jac, p0, r0 = jacobian(q0)  # (B, 6, 6)
+    eye = damping * torch.eye(6, dtype=jac.dtype, device=jac.device)
+    pinv = jac.transpose(-1, -2) @ torch.linalg.inv(jac @ jac.transpose(-1, -2) + eye)  # (B, 6, 6)
+    extra = pos.dim() - 2
+    view = (pos.shape[0], *([1] * extra))
+    err = torch.cat([pos - p0.view(*view, 3), orientation_error(r0.view(*view, 3, 3).expand_as(rot), rot)], -1)
+    return q0.view(*view, 6) + (pinv.view(*view, 6, 6) @ err.unsqueeze(-1)).squeeze(-1)
 
 
 def yaw_rotation(yaw: Tensor) -> Tensor:

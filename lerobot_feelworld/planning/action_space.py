@@ -97,7 +97,8 @@ class ToolSpace:
     displacement is clipped to a ball of radius bound x position_m, the yaw and gripper changes
     to +-bound x their scale. Joint targets are clipped to `joint_low` / `joint_high` (rad) and,
     with `joint_max_delta` (6,) rad, to that change per step; the gripper's change per step to
-    `gripper_max_delta` (mm) and the opening to [gripper_low, gripper_high] (mm). `ik_iters` DLS iterations per step (from the previous step's joints)."""
+    `gripper_max_delta` (mm) and the opening to [gripper_low, gripper_high] (mm). `ik_iters` DLS iterations
+    on every step at once, from a first-order guess (`kinematics.linear_ik`)."""
 
     def __init__(
         self,
@@ -157,17 +158,18 @@ class ToolSpace:
         if self.gripper_max_delta is not None:
             d_grip = d_grip.clamp(-self.gripper_max_delta, self.gripper_max_delta)
         grip = (self.start[:, None, None, -1] + torch.cumsum(d_grip, dim=2)).clamp(self.gripper_low, self.gripper_high)
-        q = self.start[:, None, : kinematics.N_JOINTS].expand(b, n, -1)
-        joints = []
-        for k in range(h):
-            q_new = kinematics.ik(
-                target_p[:, :, k], rot[:, :, k], q, iters=self.ik_iters, low=self.joint_low, high=self.joint_high
-            )
-            if self.joint_max_delta is not None:
-                q_new = torch.minimum(torch.maximum(q_new, q - self.joint_max_delta), q + self.joint_max_delta)
-            joints.append(q_new)
-            q = q_new
-        command = torch.cat([torch.stack(joints, dim=2), grip.unsqueeze(-1)], dim=-1)
+        # Every step at once: a first-order guess from the last command's Jacobian, then
+        # `ik_iters` damped-least-squares iterations on all N x H targets in one batch.
+        q0 = self.start[:, : kinematics.N_JOINTS]
+        guess = kinematics.linear_ik(target_p, rot, q0).clamp(self.joint_low, self.joint_high)
+        q_all = kinematics.ik(target_p, rot, guess, iters=self.ik_iters, low=self.joint_low, high=self.joint_high)
+        if self.joint_max_delta is not None:  # the per-step bound, step by step from the last command
+            q, joints = q0[:, None].expand(b, n, -1), []
+            for k in range(h):
+                q = torch.minimum(torch.maximum(q_all[:, :, k], q - self.joint_max_delta), q + self.joint_max_delta)
+                joints.append(q)
+            q_all = torch.stack(joints, dim=2)
+        command = torch.cat([q_all, grip.unsqueeze(-1)], dim=-1)
         return ((command - self.action_mean) / self.action_std).to(self.dtype)
 
     def hold(self, batch: int, horizon: int, centre: Tensor | None = None) -> Tensor:
