@@ -38,20 +38,20 @@ print(f"CEM best cost per iteration: {[round(x, 3) for x in c['best_so_far']]}")
 print(f"predicted contact gate over the horizon: {r['gate_over_horizon']}")
 print(f"mean |planned - demonstrated action| (normalised): {r['action_l1_planned_vs_demonstrated_normalised']:.3f}")
 PY
-echo "== 5/7 lerobot-eval on the twin: one closed-loop chip episode (goal: last frame of the first successful demo) -> $OUT/eval"
+echo "== 5/7 lerobot-eval on the twin: one closed-loop chip episode (the default goal: the training dataset's first successful demo) -> $OUT/eval"
+# No goal flag and no per-step bound: the checkpoint finds its training dataset and plans in tool
+# space (bounded displacements at the data's step size, from the last command).
 lerobot-eval --policy.path="$CKPT" \
-  --policy.goal_dataset_root="$OUT/dataset" --policy.goal_dataset_repo_id=local/feelworld_demo \
   --policy.cem_samples=32 --policy.cem_iterations=2 --policy.device=cpu \
-  '--policy.action_max_delta=[0.25,0.25,0.25,0.25,0.25,0.25,16.0]' \
   --env.type=imeta_y1_sim --env.task=chip --env.image_height=$SIZE --env.image_width=$SIZE \
-  --eval.n_episodes=1 --eval.batch_size=1 --output_dir="$OUT/eval" 2>&1 | grep -v "per-step change bound" | tail -3
-echo "== 6/7 the same CEM with the twin as the world model, under lerobot-eval (--policy.type=twin_oracle) -> $OUT/oracle"
+  --eval.n_episodes=1 --eval.batch_size=1 --output_dir="$OUT/eval" 2>&1 | tail -3
+echo "== 6/7 the same CEM in tool space with the twin as the world model, under lerobot-eval (--policy.type=twin_oracle) -> $OUT/oracle"
 # What a perfect model would do under the planning protocol (every:3 goals from the scripted
 # expert's run on the seed, the privileged state cost); about two minutes on a 2-core CPU.
 lerobot-eval --policy.type=twin_oracle --policy.device=cpu \
   --env.type=imeta_y1_sim --env.task=chip --env.twin_state=true --env.image_height=$SIZE --env.image_width=$SIZE \
   --env.episode_log="$OUT/oracle_episodes.jsonl" --eval.n_episodes=1 --eval.batch_size=1 --seed=500000 \
-  --output_dir="$OUT/oracle" 2>&1 | grep -v "per-step change bound" | tail -2
+  --output_dir="$OUT/oracle" 2>&1 | tail -2
 echo "== 7/7 success figure and pictures -> $OUT/sim_demo.png"
 python - "$OUT" <<'PY'
 import json, sys
