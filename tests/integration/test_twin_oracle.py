@@ -117,7 +117,7 @@ def test_twin_oracle_under_lerobots_factory_plans_as_feelworld_oracle():
                       "episode_length": steps})  # fmt: skip
     sim = TwinSim("chip")
     try:
-        ref = O.run_episode("chip", 500000, p, sim, O.action_stats(sim, [0, 1]))
+        ref = O.run_episode("chip", 500000, p, sim, O.action_stats(sim, [0, 1]), scale=O.expert_step_scale(sim, [0, 1]))
     finally:
         sim.close()
     # The env's action space is float32: the policy's actions are the planner's, rounded to it.
