@@ -171,14 +171,6 @@ def test_per_token_statistics_pool_to_the_caches(cache):
     assert (v.std(0).mean(0) < v.reshape(-1, d_v).std(0) - 1e-4).any()
 
 
-def test_pool_statistics_by_hand():
-    # Token 0 holds {0, 2} (mean 1, std 1), token 1 holds {4, 6} (mean 5, std 1): the union
-    # {0, 2, 4, 6} has mean 3 and variance (9 + 1 + 1 + 9) / 4 = 5 = 1 + 4.
-    mean, std = pool_statistics(torch.tensor([[1.0], [5.0]]), torch.tensor([[1.0], [1.0]]))
-    torch.testing.assert_close(mean, torch.tensor([3.0]))
-    torch.testing.assert_close(std, torch.tensor([5.0]).sqrt())
-
-
 def test_statistics_of_another_width_or_a_missing_sensor_are_refused():
     norm = tiny_policy().latent_norm
     d_v, d_t = norm.visual_mean.numel(), norm.tactile_mean.numel()

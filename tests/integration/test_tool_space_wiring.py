@@ -131,7 +131,7 @@ def test_imagined_failures_are_recorded_from_the_twins_outcome(monkeypatch):
     try:
         oracle = O.TwinOracle(sim)
         snap = oracle.prepare_context(None, None)
-        outcomes = iter(["missed", "jammed", "missed", "missed"])
+        outcomes = iter(["missed", "jammed", "success", "missed"])  # success is no failure
         monkeypatch.setattr(sim, "outcome", lambda: next(outcomes))
         monkeypatch.setattr(sim, "step", lambda action: None)
         plan = torch.from_numpy(np.tile(sim.command, (2, 2, 1))).float()
