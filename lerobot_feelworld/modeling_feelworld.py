@@ -560,6 +560,42 @@ class FeelWorldPolicy(PreTrainedPolicy):
             return last_action if last_action is not None else (pose if pose is not None else zeros)
         return zeros
 
+    def search_space(self, context: Frames, last_action: Tensor | None):
+        """What the CEM searches from the observed `context` (B, C) and the last executed action
+        (B, A) or None: the action space (`planning.action_space`, with its bounds counting from
+        the last command), mu_0 (B, H, D) in its variables, sigma_0 and the std floor. The ranking
+        probe draws its candidates from the same."""
+        cfg = self.config
+        b = context.visual.shape[0]
+        pose = self.state_as_action(context.state[:, -1])
+        start = last_action if last_action is not None else pose
+        mu0 = self.initial_mean(pose, last_action, b)
+        max_delta = self.max_delta
+        if max_delta is not None and start is None:
+            logger.warning(
+                "action_max_delta is set but neither a last action nor a state in the action's layout "
+                "is known: the first plan's first step is not change-limited"
+            )
+            max_delta = None
+        low, high = self.action_bounds
+        init_std = cfg.cem_init_std
+        if cfg.cem_init_std_unit == "step":  # sigma_0 in units of what one step can do
+            init_std = cfg.cem_init_std * self.max_delta
+        kind = self.action_space_kind
+        if kind == "tool" and start is None:
+            raise ValueError(
+                "tool-space planning counts from the last command: neither a last action nor a state in "
+                "the action's layout is known (use planner_action_space=joint)"
+            )
+        space, init_std, min_std = action_space.build_space(
+            kind, start if kind == "tool" else mu0, self.action_mean, self.action_std,
+            low=low, high=high, max_delta=max_delta, scale=self.tool_scale,
+            tool=action_space.ToolSettings.from_config(cfg), joint_init_std=init_std, joint_min_std=cfg.cem_min_std,
+        )  # fmt: skip
+        if kind == "joint":  # the joint space's bounds count from the last command, its mean is mu_0
+            space.start = start
+        return space, space.hold(b, cfg.cem_horizon, mu0), init_std, min_std
+
     @torch.no_grad()
     def plan(
         self,
@@ -578,17 +614,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         b = context.visual.shape[0]
         if generator is None:
             generator = torch.Generator(device=context.visual.device).manual_seed(cfg.cem_seed)
-        pose = self.state_as_action(context.state[:, -1])
-        start = last_action if last_action is not None else pose
-        mu0 = self.initial_mean(pose, last_action, b)
-        max_delta = self.max_delta
-        if max_delta is not None and start is None:
-            logger.warning(
-                "action_max_delta is set but neither a last action nor a state in the action's layout "
-                "is known: the first plan's first step is not change-limited"
-            )
-            max_delta = None
-        low, high = self.action_bounds
+        space, init_mean, init_std, min_std = self.search_space(context, last_action)
         world, goal, settings = self.planning_world or self.world, self.goal.get(), self.planner_settings()
         if settings.tactile_before_contact == "free_pad":
             if not float(self.free_pad_frames):
@@ -597,23 +623,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
                     "training: this checkpoint saw no frame without contact (use tactile_before_contact=zero)"
                 )
             self.world.free_tactile = self.free_pad_tactile
-        init_std = cfg.cem_init_std
-        if cfg.cem_init_std_unit == "step":  # sigma_0 in units of what one step can do
-            init_std = cfg.cem_init_std * self.max_delta
         kind = self.action_space_kind
-        if kind == "tool" and start is None:
-            raise ValueError(
-                "tool-space planning counts from the last command: neither a last action nor a state in "
-                "the action's layout is known (use planner_action_space=joint)"
-            )
-        space, init_std, min_std = action_space.build_space(
-            kind, start if kind == "tool" else mu0, self.action_mean, self.action_std,
-            low=low, high=high, max_delta=max_delta, scale=self.tool_scale,
-            tool=action_space.ToolSettings.from_config(cfg), joint_init_std=init_std, joint_min_std=cfg.cem_min_std,
-        )  # fmt: skip
-        if kind == "joint":  # the joint space's bounds count from the last command, its mean is mu_0
-            space.start = start
-        init_mean = space.hold(b, cfg.cem_horizon, mu0)
         if cfg.cem_warm_start and self._warm_mean is not None and self._warm_mean.shape[0] == b:
             init_mean = self._warm_mean
         result = latent_planner.plan(
@@ -622,15 +632,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
             past_actions,
             goal,
             settings,
-            low=low,
-            high=high,
-            start=start,
-            max_delta=max_delta,
             generator=generator,
             init_mean=init_mean,
             init_std=init_std,
             min_std=min_std,
-            space=space,
+            space=space,  # with its bounds and per-step limit (`search_space`)
         )
         if cfg.cem_warm_start:
             # Departure from Algorithm 1 (option): next replan starts from this mean shifted by

@@ -30,7 +30,6 @@ from torch import Tensor
 from lerobot_feelworld import features as F
 from lerobot_feelworld.cli_common import log_to_console, one_line_errors
 from lerobot_feelworld.eval.oracle import env_batch
-from lerobot_feelworld.planning.cem import clip_sequences
 from lerobot_feelworld.planning.costs import planning_cost
 
 logger = logging.getLogger(__name__)
@@ -51,20 +50,14 @@ def top_k_overlap(a: np.ndarray, b: np.ndarray, k: int) -> float:
 
 
 def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
-    """Candidates (1, n, H, A) as the CEM's first iteration draws them, and the context."""
-    cfg = policy.config
+    """Candidates (1, n, H, A) as the CEM's first iteration draws them, and the context: in the
+    policy's own action space (`policy.search_space`: tool or joint, its mu_0, sigma_0, bounds
+    and per-step limit), as commands."""
     context, past, last = policy.observed_context()
-    pose = policy.state_as_action(context.state[:, -1])
-    mean = policy.initial_mean(pose, last, 1).unsqueeze(1).expand(1, cfg.cem_horizon, -1)
-    std = cfg.cem_init_std * (
-        policy.max_delta if cfg.cem_init_std_unit == "step" else torch.ones_like(policy.action_std)
-    )
-    noise = torch.randn(1, n, cfg.cem_horizon, mean.shape[-1], generator=generator)
-    low, high = policy.action_bounds
-    start = last if last is not None else pose
-    cand = clip_sequences(
-        mean.unsqueeze(1) + std * noise, low=low, high=high, start=start, max_delta=policy.max_delta
-    )
+    space, mean, std, _ = policy.search_space(context, last)
+    noise = torch.randn(1, n, *mean.shape[1:], generator=generator)
+    std = torch.as_tensor(std, dtype=mean.dtype)
+    cand = space.to_command(space.clip(mean.unsqueeze(1) + std * noise))
     return cand, context, past
 
 

@@ -36,7 +36,9 @@ def _observed_policy(**kw):
 
 def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
     delta = [0.05] * 6 + [2.0]
-    pol = _observed_policy(action_max_delta=delta, cem_init_std=0.5, cem_init_std_unit="step")
+    pol = _observed_policy(
+        action_max_delta=delta, cem_init_std=0.5, cem_init_std_unit="step", planner_action_space="joint"
+    )
     cand, context, past = R.draw_candidates(pol, 64, torch.Generator().manual_seed(0))
     assert cand.shape == (1, 64, 3, 7)
     start = pol.state_as_action(context.state[:, -1])
@@ -47,6 +49,34 @@ def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
     # sigma_0 in step units: the first step's spread is about half the bound before clipping
     spread = (cand[0, :, 0] - start).std(0)
     assert (spread < pol.max_delta).all() and (spread > 0.2 * pol.max_delta).all()
+
+
+def test_tool_space_candidates_are_the_policys_bounded_displacements():
+    """In tool space (the Imeta-Y1 default) the probe draws what the planner draws: each step's
+    tool displacement within the ball of tool_step_bound units of the data's step."""
+    from lerobot_feelworld import kinematics as K
+
+    from helpers import observation, training_batch
+
+    from lerobot_feelworld import features as F
+    from lerobot_feelworld.sim.core import READY_Q
+
+    pol = tiny_policy(cem_horizon=3, tool_init_std=2.0, tool_step_bound=1.0)
+    batch = training_batch(pol.config, batch=1)
+    pol.set_goal({k: v[0] for k, v in observation(batch, 3).items()})
+    obs = observation(batch, 0)
+    ready = torch.tensor([[*READY_Q, 40.0]], dtype=torch.float32)  # the twin's ready pose, in reach
+    assert torch.equal(pol.action_std, torch.ones(7)) and torch.equal(pol.action_mean, torch.zeros(7))
+    obs[F.STATE_KEY] = ready  # no dataset stats: normalised = dataset units
+    pol.observe(obs)
+    cand, context, _ = R.draw_candidates(pol, 64, torch.Generator().manual_seed(0))
+    assert cand.shape == (1, 64, 3, 7)
+    commands = (cand[0] * pol.action_std + pol.action_mean).double()  # (64, 3, 7) dataset units
+    start = ready.double()[0]
+    p = K.forward(torch.cat([start[None, None, :6].expand(64, 1, 6), commands[..., :6]], dim=1))[0]
+    step = (p[:, 1:] - p[:, :-1]).norm(dim=-1)
+    bound = 1.0 * pol.tool_scale.position_m
+    assert (step <= bound + 2e-4).all() and (step > 0.5 * bound).any()  # the ball binds (sigma 2 units)
 
 
 def test_probe_ranks_the_true_total_and_its_visual_term_against_progress(monkeypatch):

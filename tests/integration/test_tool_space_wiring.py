@@ -103,7 +103,7 @@ def test_the_plan_counts_from_the_last_command_not_the_measured_state(monkeypatc
         kw = seen[-1]
         if space == "joint":
             torch.testing.assert_close(kw["init_mean"][0, 0], first[0])
-            torch.testing.assert_close(kw["start"], first)
+            torch.testing.assert_close(kw["space"].start, first)  # the per-step limit counts from it
         else:
             held = kw["space"].to_command(kw["init_mean"].unsqueeze(1))[0, 0, 0]
             torch.testing.assert_close(held, first[0], atol=1e-5, rtol=0)  # holding = the last command
