@@ -45,7 +45,7 @@ from lerobot_feelworld.cli_common import policy_overrides
 from lerobot_feelworld.eval import oracle as O
 
 PROTOCOL = dict(
-    cem_samples=48, cem_iterations=4, cem_horizon=4, cem_elites=8, goal_schedule="every:3", goal_budget=4
+    cem_samples=48, cem_iterations=4, cem_horizon=4, cem_elites=8, goal_schedule="every:3", goal_budget=0
 )
 
 
