@@ -13,7 +13,7 @@ import numpy as np
 
 from lerobot_feelworld.features import CONTACT_KEY, SLIP_KEY
 from lerobot_feelworld.goals import SUCCESS
-from lerobot_feelworld.video import video_backend
+from lerobot_feelworld.video import forget_decoders, video_backend
 
 from .episode import label_totals
 from .journal import EpisodeCheckError, Journal, RootLockedError, SourcesChangedError
@@ -117,6 +117,7 @@ def verify(repo_id: str, root: Path, journal: Journal) -> dict:
     """Reopen the dataset with LeRobotDataset and check it against what the converter wrote."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    forget_decoders()  # the videos were just (re)written: no decoder of an earlier file may serve them
     ds = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     eps = journal.episodes
     problems = []

@@ -28,6 +28,19 @@ def video_backend() -> str:
     return "torchcodec"
 
 
+def forget_decoders() -> None:
+    """Drop LeRobot's process-wide torchcodec decoders (keyed by file path): a video file that was
+    rewritten in this process (a conversion redone with --overwrite) would otherwise be read
+    through the decoder of the file it replaced (its old frame count)."""
+    try:
+        from lerobot.datasets import video_utils
+    except ImportError:
+        return
+    cache = getattr(video_utils, "_default_decoder_cache", None)
+    if cache is not None:
+        cache.clear()
+
+
 class _OnceFilter(logging.Filter):
     """Lets LeRobot's "torchcodec cannot be loaded" warning through once, as one line.
 

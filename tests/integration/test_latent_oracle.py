@@ -157,7 +157,9 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
     knobs = dict(
         cem_samples=5, cem_elites=2, cem_iterations=1, cem_horizon=2, goal_schedule="every:3", goal_budget=3
     )
-    cfg = lerobot_policy_feelworld.TwinOracleConfig(device="cpu", cost="latent", checkpoint=str(ck), **knobs)
+    cfg = lerobot_policy_feelworld.TwinOracleConfig(
+        device="cpu", cost="latent", checkpoint=str(ck), task="chip", **knobs
+    )  # the task given: the checkpoint's setup is built now, not at the first observation
     policy = make_policy(cfg, env_cfg=env_cfg)
     pre, post = make_pre_post_processors(cfg)
     inner = policy.latent.policy
