@@ -139,7 +139,9 @@ def linear_ik(pos: Tensor, rot: Tensor, q0: Tensor, damping: float = 1e-4) -> Te
     pinv = jac.transpose(-1, -2) @ torch.linalg.inv(jac @ jac.transpose(-1, -2) + eye)  # (B, 6, 6)
     extra = pos.dim() - 2
     view = (pos.shape[0], *([1] * extra))
-    err = torch.cat([pos - p0.view(*view, 3), orientation_error(r0.view(*view, 3, 3).expand_as(rot), rot)], -1)
+    err = torch.cat(
+        [pos - p0.view(*view, 3), orientation_error(r0.view(*view, 3, 3).expand_as(rot), rot)], -1
+    )
     return q0.view(*view, 6) + (pinv.view(*view, 6, 6) @ err.unsqueeze(-1)).squeeze(-1)
 
 

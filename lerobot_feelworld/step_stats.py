@@ -75,10 +75,15 @@ def dataset_episode_actions(root: str | Path) -> list[np.ndarray]:
         table = pq.read_table(path, columns=[F.ACTION_KEY, "episode_index", "frame_index"])
         actions = np.asarray(table.column(F.ACTION_KEY).to_pylist(), dtype=np.float64)
         for e, f, a in zip(
-            table.column("episode_index").to_pylist(), table.column("frame_index").to_pylist(), actions, strict=True
+            table.column("episode_index").to_pylist(),
+            table.column("frame_index").to_pylist(),
+            actions,
+            strict=True,
         ):
             episodes.setdefault(int(e), []).append((int(f), a))
-    return [np.stack([a for _, a in sorted(rows, key=lambda r: r[0])]) for _, rows in sorted(episodes.items())]
+    return [
+        np.stack([a for _, a in sorted(rows, key=lambda r: r[0])]) for _, rows in sorted(episodes.items())
+    ]
 
 
 def dataset_tool_step_scale(root: str | Path) -> ToolStepScale | None:

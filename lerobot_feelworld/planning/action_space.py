@@ -157,16 +157,22 @@ class ToolSpace:
         d_grip = z[..., -1] * self.scale.gripper_mm
         if self.gripper_max_delta is not None:
             d_grip = d_grip.clamp(-self.gripper_max_delta, self.gripper_max_delta)
-        grip = (self.start[:, None, None, -1] + torch.cumsum(d_grip, dim=2)).clamp(self.gripper_low, self.gripper_high)
+        grip = (self.start[:, None, None, -1] + torch.cumsum(d_grip, dim=2)).clamp(
+            self.gripper_low, self.gripper_high
+        )
         # Every step at once: a first-order guess from the last command's Jacobian, then
         # `ik_iters` damped-least-squares iterations on all N x H targets in one batch.
         q0 = self.start[:, : kinematics.N_JOINTS]
         guess = kinematics.linear_ik(target_p, rot, q0).clamp(self.joint_low, self.joint_high)
-        q_all = kinematics.ik(target_p, rot, guess, iters=self.ik_iters, low=self.joint_low, high=self.joint_high)
+        q_all = kinematics.ik(
+            target_p, rot, guess, iters=self.ik_iters, low=self.joint_low, high=self.joint_high
+        )
         if self.joint_max_delta is not None:  # the per-step bound, step by step from the last command
             q, joints = q0[:, None].expand(b, n, -1), []
             for k in range(h):
-                q = torch.minimum(torch.maximum(q_all[:, :, k], q - self.joint_max_delta), q + self.joint_max_delta)
+                q = torch.minimum(
+                    torch.maximum(q_all[:, :, k], q - self.joint_max_delta), q + self.joint_max_delta
+                )
                 joints.append(q)
             q_all = torch.stack(joints, dim=2)
         command = torch.cat([q_all, grip.unsqueeze(-1)], dim=-1)

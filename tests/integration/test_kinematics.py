@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from lerobot_feelworld import kinematics as K
-from lerobot_feelworld.planning.action_space import ToolSpace, ToolStepScale, build_space, ToolSettings
+from lerobot_feelworld.planning.action_space import ToolSettings, ToolSpace, ToolStepScale, build_space
 from lerobot_feelworld.planning.cem import cem
-from lerobot_feelworld.sim.core import READY_Q, TOOL_DOWN, TwinSim
+from lerobot_feelworld.sim.core import READY_Q, TwinSim
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +105,9 @@ def test_a_displacement_moves_the_tool_by_that_much_and_holds_its_orientation(si
         expected = p0 + (k + 1) * torch.tensor([0.01, 0.0, -0.005], dtype=torch.float64)
         assert (p[k] - expected).norm() < 1e-4
         assert K.orientation_error(r[k], r0).norm() < 1e-3
-    torch.testing.assert_close(cmd[:, 6], torch.tensor([26.0, 22.0, 18.0], dtype=torch.float64), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        cmd[:, 6], torch.tensor([26.0, 22.0, 18.0], dtype=torch.float64), atol=1e-5, rtol=0
+    )
 
 
 def test_tool_space_bounds_hold(sim):

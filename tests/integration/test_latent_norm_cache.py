@@ -20,7 +20,7 @@ from dataset_tools.cache_latents import build_policy, cache_latents
 from dataset_tools.synth import SynthConfig, generate
 from lerobot_feelworld import features as F
 from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
-from lerobot_feelworld.world import LatentNorm, pool_statistics
+from lerobot_feelworld.world import LatentNorm
 
 from helpers import SENSORS, tiny_policy, training_batch
 

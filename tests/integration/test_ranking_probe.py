@@ -54,12 +54,11 @@ def test_candidates_are_drawn_as_the_first_cem_iteration_within_the_bounds():
 def test_tool_space_candidates_are_the_policys_bounded_displacements():
     """In tool space (the Imeta-Y1 default) the probe draws what the planner draws: each step's
     tool displacement within the ball of tool_step_bound units of the data's step."""
+    from lerobot_feelworld import features as F
     from lerobot_feelworld import kinematics as K
+    from lerobot_feelworld.sim.core import READY_Q
 
     from helpers import observation, training_batch
-
-    from lerobot_feelworld import features as F
-    from lerobot_feelworld.sim.core import READY_Q
 
     pol = tiny_policy(cem_horizon=3, tool_init_std=2.0, tool_step_bound=1.0)
     batch = training_batch(pol.config, batch=1)

@@ -34,7 +34,9 @@ def test_floor_stats_floors_only_what_is_below_a_thousandth_of_the_range():
         torch.testing.assert_close(out[key]["std"], expected)
         torch.testing.assert_close(out[key]["mean"], MEAN)
     two_arm = F.floor_stats({F.ACTION_KEY: {"std": np.zeros(14)}})[F.ACTION_KEY]["std"]
-    np.testing.assert_allclose(two_arm, np.tile(1e-3 * (np.array(F.IMETA_Y1_ACTION_HIGH) - F.IMETA_Y1_ACTION_LOW), 2))
+    np.testing.assert_allclose(
+        two_arm, np.tile(1e-3 * (np.array(F.IMETA_Y1_ACTION_HIGH) - F.IMETA_Y1_ACTION_LOW), 2)
+    )
     assert F.floor_stats({F.ACTION_KEY: {"std": np.zeros(5)}})[F.ACTION_KEY]["std"].tolist() == [0.0] * 5
 
 

@@ -52,8 +52,13 @@ def test_the_training_datasets_step_reaches_the_policys_tool_space(tmp_path, mon
     rows = [(e, f, a.tolist()) for e, ep in enumerate(eps) for f, a in enumerate(ep)]
     (tmp_path / "data" / "chunk-000").mkdir(parents=True)
     pq.write_table(
-        pa.table({"episode_index": [r[0] for r in rows], "frame_index": [r[1] for r in rows],
-                  F.ACTION_KEY: [r[2] for r in rows]}),  # fmt: skip
+        pa.table(
+            {
+                "episode_index": [r[0] for r in rows],
+                "frame_index": [r[1] for r in rows],
+                F.ACTION_KEY: [r[2] for r in rows],
+            }
+        ),  # fmt: skip
         tmp_path / "data" / "chunk-000" / "file-000.parquet",
     )
     scale = dataset_tool_step_scale(tmp_path)
@@ -64,7 +69,10 @@ def test_the_training_datasets_step_reaches_the_policys_tool_space(tmp_path, mon
 
     pol = FeelWorldPolicy(tiny_config(), dataset_meta=SimpleNamespace(root=tmp_path, stats=None))
     torch.testing.assert_close(
-        pol.tool_step_scale, torch.tensor([scale.position_m, scale.yaw_rad, scale.gripper_mm]), rtol=1e-6, atol=0
+        pol.tool_step_scale,
+        torch.tensor([scale.position_m, scale.yaw_rad, scale.gripper_mm]),
+        rtol=1e-6,
+        atol=0,
     )
     seen = []
     real = latent_planner.plan
