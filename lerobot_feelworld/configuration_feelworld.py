@@ -17,7 +17,7 @@ from lerobot.optim import AdamWConfig
 from lerobot_feelworld import features as F
 from lerobot_feelworld import folded
 from lerobot_feelworld.goals import parse_schedule
-from lerobot_feelworld.planning.action_space import ACTION_SPACES
+from lerobot_feelworld.planning.action_space import ACTION_SPACES, ToolSettings
 from lerobot_feelworld.planning.costs import BEFORE_CONTACT, COSTS
 from lerobot_feelworld.planning.latent_planner import PlannerSettings
 from lerobot_feelworld.presets import PRESETS, Sizes
@@ -185,16 +185,18 @@ class FeelWorldConfig(PreTrainedConfig):
     # Tool space: sigma_0 and the per-step bound in units of the data's per-step change (the 90th
     # percentile of the training actions' moving steps, `step_stats`, kept with the checkpoint):
     # tool point (m), yaw (rad), gripper (mm).
-    tool_init_std: float = 0.5
-    tool_step_bound: float = 1.5
-    tool_sample_yaw: bool = False
+    # The defaults are `planning.action_space.ToolSettings`' (one place; the oracle's `Protocol`,
+    # plain data without torch, repeats them and a test holds the three equal).
+    tool_init_std: float = ToolSettings.init_std
+    tool_step_bound: float = ToolSettings.step_bound
+    tool_sample_yaw: bool = ToolSettings.sample_yaw
     # Tool space: floor of the refitted std of the displacement, in mm (below the USB socket's
     # 0.2 mm clearance), and of the gripper change, in mm.
-    tool_min_std_mm: float = 0.1
-    tool_min_std_gripper_mm: float = 0.2
+    tool_min_std_mm: float = ToolSettings.min_std_mm
+    tool_min_std_gripper_mm: float = ToolSettings.min_std_gripper_mm
     # Tool space: damped-least-squares iterations on all planned steps at once (from a first-order
     # guess; `benchmarks/bench_plan.py` measures their share of a replan).
-    tool_ik_iters: int = 2
+    tool_ik_iters: int = ToolSettings.ik_iters
     planner_cost: str = "contact_aware"  # Table III: "contact_aware", "visual_only", "naive"
     # w_tau and w_s of Eq. 15 (the paper gives no values). On z-scored latents the gated terms
     # charge a touching candidate its tactile distance to the goal and a candidate that does not

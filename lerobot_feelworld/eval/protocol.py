@@ -70,6 +70,8 @@ class Protocol:
     tool_scale: str = "auto"
     tool_min_scale_mm: float = 0.5
     planner_action_space: str = "tool"
+    # `planning.action_space.ToolSettings`' defaults, repeated here to keep this module free of
+    # torch (test_tool_settings_have_one_set_of_defaults holds them equal).
     tool_init_std: float = 0.5
     tool_step_bound: float = 1.5
     tool_sample_yaw: bool = False

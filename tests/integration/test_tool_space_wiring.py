@@ -147,3 +147,17 @@ def test_imagined_failures_are_recorded_from_the_twins_outcome(monkeypatch):
         torch.testing.assert_close(pred.failed, torch.tensor([[0.0, 1.0], [0.0, 0.0]]))
     finally:
         sim.close()
+
+
+def test_tool_settings_have_one_set_of_defaults():
+    """The policy config takes its tool_* defaults from ToolSettings; the oracle's Protocol (plain
+    data) and the twin_oracle config repeat them: all must agree."""
+    import lerobot_policy_feelworld
+
+    from lerobot_feelworld.eval.protocol import Protocol
+    from lerobot_feelworld.planning.action_space import ToolSettings
+
+    expected = ToolSettings()
+    assert ToolSettings.from_config(tiny_config()) == expected
+    assert ToolSettings.from_config(Protocol()) == expected
+    assert ToolSettings.from_config(lerobot_policy_feelworld.TwinOracleConfig()) == expected
