@@ -153,7 +153,6 @@ def test_tool_settings_have_one_set_of_defaults():
     """The policy config takes its tool_* defaults from ToolSettings; the oracle's Protocol (plain
     data) and the twin_oracle config repeat them: all must agree."""
     import lerobot_policy_feelworld
-
     from lerobot_feelworld.eval.protocol import Protocol
     from lerobot_feelworld.planning.action_space import ToolSettings
 
