@@ -55,7 +55,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--gates",
         action="store_true",
         help="report the quality gates before a closed loop: latent L1 below copying the last frame at "
-        f"every horizon 1-{E.GATE_HORIZONS[-1]} (added to --horizons), contact F1 >= {E.GATE_CONTACT_F1}, "
+        f"every horizon 1-{E.GATE_HORIZONS[-1]} (added to --horizons), contact change F1 above copying the last "
+        "contact's, "
         f"ranking Spearman >= {E.GATE_SPEARMAN} (from --ranking-report)",
     )
     p.add_argument(
@@ -174,14 +175,18 @@ def ranking_reports(args: argparse.Namespace, names: list[str]) -> dict[str, dic
     out: dict[str, dict] = {}
     for name, path in pairs:
         if name not in policy_of:
-            raise E.EvalInputError(f"--ranking-report {name}=...: no checkpoint named {name!r} (names: {names})")
+            raise E.EvalInputError(
+                f"--ranking-report {name}=...: no checkpoint named {name!r} (names: {names})"
+            )
         try:
             rep = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise E.EvalInputError(f"--ranking-report {path}: not a readable JSON report ({e})") from None
         made_for, policy = rep.get("policy_path"), policy_of[name]
         if made_for is not None and Path(made_for).resolve() != Path(policy).resolve():
-            raise E.EvalInputError(f"--ranking-report {path}: made for checkpoint {made_for}, not for {policy}")
+            raise E.EvalInputError(
+                f"--ranking-report {path}: made for checkpoint {made_for}, not for {policy}"
+            )
         out[name] = rep
     return out
 
@@ -257,7 +262,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         report["checkpoints"][name] = entry
         E.check_compatible(policy, feats, name, dataset)
         E.check_horizons(settings, policy.config.n_context, lengths, name)
-        if policy.world.model.dynamics.mode == "gated" and policy.config.ablation != "no_gate" and not has_labels:
+        if (
+            policy.world.model.dynamics.mode == "gated"
+            and policy.config.ablation != "no_gate"
+            and not has_labels
+        ):
             entry["error"] = (
                 "this contact-gated model gates its observed frames with contact labels, which the dataset lacks"
             )

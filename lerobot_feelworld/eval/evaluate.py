@@ -35,11 +35,11 @@ TRANSITION_WINDOW = 2
 DEFAULT_HORIZONS = (1, 5, 10, 20, 40, 80)
 # FVD clips: the first this many rollout steps of each window.
 FVD_CLIP = 16
-# Quality gates before any closed loop (`quality_gates`): held-out latent L1 below copying the
-# last context frame at every one of these horizons, one-step contact F1 and the ranking probe's
-# Spearman (model cost against the twin's true latent cost) at least these.
+# Quality gates before any closed loop (`quality_gates`), each beside its baseline: held-out
+# latent L1 below copying the last context frame at every one of these horizons, the one-step
+# contact change F1 above copying the last contact's (`contact_gate`), and the ranking probe's
+# Spearman (model cost against the twin's true latent cost) at least this.
 GATE_HORIZONS = tuple(range(1, 21))
-GATE_CONTACT_F1 = 0.95
 GATE_SPEARMAN = 0.6
 
 
@@ -418,6 +418,7 @@ def evaluate_checkpoint(
             **M.binary_classification(np.concatenate(true), np.concatenate(pred)),
             "onset_error_frames": M.transition_errors(true, pred, "onset"),
             "offset_error_frames": M.transition_errors(true, pred, "offset"),
+            **contact_baselines(episodes, pred, c),
         }
     if "slip" not in skipped:
         true = [e.slip[c:] for e in episodes]
@@ -480,6 +481,33 @@ def evaluate_checkpoint(
     return result
 
 
+def contact_baselines(episodes: list[Episode], pred: list[np.ndarray], c: int) -> dict[str, Any]:
+    """The one-step contact figures beside the baseline of copying the last contact.
+
+    `pred[i]` (T_i - C,) is the thresholded one-step prediction of frames C.. of episode i, each
+    from a window whose last frame (t - 1) carries the true contact c_{t-1}. Copy-last-contact
+    predicts c_t = c_{t-1}. Its plain F1 is high by construction (contact changes at one or two
+    frames per episode), so the figure that tells a contact head from a copy is the change F1
+    (`metrics.contact_change_f1`: predicted changes from c_{t-1} against true ones, at the exact
+    frame), where copying scores 0 wherever a change happens; onset (0 -> 1) and release (1 -> 0)
+    are also given apart."""
+    prev = np.concatenate([e.contact[c - 1 : -1] for e in episodes])
+    true = np.concatenate([e.contact[c:] for e in episodes])
+    model = np.concatenate(pred)
+    copy = M.binary_classification(true, prev)
+    out: dict[str, Any] = {
+        "copy_last_f1": copy["f1"],
+        "copy_last": copy,
+        "changes": int((true != prev).sum()),
+    }
+    for kind in M.CHANGE_KINDS:
+        ours = M.contact_change_f1(prev, true, model, kind)
+        base = M.contact_change_f1(prev, true, prev, kind)
+        out[f"{kind}_f1"], out[f"{kind}_copy_last_f1"] = ours["f1"], base["f1"]
+        out[kind] = ours
+    return out
+
+
 def _decode_view(vdec, visual: Tensor, v: int, n_views: int) -> Tensor:
     """visual (B, S, D) -> decoded images of view v (B, 3, H, W)."""
     per = visual.shape[1] // n_views
@@ -493,11 +521,37 @@ def _decode(vdec, visual: Tensor, n_views: int) -> Tensor:
     return torch.cat([_decode_view(vdec, visual, v, n_views) for v in range(n_views)])
 
 
+def contact_gate(result: dict[str, Any]) -> dict[str, Any]:
+    """Contact change F1 above copy-last-contact's, and the plain F1 not below copy-last's.
+
+    The second condition keeps a head that flips its contact at every frame from passing on one
+    lucky change: copying loses nothing outside the changes, so a head that beats it at the
+    changes and gives nothing back elsewhere holds both."""
+    con = result.get("contact") or {}
+    ours, base = con.get("change_f1"), con.get("change_copy_last_f1")
+    f1, f1_copy = con.get("f1"), con.get("copy_last_f1")
+    gate: dict[str, Any] = {
+        "pass": None,
+        "change_f1": ours,
+        "change_copy_last_f1": base,
+        "f1": f1,
+        "copy_last_f1": f1_copy,
+        "changes": con.get("changes"),
+    }
+    if not con:
+        gate["why"] = result.get("skipped", {}).get("contact", "not measured")
+    elif base is None or ours is None:
+        gate["why"] = "no contact change in the evaluated frames: nothing to tell a contact head from a copy"
+    else:
+        gate["pass"] = bool(ours > base and (f1 or 0.0) >= (f1_copy or 0.0))
+    return gate
+
+
 def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The three gates a checkpoint should pass before a closed loop, from one checkpoint's
-    `evaluate_checkpoint` result and, where given, its `feelworld-ranking-probe` report. Each gate
-    is True / False, or None where it was not measured (and why); the verdict is "pass" when all
-    three hold, "fail" when one fails, "incomplete" otherwise."""
+    """The gates a checkpoint should pass before a closed loop, from one checkpoint's
+    `evaluate_checkpoint` result and, where given, its `feelworld-ranking-probe` report, each with
+    its baseline beside it. Each gate is True / False, or None where it was not measured (and
+    why); the verdict is "pass" when all hold, "fail" when one fails, "incomplete" otherwise."""
     horizons = result.get("horizons", {})
     rows, missing = {}, []
     for h in GATE_HORIZONS:
@@ -514,18 +568,15 @@ def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None)
         "failed_at": failed,
         "not_measured_at": missing,
     }
-    f1 = result.get("contact", {}).get("f1")
-    contact = {
-        "pass": None if f1 is None else bool(f1 >= GATE_CONTACT_F1),
-        "f1": f1,
-        "threshold": GATE_CONTACT_F1,
-    }
-    if f1 is None:
-        contact["why"] = result.get("skipped", {}).get("contact", "not measured")
+    contact = contact_gate(result)
     rho = None
     if ranking is not None:
         rho = ((ranking.get("overall") or {}).get("spearman") or {}).get("mean")
-    rank = {"pass": None if rho is None else bool(rho >= GATE_SPEARMAN), "spearman": rho, "threshold": GATE_SPEARMAN}
+    rank = {
+        "pass": None if rho is None else bool(rho >= GATE_SPEARMAN),
+        "spearman": rho,
+        "threshold": GATE_SPEARMAN,
+    }
     if ranking is None:
         rank["why"] = "no --ranking-report given (feelworld-ranking-probe measures it in the twin)"
     elif rho is None:
@@ -533,7 +584,7 @@ def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None)
     else:
         rank["states"] = ranking.get("states")
         rank["task"] = ranking.get("task")
-    gates = {"latent_vs_copy_last": latent, "contact_f1": contact, "ranking_spearman": rank}
+    gates = {"latent_vs_copy_last": latent, "contact_change_f1": contact, "ranking_spearman": rank}
     passes = [g["pass"] for g in gates.values()]
     verdict = "fail" if False in passes else ("pass" if all(passes) else "incomplete")
     return {"verdict": verdict, **gates}

@@ -239,6 +239,39 @@ def transition_errors(
     }
 
 
+CHANGE_KINDS = ("change", "onset", "release")
+
+
+def contact_change_f1(
+    previous: Sequence[int] | np.ndarray,
+    true: Sequence[int] | np.ndarray,
+    pred: Sequence[int] | np.ndarray,
+    kind: str = "change",
+) -> dict:
+    """Classification of one-step contact *changes* (pure): per frame, whether contact differs
+    from the last observed frame's, true (`true` != `previous`) against predicted (`pred` !=
+    `previous`), scored as `binary_classification` on those events.
+
+    `previous` (T,) is the contact of the last context frame, which the model saw; `true` and
+    `pred` (T,) that of the frame it predicts. `kind`: "change" counts both directions,
+    "onset" only 0 -> 1 (frames with `previous` 0), "release" only 1 -> 0. Copying the last
+    contact (`pred = previous`) predicts no change, so its F1 is 0 wherever a change happens:
+    this is the figure a contact head must raise above that of copying, not the plain F1, which
+    copying already holds at about 1 - (changes / frames)."""
+    if kind not in CHANGE_KINDS:
+        raise ValueError(f"kind must be one of {CHANGE_KINDS}, got {kind!r}")
+    prev, t, p = (np.asarray(x, dtype=bool).ravel() for x in (previous, true, pred))
+    if not prev.shape == t.shape == p.shape:
+        raise ValueError(
+            f"previous, true and predicted contact differ in length: {prev.shape} / {t.shape} / {p.shape}"
+        )
+    true_event, pred_event = t != prev, p != prev
+    if kind != "change":
+        keep = ~prev if kind == "onset" else prev
+        true_event, pred_event = true_event & keep, pred_event & keep
+    return binary_classification(true_event, pred_event)
+
+
 def phase_masks(contact: np.ndarray, window: int) -> dict[str, np.ndarray]:
     """Per-frame phases of one episode from its true contact labels (T,).
 

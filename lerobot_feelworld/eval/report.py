@@ -31,17 +31,22 @@ def gates_section(gated: dict[str, dict]) -> list[str]:
     """The quality gates of `evaluate.quality_gates`, one row per checkpoint."""
     rows = []
     for n, g in gated.items():
-        lat, con, rank = g["latent_vs_copy_last"], g["contact_f1"], g["ranking_spearman"]
+        lat, con, rank = g["latent_vs_copy_last"], g["contact_change_f1"], g["ranking_spearman"]
         lat_note = (
             f"worse than copying at +{', +'.join(map(str, lat['failed_at']))}"
             if lat["failed_at"]
-            else (f"not measured at +{lat['not_measured_at'][0]}..." if lat["not_measured_at"] else "every horizon")
+            else (
+                f"not measured at +{lat['not_measured_at'][0]}..."
+                if lat["not_measured_at"]
+                else "every horizon"
+            )
         )
         rows.append(
             [
                 n,
                 f"{_gate(lat['pass'])} ({lat_note})",
-                f"{_gate(con['pass'])} ({_f(con['f1'], pct=True)} %)",
+                f"{_gate(con['pass'])} ({_f(con['change_f1'], pct=True)} vs {_f(con['change_copy_last_f1'], pct=True)} %; "
+                f"F1 {_f(con['f1'], pct=True)} vs {_f(con['copy_last_f1'], pct=True)} %)",
                 f"{_gate(rank['pass'])} ({_f(rank['spearman'])})",
                 g["verdict"],
             ]
@@ -54,14 +59,17 @@ def gates_section(gated: dict[str, dict]) -> list[str]:
             [
                 "model",
                 f"latent L1 < copy-last, +1..+{GATE_HORIZONS[-1]}",
-                f"contact F1 >= {100 * first['contact_f1']['threshold']:.0f} %",
+                "contact change F1 > copy-last's (model vs copy-last)",
                 f"ranking Spearman >= {first['ranking_spearman']['threshold']}",
                 "verdict",
             ],
             rows,
         ),
         "",
-        "Copy-last: the last context frame's latent taken as the prediction at every horizon. Ranking: "
+        "Copy-last: the last context frame's latent taken as the prediction at every horizon. Contact: the "
+        "one-step F1 of predicted contact changes (from the last observed contact) against the true ones, beside "
+        "copy-last-contact's (c_t = c_t-1: no change predicted, 0 wherever contact changes); the plain F1 must "
+        "not fall below copy-last's either. Ranking: "
         "`feelworld-ranking-probe`'s mean Spearman between the model's cost and the twin's true latent cost "
         "over CEM candidates. Per-horizon values are in report.json (`gates`).",
         "",
@@ -191,6 +199,43 @@ def markdown(report: dict[str, Any]) -> str:
         "same kind in its episode; episodes with none predicted count as missed (see report.json).",
         "",
     ]
+    rows = [
+        [
+            n,
+            _f(m.get("f1"), pct=True),
+            _f(m.get("copy_last_f1"), pct=True),
+            _f(m.get("change_f1"), pct=True),
+            _f(m.get("change_copy_last_f1"), pct=True),
+            _f(m.get("onset_f1"), pct=True),
+            _f(m.get("release_f1"), pct=True),
+            str(m.get("changes", "-")),
+        ]
+        for n, c in ok.items()
+        if (m := c["result"].get("contact")) is not None and "copy_last_f1" in m
+    ]
+    if rows:
+        lines += [
+            "### Contact beside copying the last contact",
+            "",
+            *_table(
+                [
+                    "model",
+                    "F1 (%)",
+                    "copy-last F1 (%)",
+                    "change F1 (%)",
+                    "copy-last change F1 (%)",
+                    "onset F1 (%)",
+                    "release F1 (%)",
+                    "true changes",
+                ],
+                rows,
+            ),  # fmt: skip
+            "",
+            "Copy-last-contact predicts c_t = c_t-1 (the last context frame's contact). Change F1: predicted "
+            "changes from c_t-1 (c_hat_t != c_t-1) against true ones (c_t != c_t-1), at the exact frame; onset: "
+            "0 -> 1 only, release: 1 -> 0 only. Copying predicts no change, so its change F1 is 0.",
+            "",
+        ]
 
     gated = {n: c["gates"] for n, c in ok.items() if "gates" in c}
     if gated:

@@ -418,7 +418,8 @@ def _horizons(model: dict, copy: dict) -> dict:
 
 def test_quality_gates_pass_fail_and_incomplete():
     hs = E.GATE_HORIZONS
-    good = {"horizons": _horizons({h: 0.1 for h in hs}, {h: 0.2 for h in hs}), "contact": {"f1": 0.96}}
+    contact = {"f1": 0.96, "copy_last_f1": 0.95, "change_f1": 0.4, "change_copy_last_f1": 0.0}
+    good = {"horizons": _horizons({h: 0.1 for h in hs}, {h: 0.2 for h in hs}), "contact": contact}
     ranking = {"overall": {"spearman": {"mean": 0.65}}, "states": 8, "task": "chip"}
     g = E.quality_gates(good, ranking)
     assert g["verdict"] == "pass" and g["ranking_spearman"]["states"] == 8
@@ -429,7 +430,8 @@ def test_quality_gates_pass_fail_and_incomplete():
     # Equal is not below.
     tie = {**good, "horizons": _horizons({h: 0.2 for h in hs}, {h: 0.2 for h in hs})}
     assert E.quality_gates(tie, ranking)["latent_vs_copy_last"]["pass"] is False
-    assert E.quality_gates({**good, "contact": {"f1": 0.949}}, ranking)["contact_f1"]["pass"] is False
+    copying = {**contact, "f1": 0.95, "change_f1": 0.0}  # a head that copies the last contact
+    assert E.quality_gates({**good, "contact": copying}, ranking)["contact_change_f1"]["pass"] is False
     assert E.quality_gates(good, {"overall": {"spearman": {"mean": 0.59}}})["verdict"] == "fail"
     # Not measured: no ranking report, horizons the episodes do not hold, no contact labels.
     g = E.quality_gates(good, None)
@@ -438,7 +440,7 @@ def test_quality_gates_pass_fail_and_incomplete():
              "skipped": {"contact": "no labels"}}  # fmt: skip
     g = E.quality_gates(short, ranking)
     assert g["latent_vs_copy_last"]["pass"] is None and g["latent_vs_copy_last"]["not_measured_at"] == list(range(10, 21))
-    assert g["contact_f1"]["pass"] is None and g["contact_f1"]["why"] == "no labels"
+    assert g["contact_change_f1"]["pass"] is None and g["contact_change_f1"]["why"] == "no labels"
 
 
 @pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
@@ -453,7 +455,8 @@ def test_eval_gates_copy_baseline_and_ranking_report(work, tmp_path):
     lat = gates["latent_vs_copy_last"]
     assert sorted(map(int, lat["horizons"])) == list(range(1, 10)) and lat["not_measured_at"] == list(range(10, 21))
     assert gates["ranking_spearman"]["spearman"] == 0.7 and gates["ranking_spearman"]["pass"] is True
-    assert gates["contact_f1"]["f1"] == res["contact"]["f1"]
+    assert gates["contact_change_f1"]["f1"] == res["contact"]["f1"]
+    assert gates["contact_change_f1"]["copy_last_f1"] == res["contact"]["copy_last_f1"]
     assert gates["verdict"] in ("fail", "incomplete")
     # The copy-last baseline, computed here from the encoded episodes: |z[t0 + C - 1] - z[t0 + C + h - 1]|.
     from lerobot.policies.factory import make_pre_post_processors
