@@ -41,6 +41,13 @@ FVD_CLIP = 16
 # Spearman (model cost against the twin's true latent cost) at least this.
 GATE_HORIZONS = tuple(range(1, 21))
 GATE_SPEARMAN = 0.6
+# Action sensitivity (ContactWorld's diagnostic): the model's latent error under counterfactual
+# actions (the last command held, another window's actions) at least this many times its error
+# under the true ones, and the spread of its predictions across the planner's candidates at
+# least this share of the true spread (the ranking probe's `spread_ratio`).
+GATE_ERROR_RATIO = 1.5
+GATE_SPREAD_RATIO = 0.5
+SENSITIVITY_HORIZON = 6  # steps of each counterfactual rollout: the planner's horizon H
 
 
 class EvalInputError(ValueError):
@@ -55,6 +62,9 @@ class Settings:
     stride: int = 1
     batch_size: int = 16
     device: str = "cpu"
+    # Rollout steps of the action-sensitivity pass (`action_sensitivity`), cut to what the
+    # episodes hold.
+    sensitivity_horizon: int = SENSITIVITY_HORIZON
 
 
 @dataclass
@@ -395,6 +405,13 @@ def evaluate_checkpoint(
                         clouds.update(_clouds(pred, ep, st[0], hs, c, policy, tdec))
 
     result: dict[str, Any] = {"skipped": skipped, "latent_data_range": data_range}
+    # Does the model follow the actions: its error under counterfactual actions.
+    sens = action_sensitivity(world, cache, episodes, c, settings)
+    if isinstance(sens, str):
+        skipped["action_sensitivity"] = sens
+    else:
+        result["action_sensitivity"] = sens
+
     # Fig. 4: every metric against the horizon
     result["horizons"] = {
         str(h): {n: col.mean(h, n) for n in col.names(h)}
@@ -508,6 +525,79 @@ def contact_baselines(episodes: list[Episode], pred: list[np.ndarray], c: int) -
     return out
 
 
+COUNTERFACTUALS = ("true", "hold", "mean_action", "shuffled")
+
+
+def counterfactual_plans(plan: Tensor, past: Tensor, partner_plan: Tensor) -> dict[str, Tensor]:
+    """The plans (B, H, A, normalised) a sensitivity rollout is fed instead of the true `plan`:
+    `hold`, the last executed command held over the horizon (no commanded motion: this arm's
+    actions are absolute targets, so "zero actions" in the sense of delta actions is this);
+    `mean_action`, the normalised zero (the dataset's mean command); `shuffled`, the actions of
+    another window (`partner_plan`)."""
+    return {
+        "true": plan,
+        "hold": past[:, -1:].expand_as(plan),
+        "mean_action": torch.zeros_like(plan),
+        "shuffled": partner_plan,
+    }
+
+
+@torch.no_grad()
+def action_sensitivity(
+    world, cache: dict[int, tuple[Frames, Tensor]], episodes: list[Episode], c: int, settings: Settings
+) -> dict[str, Any] | str:
+    """Does the model follow the actions? From ground-truth context windows, open-loop rollouts
+    of H = `settings.sensitivity_horizon` steps (cut to what the episodes hold) fed the true
+    actions and each `counterfactual_plans` one; for each, the visual latent L1 against the true
+    frames, averaged over the H steps and the windows. A model that extrapolates the context and
+    ignores the actions has the same error under all of them (ratios 1).
+
+    The shuffled plan of window i is that of window (i + n // 2) mod n in episode order: half the
+    evaluated windows away, another episode where there are several (neighbouring windows of one
+    episode hold nearly the same actions). Returns the errors, their ratios to the true one and
+    `ratio` = min(hold, shuffled) / true (the gate's figure), or why it was not measured."""
+    longest = max(ep.length for ep in episodes)
+    h = min(settings.sensitivity_horizon, longest - c)
+    if h < 1:
+        return f"no episode holds n_context + 1 = {c + 1} frames"
+    if c < 2:
+        return "n_context 1 has no executed action to hold"
+    items = [(ep.index, t0) for ep in episodes for t0 in range(0, ep.length - c - h + 1, settings.stride)]
+    if len(items) < 2:
+        return f"one window of {c + h} frames: nothing to shuffle its actions with"
+    plans = torch.stack([cache[e][1][0, t0 + c - 1 : t0 + c - 1 + h] for e, t0 in items])  # (n, H, A)
+    n = len(items)
+    partner = [(i + n // 2) % n for i in range(n)]
+    err = {k: 0.0 for k in COUNTERFACTUALS}
+    i = 0
+    for ep in episodes:
+        frames, actions = cache[ep.index]
+        starts = [t0 for e, t0 in items if e == ep.index]
+        for b in range(0, len(starts), settings.batch_size):
+            st = starts[b : b + settings.batch_size]
+            ctx, past, plan = windows(frames, actions, st, c, h)
+            tgt = torch.tensor(st)[:, None] + c + torch.arange(h)[None]  # (B, H) frames predicted
+            true_v = frames.visual[0][tgt]  # (B, H, S, D)
+            partner_plan = plans[[partner[i + j] for j in range(len(st))]].to(plan)
+            for name, p in counterfactual_plans(plan, past, partner_plan).items():
+                pred = world.rollout(ctx, past, p)
+                err[name] += float((pred.visual.float() - true_v).abs().mean(dim=(1, 2, 3)).sum())
+            i += len(st)
+    err = {k: v / n for k, v in err.items()}
+    true = err["true"]
+
+    def ratio(x: float) -> float:
+        return x / true if true > 0 else float("inf")
+
+    return {
+        "horizon": h,
+        "windows": n,
+        "latent_l1": err,
+        "ratio_to_true": {k: ratio(v) for k, v in err.items() if k != "true"},
+        "ratio": ratio(min(err["hold"], err["shuffled"])),
+    }
+
+
 def _decode_view(vdec, visual: Tensor, v: int, n_views: int) -> Tensor:
     """visual (B, S, D) -> decoded images of view v (B, 3, H, W)."""
     per = visual.shape[1] // n_views
@@ -544,6 +634,49 @@ def contact_gate(result: dict[str, Any]) -> dict[str, Any]:
         gate["why"] = "no contact change in the evaluated frames: nothing to tell a contact head from a copy"
     else:
         gate["pass"] = bool(ours > base and (f1 or 0.0) >= (f1_copy or 0.0))
+    return gate
+
+
+def sensitivity_gate(result: dict[str, Any], ranking: dict[str, Any] | None) -> dict[str, Any]:
+    """The model's error under the last command held or another window's actions at least
+    `GATE_ERROR_RATIO` times its error under the true actions (`action_sensitivity`, on the
+    evaluated episodes), and its predictions' spread across the planner's candidates at least
+    `GATE_SPREAD_RATIO` of the twin's true spread (the ranking probe's mean `spread_ratio`).
+    Fails if either part fails; not measured if either part is missing and none fails."""
+    sens = result.get("action_sensitivity")
+    spread = None
+    if ranking is not None:
+        spread = ((ranking.get("overall") or {}).get("spread_ratio") or {}).get("mean")
+    error_ratio = None if sens is None else sens["ratio"]
+    parts = {
+        "error": None if error_ratio is None else bool(error_ratio >= GATE_ERROR_RATIO),
+        "spread": None if spread is None else bool(spread >= GATE_SPREAD_RATIO),
+    }
+    gate: dict[str, Any] = {
+        "pass": False if False in parts.values() else (None if None in parts.values() else True),
+        "parts": parts,
+        "error_ratio": error_ratio,
+        "error_threshold": GATE_ERROR_RATIO,
+        "latent_l1": None if sens is None else sens["latent_l1"],
+        "horizon": None if sens is None else sens["horizon"],
+        "spread_ratio": spread,
+        "spread_threshold": GATE_SPREAD_RATIO,
+    }
+    why = []
+    if sens is None:
+        why.append(
+            result.get("skipped", {}).get(
+                "action_sensitivity", "the errors under other actions were not measured"
+            )
+        )
+    if spread is None:
+        why.append(
+            "no --ranking-report given (feelworld-ranking-probe measures the spread in the twin)"
+            if ranking is None
+            else "the ranking report has no spread_ratio (made by an older probe)"
+        )
+    if why:
+        gate["why"] = "; ".join(why)
     return gate
 
 
@@ -584,7 +717,12 @@ def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None)
     else:
         rank["states"] = ranking.get("states")
         rank["task"] = ranking.get("task")
-    gates = {"latent_vs_copy_last": latent, "contact_change_f1": contact, "ranking_spearman": rank}
+    gates = {
+        "latent_vs_copy_last": latent,
+        "contact_change_f1": contact,
+        "ranking_spearman": rank,
+        "action_sensitivity": sensitivity_gate(result, ranking),
+    }
     passes = [g["pass"] for g in gates.values()]
     verdict = "fail" if False in passes else ("pass" if all(passes) else "incomplete")
     return {"verdict": verdict, **gates}

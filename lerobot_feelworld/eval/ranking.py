@@ -49,6 +49,12 @@ def top_k_overlap(a: np.ndarray, b: np.ndarray, k: int) -> float:
     return len(set(np.argsort(a, kind="stable")[:k]) & set(np.argsort(b, kind="stable")[:k])) / k
 
 
+def candidate_spread(visual: Tensor) -> float:
+    """How far apart candidates' visual latents are: the std across candidates (N, H, S, D) ->
+    over the N axis, averaged over steps, tokens and channels."""
+    return float(visual.float().std(dim=0, unbiased=False).mean())
+
+
 def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
     """Candidates (1, n, H, A) as the CEM's first iteration draws them, and the context: in the
     policy's own action space (`policy.search_space`: tool or joint, its mu_0, sigma_0, bounds
@@ -78,6 +84,13 @@ def probe_state(
     true_cost, true_parts = twin.cost(truth_pred, 1, goal, settings)
     m, t = model_cost[0].numpy(), true_cost[0].numpy()
     row = {"spearman": spearman(m, t), "top_k_overlap": top_k_overlap(m, t, k)}
+    # Action sensitivity: do the model's predictions differ across candidates as much as the
+    # twin's true frames do? A model that ignores the actions predicts one future for all.
+    row["predicted_spread"] = candidate_spread(pred.visual)
+    row["true_spread"] = candidate_spread(truth_pred.visual)
+    row["spread_ratio"] = (
+        row["predicted_spread"] / row["true_spread"] if row["true_spread"] > 0 else float("nan")
+    )
     if goal_state is not None:
         progress, _ = planning_cost(
             truth_pred.privileged[None].unsqueeze(-2), goal_state.view(1, -1), mode="visual_only"
@@ -214,6 +227,9 @@ def run(
                 "true_vs_progress",
                 "true_visual_vs_progress",
                 "model_vs_progress",
+                "predicted_spread",
+                "true_spread",
+                "spread_ratio",
             )
         },
         "per_state": rows,
