@@ -46,6 +46,7 @@ IMAGINED_PROPRIO = ("action", "hold")
 CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 CEM_RETURNS = ("best", "mean")
 CEM_STD_UNITS = ("normalised", "step")
+MAX_DELTA_SOURCES = ("data", "robot", "none")
 
 
 @PreTrainedConfig.register_subclass("feelworld")
@@ -233,11 +234,17 @@ class FeelWorldConfig(PreTrainedConfig):
     action_low: list[float] | None = None
     action_high: list[float] | None = None
     # Largest change of each action dimension from one control step to the next, in the
-    # dataset's units (None = unbounded). Candidates are clipped step by step, from the last
-    # executed action (the current state before the first). The default is the bound the
-    # Imeta-Y1 robot and its twin enforce (`features.IMETA_Y1_MAX_STEP_DELTA`; for a 14-D
-    # two-arm action, the same per arm), so that what is executed equals what was planned.
-    action_max_delta: list[float] | None = field(default_factory=lambda: list(F.IMETA_Y1_MAX_STEP_DELTA))
+    # dataset's units. Candidates are clipped step by step, from the last executed action (the
+    # current state before the first). Given, it is used as it is; None = `action_max_delta_source`.
+    action_max_delta: list[float] | None = None
+    # Where the bound comes from when `action_max_delta` is not given: "data" = from the training
+    # dataset, stored with the checkpoint (buffer `data_step_bound`: 2 x the 99th percentile of
+    # |a[t+1] - a[t]| per dimension, within 10-100% of the robot's bound; `step_stats.
+    # action_step_bound`), so that a plan never asks for a step the demonstrations never took and
+    # the robot never clips it; the robot's bound where the policy has no dataset statistics;
+    # "robot" = the bound the Imeta-Y1 robot and its twin enforce (`features.
+    # IMETA_Y1_MAX_STEP_DELTA`, per arm for a 14-D two-arm action); "none" = unbounded.
+    action_max_delta_source: str = "data"
     # Goal of planning, stored with the checkpoint by `set_goal` (see `goals.py`): frame
     # `goal_frame` (-1 = the last) of episode `goal_episode` of the goal dataset. `goal_episode`
     # None = chosen (`goals.choose_goal_episode`): the first successful episode when the dataset
@@ -350,9 +357,18 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(
                 f"cem_init_std_unit must be one of {CEM_STD_UNITS}, got {self.cem_init_std_unit!r}"
             )
-        if self.cem_init_std_unit == "step" and self.action_max_delta is None:
+        if self.action_max_delta_source not in MAX_DELTA_SOURCES:
             raise ValueError(
-                "cem_init_std_unit='step' needs action_max_delta (the per-step bound it is a unit of)"
+                f"action_max_delta_source must be one of {MAX_DELTA_SOURCES}, got {self.action_max_delta_source!r}"
+            )
+        if (
+            self.cem_init_std_unit == "step"
+            and self.action_max_delta is None
+            and self.action_max_delta_source == "none"
+        ):
+            raise ValueError(
+                "cem_init_std_unit='step' needs a per-step bound (the unit): give action_max_delta or an "
+                "action_max_delta_source other than 'none'"
             )
         if self.tactile_before_contact not in BEFORE_CONTACT:
             raise ValueError(
@@ -391,12 +407,22 @@ class FeelWorldConfig(PreTrainedConfig):
             )
 
     # Resolved sizes (preset values unless overridden), one name each: the config field's.
-    def step_bound(self, action_dim: int) -> list[float] | None:
-        """`action_max_delta` for an action of `action_dim` values (None = unbounded); the
-        Imeta-Y1 default applies to each arm of a 14-D two-arm action."""
+    def step_bound(self, action_dim: int, data_bound: list[float] | None = None) -> list[float] | None:
+        """The per-step bound for an action of `action_dim` values (None = unbounded): the given
+        `action_max_delta` (the Imeta-Y1's bound applies to each arm of a 14-D two-arm action),
+        else by `action_max_delta_source`, with `data_bound` the training data's (None where the
+        policy has none: the robot's bound then)."""
         d = self.action_max_delta
-        if d is None or len(d) == action_dim:
-            return None if d is None else list(d)
+        if d is None:
+            source = self.action_max_delta_source
+            if source == "data" and data_bound is not None:
+                return list(data_bound)
+            if source == "none":
+                return None
+            robot = F.robot_step_bound(action_dim)
+            return None if robot is None else list(robot)
+        if len(d) == action_dim:
+            return list(d)
         if action_dim == 2 * len(d) and tuple(d) == F.IMETA_Y1_MAX_STEP_DELTA:
             return list(d) * 2
         raise ValueError(

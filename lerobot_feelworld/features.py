@@ -86,6 +86,14 @@ IMETA_Y1_ACTION_HIGH: tuple[float, ...] = (3.0, 0.2, 4.1, 1.7, 2.0, 3.0, 80.0)
 # that what is executed equals what was planned.
 IMETA_Y1_MAX_STEP_DELTA: tuple[float, ...] = (0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 16.0)
 
+
+def robot_step_bound(action_dim: int) -> tuple[float, ...] | None:
+    """`IMETA_Y1_MAX_STEP_DELTA` for an action of `action_dim` values (per arm of a two-arm
+    action), None for any other width."""
+    n = len(IMETA_Y1_MAX_STEP_DELTA)
+    return IMETA_Y1_MAX_STEP_DELTA * (action_dim // n) if action_dim and action_dim % n == 0 else None
+
+
 # Floor of every normalisation std of the state and the action, as a fraction of the joint's (or
 # the gripper's) range: a joint the demonstrations never move (joint 5: std 4e-6 rad) would
 # otherwise put any other command tens of sigma away (LeRobot divides by std + 1e-8).
@@ -97,7 +105,10 @@ def std_floor(dim: int) -> tuple[float, ...] | None:
     for any other width."""
     if dim % STATE_DIM:
         return None
-    span = [STD_FLOOR_FRACTION * (hi - lo) for lo, hi in zip(IMETA_Y1_ACTION_LOW, IMETA_Y1_ACTION_HIGH, strict=True)]
+    span = [
+        STD_FLOOR_FRACTION * (hi - lo)
+        for lo, hi in zip(IMETA_Y1_ACTION_LOW, IMETA_Y1_ACTION_HIGH, strict=True)
+    ]
     return tuple(span * (dim // STATE_DIM))
 
 
@@ -121,7 +132,10 @@ def floor_stats(stats: Mapping | None) -> dict | None:
         if floor is None:
             continue
         floored = np.maximum(value, np.asarray(floor))
-        out[key] = {**entry, "std": torch.as_tensor(floored, dtype=std.dtype) if as_tensor else floored.astype(value.dtype)}
+        out[key] = {
+            **entry,
+            "std": torch.as_tensor(floored, dtype=std.dtype) if as_tensor else floored.astype(value.dtype),
+        }
     return out
 
 

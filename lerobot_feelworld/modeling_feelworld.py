@@ -77,18 +77,30 @@ class FeelWorldPolicy(PreTrainedPolicy):
             if dataset_meta is not None and dataset_stats is dataset_meta.stats:
                 self._contract_dataset_stats(dataset_meta, state_dim)
             self._set_stats(F.floor_stats(folded.contract_stats(dataset_stats, state_dim)))
-        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None and action_dim == 7:
-            from lerobot_feelworld.step_stats import dataset_tool_step_scale
-
-            scale = dataset_tool_step_scale(dataset_meta.root)
-            if scale is not None:
-                self.tool_step_scale.copy_(torch.tensor([scale.position_m, scale.yaw_rad, scale.gripper_mm]))
+        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
+            self._measure_steps(Path(dataset_meta.root))
         if dataset_meta is not None and F.VISUAL_LATENT_KEY in config.input_features:
             self.check_latent_cache(Path(dataset_meta.root))
         self.latent_windows = None  # in_memory_latents: the cache's training windows
         if config.in_memory_latents and dataset_meta is not None:
             self.latent_windows = self._load_latent_windows(dataset_meta, dataset_stats)
         self.reset()
+
+    def _measure_steps(self, root: Path) -> None:
+        """The training dataset's per-step statistics (`step_stats`) into `tool_step_scale` and
+        `data_step_bound`, where its action is an Imeta-Y1 layout of this policy's width."""
+        from lerobot_feelworld.step_stats import dataset_step_statistics
+
+        if F.robot_step_bound(self.action_mean.shape[0]) is None:
+            return
+        stats = dataset_step_statistics(root)
+        if stats is None:
+            return
+        if stats.tool_scale is not None and self.action_mean.shape[0] == F.ACTION_DIM:
+            scale = stats.tool_scale
+            self.tool_step_scale.copy_(torch.tensor([scale.position_m, scale.yaw_rad, scale.gripper_mm]))
+        if stats.bound is not None and stats.bound.shape == self.data_step_bound.shape:
+            self.data_step_bound.copy_(torch.as_tensor(stats.bound, dtype=self.data_step_bound.dtype))
 
     @staticmethod
     def _contract_dataset_stats(dataset_meta, state_dim: int) -> None:
@@ -200,6 +212,9 @@ class FeelWorldPolicy(PreTrainedPolicy):
         # (mm) (`step_stats`): the tool-space planner's unit. Zeros: not known (the defaults of
         # `action_space.ToolStepScale`).
         self.register_buffer("tool_step_scale", torch.zeros(3))
+        # The training data's per-step bound of the commands (A,), dataset units (`step_stats.
+        # action_step_bound`; `action_max_delta_source='data'`). Zeros: not known (the robot's).
+        self.register_buffer("data_step_bound", torch.zeros(action_dim))
         # An untouched pad's tactile latent (M, d_tau), the mean over the training frames without
         # contact (`tactile_before_contact='free_pad'`), and how many frames it averages (0: none).
         self.register_buffer("free_pad_tactile", torch.zeros(max(len(self.sensors), 1), self.config.sizes.tactile_dim))
@@ -334,6 +349,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.last_plan: CEMResult | None = None
         self.goal.restart()
         self._observed = self._observed_at_plan = 0  # observations this episode, and at the last replan
+        self._commands = self._bound_hits = 0  # commands this episode, and those at the per-step bound
         if self.config.plan_trace_path is not None:
             if getattr(self, "_plan_trace", None) is None:
                 from lerobot_feelworld.plan_trace import PlanTrace
@@ -366,7 +382,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
     # The dataset's action range may be unbounded (inf) where no statistics were given.
     _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")
     # Buffers that checkpoints written before them lack; loading one keeps the default and logs it.
-    _OPTIONAL_BUFFERS = ("tool_step_scale", "free_pad_tactile", "free_pad_frames")
+    _OPTIONAL_BUFFERS = ("tool_step_scale", "data_step_bound", "free_pad_tactile", "free_pad_frames")
 
     @classmethod
     def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
@@ -542,7 +558,8 @@ class FeelWorldPolicy(PreTrainedPolicy):
     @property
     def max_delta(self) -> Tensor | None:
         """`action_max_delta` (dataset units) in normalised units, (A,), or None."""
-        bound = self.config.step_bound(self.action_std.shape[0])
+        data = self.data_step_bound.tolist() if bool((self.data_step_bound > 0).all()) else None
+        bound = self.config.step_bound(self.action_std.shape[0], data)
         if bound is None:
             return None
         d = torch.tensor(bound, dtype=self.action_std.dtype, device=self.action_std.device)
@@ -734,5 +751,28 @@ class FeelWorldPolicy(PreTrainedPolicy):
         else:
             self.observe(batch)
         action = self._action_queue.popleft()
+        self._count_bound(action)
         self.history.add_action(action)
         return action
+
+    def _count_bound(self, action: Tensor) -> None:
+        """Count the executed commands whose change from the last one sits at the per-step bound
+        on some dimension (the bound clipped the plan there), and warn when it first happens in an
+        episode and at every doubling, saying how often."""
+        last, bound = self.history.last_action, self.max_delta
+        self._commands += 1
+        if last is None or bound is None:
+            return
+        at_bound = (action - last).abs() >= bound * (1 - 1e-4)
+        if not bool(at_bound.any()):
+            return
+        self._bound_hits += 1
+        if self._bound_hits & (self._bound_hits - 1) == 0:  # 1, 2, 4, 8, ...
+            dims = at_bound.any(dim=0).nonzero().flatten().tolist()
+            logger.warning(
+                "the per-step bound clipped %d of the %d commands of this episode so far (dimensions %s; "
+                "bound %s in the dataset's units, %s): set --policy.action_max_delta to change it",
+                self._bound_hits, self._commands, dims,
+                [round(float(x), 4) for x in bound * self.action_std],
+                "given" if self.config.action_max_delta is not None else f"source {self.config.action_max_delta_source!r}",
+            )  # fmt: skip

@@ -8,11 +8,17 @@ in rad, the gripper opening in mm), through the arm's forward kinematics: |delta
 the quantile over every step would be 0 for the gripper). Fallbacks (`planning.action_space.
 ToolStepScale`'s defaults) where the data never changes a quantity (the expert never yaws within
 an episode).
+
+The same file gives the default per-step bound of the commands (`action_step_bound`): a high
+quantile of |a_{t+1} - a_t| per action dimension over every step of the data, times a margin,
+capped at the robot's own bound (`features.IMETA_Y1_MAX_STEP_DELTA`) and floored at a fraction of
+it (a joint the data never moves may still move a little under a tool-space plan).
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +33,33 @@ logger = logging.getLogger(__name__)
 QUANTILE = 0.9
 # A step "changes" a quantity above these (m, rad, mm): below is the recorder's noise.
 MOVING = (2e-4, 2e-3, 0.05)
+
+
+# `action_step_bound`'s defaults: the quantile of |a_{t+1} - a_t| over every step, its margin, and
+# its floor as a fraction of the robot's bound.
+BOUND_QUANTILE = 0.99
+BOUND_MARGIN = 2.0
+BOUND_FLOOR = 0.1
+
+
+def action_step_bound(
+    episodes: list[np.ndarray], quantile: float = BOUND_QUANTILE, margin: float = BOUND_MARGIN
+) -> np.ndarray:
+    """The per-step bound (A,) of the commands in `episodes`, each (T, A): `margin` times the
+    `quantile` of |a_{t+1} - a_t| over every step, per dimension, within [BOUND_FLOOR x the
+    robot's bound, the robot's bound] for an Imeta-Y1 layout (one arm or two)."""
+    steps = [np.abs(np.diff(np.asarray(a, dtype=np.float64), axis=0)) for a in episodes if len(a) > 1]
+    if not steps:
+        raise ValueError("a per-step bound needs at least one episode of two or more frames")
+    width = {s.shape[1] for s in steps}
+    if len(width) != 1:
+        raise ValueError(f"every episode's actions need the same width, got widths {sorted(width)}")
+    bound = margin * np.quantile(np.concatenate(steps), quantile, axis=0)
+    robot = F.robot_step_bound(bound.shape[0])
+    if robot is not None:
+        robot = np.asarray(robot)
+        bound = np.clip(bound, BOUND_FLOOR * robot, robot)
+    return bound
 
 
 def _yaw(rot: np.ndarray) -> np.ndarray:
@@ -86,21 +119,39 @@ def dataset_episode_actions(root: str | Path) -> list[np.ndarray]:
     ]
 
 
-def dataset_tool_step_scale(root: str | Path) -> ToolStepScale | None:
-    """`tool_step_scale` of the dataset at `root`; None (logged) when its actions are not the
-    Imeta-Y1's 7 values or it cannot be read."""
+@dataclass(frozen=True)
+class StepStatistics:
+    """What a policy stores of its training dataset's per-step change: the tool space's unit
+    (None where the action is not the Imeta-Y1's 7 values) and the commands' per-step bound (A,)
+    (None where it is not an Imeta-Y1 layout)."""
+
+    tool_scale: ToolStepScale | None
+    bound: np.ndarray | None
+
+
+def dataset_step_statistics(root: str | Path) -> StepStatistics | None:
+    """`tool_step_scale` and `action_step_bound` of the dataset at `root`, read once and logged;
+    None (logged) when it cannot be read."""
     try:
         episodes = dataset_episode_actions(root)
     except (FileNotFoundError, KeyError, ValueError, OSError) as err:
         logger.warning("no per-step statistics from the dataset at %s: %s", root, err)
         return None
-    if not episodes or episodes[0].shape[1] != kinematics.N_JOINTS + 1:
+    width = episodes[0].shape[1] if episodes else 0
+    scale = tool_step_scale(episodes) if width == kinematics.N_JOINTS + 1 else None
+    bound = action_step_bound(episodes) if width and F.robot_step_bound(width) is not None else None
+    if scale is None:
         logger.info("no tool step statistics: the dataset's action is not the Imeta-Y1's 7 values")
-        return None
-    scale = tool_step_scale(episodes)
-    logger.info(
-        "per-step change of the dataset's actions (%d episodes, %.0fth percentile of moving steps): tool "
-        "%.1f mm, yaw %.3f rad, gripper %.2f mm",
-        len(episodes), 100 * QUANTILE, 1000 * scale.position_m, scale.yaw_rad, scale.gripper_mm,
-    )  # fmt: skip
-    return scale
+    else:
+        logger.info(
+            "per-step change of the dataset's actions (%d episodes, %.0fth percentile of moving steps): tool "
+            "%.1f mm, yaw %.3f rad, gripper %.2f mm",
+            len(episodes), 100 * QUANTILE, 1000 * scale.position_m, scale.yaw_rad, scale.gripper_mm,
+        )  # fmt: skip
+    if bound is not None:
+        logger.info(
+            "per-step bound of the commands from the dataset (%.1f x the %.0fth percentile of |a[t+1] - a[t]|, "
+            "within %.0f-100%% of the robot's): %s",
+            BOUND_MARGIN, 100 * BOUND_QUANTILE, 100 * BOUND_FLOOR, np.round(bound, 4).tolist(),
+        )  # fmt: skip
+    return StepStatistics(scale, bound)

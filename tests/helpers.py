@@ -39,8 +39,9 @@ def tiny_config(**overrides) -> FeelWorldConfig:
         cem_iterations=2,
         cem_horizon=3,
         # The helpers' synthetic statistics are not the robot's units: plans here are unbounded
-        # unless a test sets the bound (the default, the Imeta-Y1's, is tested on its own).
-        action_max_delta=None,
+        # unless a test sets the bound (the defaults, from the data or the Imeta-Y1's, are tested
+        # on their own).
+        action_max_delta_source="none",
         input_features=inputs,
         output_features=outputs,
     )

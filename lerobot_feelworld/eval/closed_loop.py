@@ -60,7 +60,6 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from lerobot_feelworld import features as F
 from lerobot_feelworld.cli_common import parse_bool
 from lerobot_feelworld.presets import PRESETS
 
@@ -484,7 +483,6 @@ class Pipeline:
                 *argv, "--policy.cost=latent", f"--policy.checkpoint={self.ckpt(ablation)}",
                 f"--policy.image_size={r.image_size}",
             ]  # fmt: skip
-        delta = json.dumps(list(F.IMETA_Y1_MAX_STEP_DELTA))
         if r.goal == "expert" and planner != "contact_aware_demo":
             goal = ["--env.goal_from_expert=true"]  # no dataset goal: a missing env goal fails loudly
             if r.goal_schedule != "final":
@@ -500,7 +498,7 @@ class Pipeline:
             f"--policy.cem_samples={r.cem_samples}", f"--policy.cem_iterations={r.cem_iterations}",
             f"--policy.cem_elites={r.cem_elites}", f"--policy.cem_horizon={r.cem_horizon}",
             f"--policy.goal_schedule={r.goal_schedule}", f"--policy.goal_budget={r.goal_budget}",
-            f"--policy.action_max_delta={delta}", f"--policy.plan_trace_path={tmp / 'plan_trace.jsonl'}",
+            f"--policy.plan_trace_path={tmp / 'plan_trace.jsonl'}",
         ]  # fmt: skip
 
     def report(self) -> None:

@@ -291,7 +291,8 @@ def test_one_bound_everywhere():
     from lerobot_feelworld.sim.config import ImetaY1SimEnvConfig, gym_id
     from lerobot_feelworld.sim.env import ImetaY1SimEnv
 
-    assert FeelWorldConfig().action_max_delta == list(F.IMETA_Y1_MAX_STEP_DELTA)
+    # the policy's bound without data statistics is the robot's (with them, the data's: within it)
+    assert FeelWorldConfig().step_bound(7) == list(F.IMETA_Y1_MAX_STEP_DELTA)
     assert ImetaY1SimEnvConfig().max_step_delta == list(F.IMETA_Y1_MAX_STEP_DELTA)
     for env in (
         ImetaY1SimEnv(image_height=32, image_width=32, taxels=(4, 4)),
@@ -314,9 +315,16 @@ def test_a_two_arm_action_takes_the_bound_per_arm_and_a_wrong_length_is_refused(
 
     cfg = FeelWorldConfig()
     assert cfg.step_bound(14) == list(F.IMETA_Y1_MAX_STEP_DELTA) * 2
+    assert cfg.step_bound(6) is None  # not an Imeta-Y1 width: no robot bound to fall back on
     with pytest.raises(ValueError, match="action_max_delta needs 6 values"):
-        cfg.step_bound(6)
-    assert FeelWorldConfig(action_max_delta=None).step_bound(7) is None
+        FeelWorldConfig(action_max_delta=list(F.IMETA_Y1_MAX_STEP_DELTA)).step_bound(6)
+    assert FeelWorldConfig(action_max_delta=list(F.IMETA_Y1_MAX_STEP_DELTA)).step_bound(14) == cfg.step_bound(14)
+    assert FeelWorldConfig(action_max_delta_source="none").step_bound(7) is None
+    assert FeelWorldConfig(action_max_delta_source="robot").step_bound(7, [0.1] * 7) == list(F.IMETA_Y1_MAX_STEP_DELTA)
+    assert FeelWorldConfig().step_bound(7, [0.1] * 7) == [0.1] * 7
+    assert FeelWorldConfig(action_max_delta=[0.2] * 7).step_bound(7, [0.1] * 7) == [0.2] * 7
+    with pytest.raises(ValueError, match="action_max_delta_source must be one of"):
+        FeelWorldConfig(action_max_delta_source="dataset")
 
 
 def test_one_default_image_size_and_camera_set():

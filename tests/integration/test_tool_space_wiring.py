@@ -14,7 +14,7 @@ from lerobot_feelworld import kinematics as K
 from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.planning.action_space import ToolSpace
 from lerobot_feelworld.sim.core import READY_Q
-from lerobot_feelworld.step_stats import dataset_tool_step_scale, tool_step_scale
+from lerobot_feelworld.step_stats import dataset_step_statistics, tool_step_scale
 
 from helpers import observation, tiny_config, tiny_policy, training_batch
 
@@ -61,7 +61,7 @@ def test_the_training_datasets_step_reaches_the_policys_tool_space(tmp_path, mon
         ),  # fmt: skip
         tmp_path / "data" / "chunk-000" / "file-000.parquet",
     )
-    scale = dataset_tool_step_scale(tmp_path)
+    scale = dataset_step_statistics(tmp_path).tool_scale
     expected = tool_step_scale(eps)
     assert scale == expected and 0.006 < scale.position_m <= 0.008 + 1e-6
     torch.manual_seed(0)
