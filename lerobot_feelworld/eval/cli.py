@@ -55,9 +55,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--gates",
         action="store_true",
         help="report the quality gates before a closed loop: latent L1 below copying the last frame at "
-        f"every horizon 1-{E.GATE_HORIZONS[-1]} (added to --horizons), contact change F1 above copying the last "
+        "every horizon 1..--gate-horizon (added to --horizons), contact change F1 above copying the last "
         "contact's, "
         f"ranking Spearman >= {E.GATE_SPEARMAN} (from --ranking-report)",
+    )
+    p.add_argument(
+        "--gate-horizon",
+        type=int,
+        default=E.GATE_HORIZON,
+        help="the latent gate holds at every horizon 1..this (default: the paper's planning horizon H)",
     )
     p.add_argument(
         "--ranking-report",
@@ -70,8 +76,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     check_dataset_args(p, args)
     if args.names and len(args.names) != len(args.policy_path):
         p.error(f"--names has {len(args.names)} entries for {len(args.policy_path)} checkpoints")
-    if args.stride < 1 or args.batch_size < 1:
-        p.error("--stride and --batch-size must be >= 1")
+    if args.stride < 1 or args.batch_size < 1 or args.gate_horizon < 1:
+        p.error("--stride, --batch-size and --gate-horizon must be >= 1")
     return args
 
 
@@ -208,7 +214,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     horizons = set(args.horizons)
     if args.gates:  # the gate's horizons that the episodes hold (the rest are reported as not measured)
         fits = max(lengths.values()) - max(p.config.n_context for _, p, _, _ in policies)
-        horizons |= {h for h in E.GATE_HORIZONS if h <= fits}
+        horizons |= {h for h in range(1, args.gate_horizon + 1) if h <= fits}
     settings = E.Settings(
         horizons=tuple(sorted(horizons)),
         table_horizon=args.table_horizon,
@@ -305,7 +311,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         results[name] = res
         report["checkpoints"][name]["result"] = res
         if args.gates:
-            gates = E.quality_gates(res, rankings.get(name))
+            gates = E.quality_gates(res, rankings.get(name), args.gate_horizon)
             report["checkpoints"][name]["gates"] = gates
             logger.info("%s: quality gates %s", name, gates["verdict"])
     report["figures"] = figures(results, runnable, args)

@@ -39,7 +39,9 @@ FVD_CLIP = 16
 # latent L1 below copying the last context frame at every one of these horizons, the one-step
 # contact change F1 above copying the last contact's (`contact_gate`), and the ranking probe's
 # Spearman (model cost against the twin's true latent cost) at least this.
-GATE_HORIZONS = tuple(range(1, 21))
+# The latent gate's horizons are 1..GATE_HORIZON: the planner's horizon H (`cem_horizon`, 6 in the
+# paper), the steps its cost is read over (`feelworld-eval --gate-horizon`).
+GATE_HORIZON = 6
 GATE_SPEARMAN = 0.6
 # Action sensitivity (ContactWorld's diagnostic): the model's latent error under counterfactual
 # actions (the last command held, another window's actions) at least this many times its error
@@ -680,14 +682,18 @@ def sensitivity_gate(result: dict[str, Any], ranking: dict[str, Any] | None) -> 
     return gate
 
 
-def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None) -> dict[str, Any]:
+def quality_gates(
+    result: dict[str, Any], ranking: dict[str, Any] | None = None, gate_horizon: int = GATE_HORIZON
+) -> dict[str, Any]:
     """The gates a checkpoint should pass before a closed loop, from one checkpoint's
     `evaluate_checkpoint` result and, where given, its `feelworld-ranking-probe` report, each with
     its baseline beside it. Each gate is True / False, or None where it was not measured (and
     why); the verdict is "pass" when all hold, "fail" when one fails, "incomplete" otherwise."""
     horizons = result.get("horizons", {})
     rows, missing = {}, []
-    for h in GATE_HORIZONS:
+    if gate_horizon < 1:
+        raise ValueError(f"gate_horizon must be >= 1, got {gate_horizon}")
+    for h in range(1, gate_horizon + 1):
         r = horizons.get(str(h), {})
         model, copy = r.get("latent_l1"), r.get("copy_latent_l1")
         if model is None or copy is None:
@@ -697,6 +703,7 @@ def quality_gates(result: dict[str, Any], ranking: dict[str, Any] | None = None)
     failed = [int(h) for h, r in rows.items() if not r["pass"]]
     latent = {
         "pass": False if failed else (None if missing else True),
+        "gate_horizon": gate_horizon,
         "horizons": rows,
         "failed_at": failed,
         "not_measured_at": missing,

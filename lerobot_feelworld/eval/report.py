@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lerobot_feelworld.eval.evaluate import GATE_HORIZONS, TRANSITION_WINDOW
+from lerobot_feelworld.eval.evaluate import TRANSITION_WINDOW
 
 
 def _f(x: Any, digits: int = 3, pct: bool = False) -> str:
@@ -58,7 +58,7 @@ def gates_section(gated: dict[str, dict]) -> list[str]:
         *_table(
             [
                 "model",
-                f"latent L1 < copy-last, +1..+{GATE_HORIZONS[-1]}",
+                f"latent L1 < copy-last, +1..+{first['latent_vs_copy_last']['gate_horizon']}",
                 "contact change F1 > copy-last's (model vs copy-last)",
                 f"ranking Spearman >= {first['ranking_spearman']['threshold']}",
                 "verdict",

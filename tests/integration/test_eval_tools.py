@@ -417,10 +417,12 @@ def _horizons(model: dict, copy: dict) -> dict:
 
 
 def test_quality_gates_pass_fail_and_incomplete():
-    hs = E.GATE_HORIZONS
+    hs = range(1, E.GATE_HORIZON + 1)
     contact = {"f1": 0.96, "copy_last_f1": 0.95, "change_f1": 0.4, "change_copy_last_f1": 0.0}
-    good = {"horizons": _horizons({h: 0.1 for h in hs}, {h: 0.2 for h in hs}), "contact": contact}
-    ranking = {"overall": {"spearman": {"mean": 0.65}}, "states": 8, "task": "chip"}
+    sens = {"ratio": 2.0, "latent_l1": {"true": 0.1, "hold": 0.2, "shuffled": 0.3}, "horizon": 6}
+    good = {"horizons": _horizons({h: 0.1 for h in hs}, {h: 0.2 for h in hs}), "contact": contact,
+            "action_sensitivity": sens}  # fmt: skip
+    ranking = {"overall": {"spearman": {"mean": 0.65}, "spread_ratio": {"mean": 0.7}}, "states": 8, "task": "chip"}
     g = E.quality_gates(good, ranking)
     assert g["verdict"] == "pass" and g["ranking_spearman"]["states"] == 8
     # One horizon where copying the last frame does better fails the gate, and names it.
@@ -436,10 +438,13 @@ def test_quality_gates_pass_fail_and_incomplete():
     # Not measured: no ranking report, horizons the episodes do not hold, no contact labels.
     g = E.quality_gates(good, None)
     assert g["verdict"] == "incomplete" and g["ranking_spearman"]["pass"] is None
-    short = {"horizons": _horizons({h: 0.1 for h in range(1, 10)}, {h: 0.2 for h in range(1, 10)}),
+    short = {"horizons": _horizons({h: 0.1 for h in range(1, 5)}, {h: 0.2 for h in range(1, 5)}),
              "skipped": {"contact": "no labels"}}  # fmt: skip
     g = E.quality_gates(short, ranking)
-    assert g["latent_vs_copy_last"]["pass"] is None and g["latent_vs_copy_last"]["not_measured_at"] == list(range(10, 21))
+    assert E.GATE_HORIZON == 6 and g["latent_vs_copy_last"]["gate_horizon"] == 6
+    assert g["latent_vs_copy_last"]["pass"] is None and g["latent_vs_copy_last"]["not_measured_at"] == [5, 6]
+    # The gate's horizon is a setting: to +4 the short result holds it.
+    assert E.quality_gates(short, ranking, gate_horizon=4)["latent_vs_copy_last"]["pass"] is True
     assert g["contact_change_f1"]["pass"] is None and g["contact_change_f1"]["why"] == "no labels"
 
 
@@ -447,13 +452,14 @@ def test_quality_gates_pass_fail_and_incomplete():
 def test_eval_gates_copy_baseline_and_ranking_report(work, tmp_path):
     ranking = tmp_path / "ranking.json"
     ranking.write_text(json.dumps({"policy_path": str(work["full"]), "overall": {"spearman": {"mean": 0.7}}}))
-    rep = _eval(work, tmp_path / "out", "--gates", "--ranking-report", f"full={ranking}")
+    rep = _eval(work, tmp_path / "out", "--gates", "--gate-horizon", "12", "--ranking-report", f"full={ranking}")
     assert rep["checkpoints"]["visual_only"]["gates"]["ranking_spearman"]["pass"] is None  # none given
     full = rep["checkpoints"]["full"]
     gates, res = full["gates"], full["result"]
-    # 12-frame episodes, n_context 3: horizons 1..9 measured (added to --horizons 1 2 4), 10..20 not.
+    # 12-frame episodes, n_context 3: horizons 1..9 measured (added to --horizons 1 2 4), 10..12 not.
     lat = gates["latent_vs_copy_last"]
-    assert sorted(map(int, lat["horizons"])) == list(range(1, 10)) and lat["not_measured_at"] == list(range(10, 21))
+    assert sorted(map(int, lat["horizons"])) == list(range(1, 10)) and lat["not_measured_at"] == [10, 11, 12]
+    assert lat["gate_horizon"] == 12
     assert gates["ranking_spearman"]["spearman"] == 0.7 and gates["ranking_spearman"]["pass"] is True
     assert gates["contact_change_f1"]["f1"] == res["contact"]["f1"]
     assert gates["contact_change_f1"]["copy_last_f1"] == res["contact"]["copy_last_f1"]
