@@ -639,6 +639,51 @@ def contact_gate(result: dict[str, Any]) -> dict[str, Any]:
     return gate
 
 
+def ranking_gate(ranking: dict[str, Any] | None) -> dict[str, Any]:
+    """The ranking probe's mean Spearman (model cost against the twin's true latent cost) at least
+    `GATE_SPEARMAN`, from a probe that saw what the planner sees: candidates from every CEM
+    iteration and the twin rendered at the training frames' size (`feelworld-ranking-probe`
+    records both; a report without them, from an older probe, is not measured). The goal the
+    probe aimed at (the schedule, or goal_ahead) is carried beside it."""
+    rho = None
+    if ranking is not None:
+        rho = ((ranking.get("overall") or {}).get("spearman") or {}).get("mean")
+    rank: dict[str, Any] = {
+        "pass": None if rho is None else bool(rho >= GATE_SPEARMAN),
+        "spearman": rho,
+        "threshold": GATE_SPEARMAN,
+    }
+    if ranking is None:
+        rank["why"] = "no --ranking-report given (feelworld-ranking-probe measures it in the twin)"
+        return rank
+    if rho is None:
+        rank["why"] = "the ranking report has no overall Spearman"
+        return rank
+    overall = ranking.get("overall") or {}
+    rank |= {
+        "spearman_last_iteration": (overall.get("spearman_last_iteration") or {}).get("mean"),
+        "states": ranking.get("states"),
+        "task": ranking.get("task"),
+        "iterations": ranking.get("iterations"),
+        "goal": ranking.get("goal"),
+        "image_hw": ranking.get("image_hw"),
+        "image_hw_source": ranking.get("image_hw_source"),
+    }
+    stale = []
+    if ranking.get("iterations") != "all":
+        stale.append("its candidates are not from every CEM iteration")
+    if not ranking.get("image_hw_source"):
+        stale.append("it does not say the twin rendered at the training frames' size")
+    if stale:
+        rank["pass"] = None
+        rank["why"] = (
+            "the probe did not see what the planner sees ("
+            + "; ".join(stale)
+            + "): rerun feelworld-ranking-probe"
+        )
+    return rank
+
+
 def sensitivity_gate(result: dict[str, Any], ranking: dict[str, Any] | None) -> dict[str, Any]:
     """The model's error under the last command held or another window's actions at least
     `GATE_ERROR_RATIO` times its error under the true actions (`action_sensitivity`, on the
@@ -709,21 +754,7 @@ def quality_gates(
         "not_measured_at": missing,
     }
     contact = contact_gate(result)
-    rho = None
-    if ranking is not None:
-        rho = ((ranking.get("overall") or {}).get("spearman") or {}).get("mean")
-    rank = {
-        "pass": None if rho is None else bool(rho >= GATE_SPEARMAN),
-        "spearman": rho,
-        "threshold": GATE_SPEARMAN,
-    }
-    if ranking is None:
-        rank["why"] = "no --ranking-report given (feelworld-ranking-probe measures it in the twin)"
-    elif rho is None:
-        rank["why"] = "the ranking report has no overall Spearman"
-    else:
-        rank["states"] = ranking.get("states")
-        rank["task"] = ranking.get("task")
+    rank = ranking_gate(ranking)
     gates = {
         "latent_vs_copy_last": latent,
         "contact_change_f1": contact,

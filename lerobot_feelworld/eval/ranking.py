@@ -1,19 +1,24 @@
 """`feelworld-ranking-probe`: does a checkpoint rank a planner's candidates as the world does?
 
 At real states of twin episodes (the scripted expert run on each seed, its context fed to the
-policy as `lerobot-eval` would), candidates are drawn as the CEM's first iteration draws them
-(the policy's initial mean and sigma_0, clipped to its bounds and per-step limit). Each is
+policy as `lerobot-eval` would), candidates are taken from every iteration of the policy's own
+CEM (its search space, mu_0, sigma_0, N, K, I, toward its current goal; `--iterations first`:
+as the first iteration draws them). Each is
 scored twice: by the checkpoint (`policy.world`: imagine, then its own Eq. 15 cost) and by the
 twin (the candidate rolled out in the twin, its true frames encoded by the checkpoint's own
 frozen encoders, the same Eq. 15 with the true contact as the gate and the true slip). Reported
-per state and overall: Spearman's rank correlation, the top-K overlap (chance K / N), and how
-often the model's gate agrees with true contact on the imagined steps.
+per state and overall: Spearman's rank correlation, the top-K overlap (chance K / N), how
+often the model's gate agrees with true contact on the imagined steps, and the spread of the
+model's predicted latents across the candidates over the twin's true spread (action
+sensitivity: a model that ignores the actions predicts one future for all).
 
     python -m lerobot_feelworld.eval.ranking --policy-path CKPT --task chip --seeds 500000:500002 \\
-        --steps 5,15,25,30 --candidates 56 --out ranking.json
+        --steps 5,15,25,30 --candidates 56 --goal-schedule every:3 --out ranking.json
 
-Seeds should be ones the checkpoint never saw in training. The goal of each episode is the
-expert's final observation on its seed (`--env.goal_from_expert`'s goal).
+Seeds should be ones the checkpoint never saw in training. The goals are the planner's: the
+expert's observations on each seed as `--goal-schedule` takes them (`--env.goal_from_expert`
+with `--env.goal_schedule`), advanced as the planner advances them. The twin renders at the size
+of the checkpoint's training frames (`training_image_hw`; refused where unknown).
 """
 
 from __future__ import annotations
@@ -55,6 +60,48 @@ def candidate_spread(visual: Tensor) -> float:
     return float(visual.float().std(dim=0, unbiased=False).mean())
 
 
+class _RecordingWorld:
+    """The policy's world model as the planner sees it, keeping every candidate it imagines."""
+
+    def __init__(self, world):
+        self.world = world
+        self.plans: list[Tensor] = []
+
+    def __getattr__(self, name):
+        return getattr(self.world, name)
+
+    def imagine(self, context, plan: Tensor):
+        self.plans.append(plan.detach().clone())
+        return self.world.imagine(context, plan)
+
+
+def cem_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor, np.ndarray]:
+    """Candidates (1, n, H, A) from every iteration of the policy's own CEM (`latent_planner.plan`
+    with its search space, mu_0, sigma_0, N, K and I, toward its current goal), n // I of each
+    iteration's N drawn at random (the remainder to the first), and the context, past actions and
+    the iteration of each candidate (n,). The first iteration's are what `draw_candidates` draws;
+    the later ones are where the planner's elites lead, the candidates its choice is made among."""
+    from lerobot_feelworld.planning import latent_planner
+
+    context, past, last = policy.observed_context()
+    space, mean, std, min_std = policy.search_space(context, last)
+    settings = policy.planner_settings()
+    world = _RecordingWorld(policy.world)
+    latent_planner.plan(
+        world, context, past, policy.goal.get(), settings,
+        generator=generator, init_mean=mean, init_std=std, min_std=min_std, space=space,
+    )  # fmt: skip
+    i, big_n = settings.cem_iterations, settings.cem_samples
+    seen = torch.cat(world.plans).view(i, big_n, *world.plans[0].shape[1:])  # (I, N, H, A), one context row
+    counts = [n // i + (1 if it < n % i else 0) for it in range(i)]
+    picked, iteration = [], []
+    for it, k in enumerate(counts):
+        k = min(k, big_n)
+        picked.append(seen[it, torch.randperm(big_n, generator=generator)[:k]])
+        iteration += [it] * k
+    return torch.cat(picked)[None].clone(), context, past, np.asarray(iteration)
+
+
 def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
     """Candidates (1, n, H, A) as the CEM's first iteration draws them, and the context: in the
     policy's own action space (`policy.search_space`: tool or joint, its mu_0, sigma_0, bounds
@@ -69,11 +116,22 @@ def draw_candidates(policy, n: int, generator: torch.Generator) -> tuple[Tensor,
 
 @torch.no_grad()
 def probe_state(
-    policy, pre, env, cand: Tensor, context, past, settings, k: int, goal_state: Tensor | None = None
+    policy,
+    pre,
+    env,
+    cand: Tensor,
+    context,
+    past,
+    settings,
+    k: int,
+    goal_state: Tensor | None = None,
+    iteration: np.ndarray | None = None,
 ) -> dict:
     """One state's ranks. With `goal_state` (STATE_DIM,), the privileged state the goal shows,
     also the task progress of each candidate (the oracle's state cost toward it) against the
-    true latent cost ("perfect model": can these latents rank at all?) and the model's."""
+    true latent cost ("perfect model": can these latents rank at all?) and the model's. With
+    `iteration` (N,), the CEM iteration each candidate came from, also the Spearman among the
+    first and among the last iteration's candidates."""
     from lerobot_feelworld.eval.oracle import LatentTwinOracle
 
     world, goal = policy.world, policy.goal.get()
@@ -84,6 +142,10 @@ def probe_state(
     true_cost, true_parts = twin.cost(truth_pred, 1, goal, settings)
     m, t = model_cost[0].numpy(), true_cost[0].numpy()
     row = {"spearman": spearman(m, t), "top_k_overlap": top_k_overlap(m, t, k)}
+    if iteration is not None:
+        for name, it in (("first", iteration.min()), ("last", iteration.max())):
+            sel = iteration == it
+            row[f"spearman_{name}_iteration"] = spearman(m[sel], t[sel]) if sel.sum() >= 3 else float("nan")
     # Action sensitivity: do the model's predictions differ across candidates as much as the
     # twin's true frames do? A model that ignores the actions predicts one future for all.
     row["predicted_spread"] = candidate_spread(pred.visual)
@@ -141,16 +203,37 @@ def run(
     cameras,
     taxels=(16, 16),
     goal_ahead: int | None = None,
+    goal_schedule: str = "final",
+    goal_budget: int | None = None,
+    iterations: str = "all",
 ) -> dict:
-    """The probe at control steps `steps_at` of the scripted expert's episodes on `seeds`. The goal
-    is the expert's last observation (the env's final goal), or with `goal_ahead` K the expert's
-    observation K steps after each probed state (clamped to its last): the near subgoal a goal
-    schedule gives the planner (`every:K`), reachable within one plan."""
+    """The probe at control steps `steps_at` of the scripted expert's episodes on `seeds`.
+
+    The goal: with `goal_schedule` "final", the expert's last observation (the env's final goal);
+    with "every:K", the planner's own subgoals: the expert's observations after K, 2K, ... steps
+    and its last (`goals.schedule_frames`, as the env's `goal_schedule` and a dataset give them),
+    set as the policy's goal schedule and advanced along the probed run as `predict_action_chunk`
+    advances it (every `n_action_steps`, by the budget `goal_budget`, default the checkpoint's,
+    and `goal_reach`); the goal of a probed state is the entry current there. `goal_ahead` K
+    instead takes the expert's observation K steps after each probed state (clamped to its
+    last), an approximation of the schedule's subgoal. Candidates come from every iteration of
+    the policy's CEM (`iterations="all"`, `cem_candidates`) or its first (`"first"`,
+    `draw_candidates`)."""
     from lerobot_feelworld.eval.oracle import expert_states, privileged
-    from lerobot_feelworld.sim.env import ImetaY1SimEnv
+    from lerobot_feelworld.goals import parse_schedule, resolve_budget, schedule_frames
+    from lerobot_feelworld.sim.env import GOAL_MAX_STEPS, ImetaY1SimEnv
     from lerobot_feelworld.sim.expert import Expert
     from lerobot_feelworld.sim.snapshot import TwinSnapshot
 
+    kind, _ = parse_schedule(goal_schedule)
+    if kind == "phases":
+        raise ValueError("the ranking probe follows goal schedules 'final' and 'every:K', not 'phases'")
+    if goal_ahead and kind != "final":
+        raise ValueError(f"goal_ahead {goal_ahead} and goal_schedule {goal_schedule!r}: choose one")
+    if iterations not in ("all", "first"):
+        raise ValueError(f"iterations must be 'all' or 'first', got {iterations!r}")
+    cfg = policy.config
+    budget = resolve_budget(cfg.goal_budget if goal_budget is None else goal_budget, goal_schedule)
     env = ImetaY1SimEnv(
         task, image_height=image_hw[0], image_width=image_hw[1], cameras=tuple(cameras), taxels=tuple(taxels),
         goal_from_expert=True,
@@ -166,29 +249,46 @@ def run(
     rows = []
     try:
         for seed in seeds:
-            # The goal's privileged state: the scripted expert's last on this seed (the env's goal),
-            # or with goal_ahead its state K steps after each probed one (set below).
-            ahead = _expert_observations(env, pre, seed, max(steps_at) + goal_ahead) if goal_ahead else None
+            # The expert's run on this seed (frame f: after f control steps), where a goal comes from it.
+            run_to = GOAL_MAX_STEPS if kind == "every" else (max(steps_at) + goal_ahead if goal_ahead else 0)
+            ahead = _expert_observations(env, pre, seed, run_to) if run_to else None
+            frames = schedule_frames(goal_schedule, len(ahead)) if kind == "every" else None
             goal_state = None if ahead else torch.from_numpy(expert_states(env.sim, seed)[0][-1])
             obs, _ = env.reset(seed=seed)
             policy.reset()
             policy._goal_from_observation(env_batch(obs, pre))
+            if frames is not None:
+                policy.set_goal_schedule([ahead[f][0] for f in frames])
             expert = Expert(env.sim, None, np.random.default_rng(seed))
             for t in range(max(steps_at) + 1):
                 policy.observe(env_batch(obs, pre))
+                if frames is not None and t > 0 and t % cfg.n_action_steps == 0:
+                    # A replan step: the schedule moves on as the planner's does (`predict_action_chunk`).
+                    policy.goal.advance(
+                        policy.history.frames[-1].visual[:, -1], cfg.n_action_steps, budget, cfg.goal_reach
+                    )
+                where = {}
                 if t in steps_at and ahead is not None:
-                    goal_obs, goal_priv = ahead[min(t + goal_ahead, len(ahead) - 1)]
                     if not np.array_equal(ahead[t][1], privileged(env.sim)):
                         raise RuntimeError(
                             f"seed {seed} step {t}: the probed run left the goal run's trajectory"
                         )
-                    policy.set_goal(goal_obs)
-                    goal_state = torch.from_numpy(goal_priv)
+                    if frames is not None:
+                        entry = policy.goal.index
+                        goal_state = torch.from_numpy(ahead[frames[entry]][1])
+                        where = {"goal_entry": entry, "goal_frame": frames[entry]}
+                    else:
+                        goal_obs, goal_priv = ahead[min(t + goal_ahead, len(ahead) - 1)]
+                        policy.set_goal(goal_obs)
+                        goal_state = torch.from_numpy(goal_priv)
                 if t in steps_at:
-                    cand, context, past = draw_candidates(policy, n, generator)
+                    if iterations == "all":
+                        cand, context, past, it = cem_candidates(policy, n, generator)
+                    else:
+                        (cand, context, past), it = draw_candidates(policy, n, generator), None
                     TwinSnapshot.take(env.sim).restore(imag.sim)
-                    row = probe_state(policy, pre, imag, cand, context, past, settings, k, goal_state)
-                    rows.append({"seed": seed, "step": t, **row})
+                    row = probe_state(policy, pre, imag, cand, context, past, settings, k, goal_state, it)
+                    rows.append({"seed": seed, "step": t, **where, **row})
                     logger.info("seed %d step %d: %s", seed, t, {a: round(b, 3) for a, b in row.items()})
                 action = expert.act()
                 policy.record_action(
@@ -216,6 +316,19 @@ def run(
         "candidates": n,
         "top_k": k,
         "chance_top_k_overlap": k / n,
+        # What the candidates and goals were: the planner's own, or the older probe's approximations.
+        "iterations": iterations,
+        "cem": {
+            "samples": settings.cem_samples,
+            "iterations": settings.cem_iterations,
+            "elites": settings.cem_elites,
+        },
+        "goal": {
+            "schedule": goal_schedule,
+            "budget": budget if kind == "every" else None,
+            "goal_ahead": goal_ahead,
+        },
+        "image_hw": list(image_hw),
         "overall": {
             key: mean(key)
             for key in (
@@ -230,10 +343,64 @@ def run(
                 "predicted_spread",
                 "true_spread",
                 "spread_ratio",
+                "spearman_first_iteration",
+                "spearman_last_iteration",
             )
         },
         "per_state": rows,
     }
+
+
+def _frame_hw(feature: dict, where: str) -> tuple[int, int]:
+    """(H, W) of a LeRobot image / video feature ({"shape", "names"})."""
+    shape, names = list(feature["shape"]), feature.get("names")
+    if isinstance(names, list) and "height" in names and "width" in names:
+        return int(shape[names.index("height")]), int(shape[names.index("width")])
+    if len(shape) == 3:  # (3, H, W) or (H, W, 3)
+        return (int(shape[1]), int(shape[2])) if shape[0] == 3 else (int(shape[0]), int(shape[1]))
+    raise ValueError(f"{where}: cannot read (H, W) from shape {shape}")
+
+
+def training_image_hw(policy, policy_path: str | Path) -> tuple[tuple[int, int], str]:
+    """The frame size the checkpoint's training frames had, and where it was read: its camera
+    input feature when it trained on frames; for a checkpoint trained on a latent cache, the
+    frames of the dataset the cache was made from (its `train_config.json` -> the cache's
+    provenance `source.root` -> that dataset's `meta/info.json`). The twin must render at this
+    size: frames rendered smaller and resized by the encoder are not what it was trained on.
+    Unknown is refused, naming what is missing."""
+    from lerobot_feelworld import latent_cache
+    from lerobot_feelworld.goals import training_dataset
+
+    key = policy.camera_keys[0]
+    if key in policy.config.input_features:
+        return tuple(int(x) for x in policy.config.input_features[key].shape[-2:]), f"the checkpoint's {key}"
+    why = (
+        f"checkpoint {policy_path} reads no frames of {key} (trained on a latent cache) and the size its "
+        "training frames had is unknown"
+    )
+    try:
+        source = training_dataset(policy_path)
+    except (FileNotFoundError, ValueError) as e:
+        raise ValueError(f"{why}: {e}") from None
+    if source.root is None:
+        raise ValueError(
+            f"{why}: its training dataset {source.repo_id} has no local root to read the cache's provenance"
+        )
+    try:
+        made_from = (latent_cache.read_info(source.root).get("source") or {}).get("root")
+    except FileNotFoundError as e:
+        raise ValueError(f"{why}: {e}") from None
+    if not made_from:
+        raise ValueError(f"{why}: {latent_cache.info_path(source.root)} names no source dataset root")
+    info = Path(made_from) / "meta" / "info.json"
+    if not info.is_file():
+        raise ValueError(f"{why}: the cache was made from {made_from}, whose {info} is not on this machine")
+    feature = json.loads(info.read_text()).get("features", {}).get(key)
+    if feature is None:
+        raise ValueError(f"{why}: {info} has no feature {key}")
+    return _frame_hw(
+        feature, str(info)
+    ), f"{key} of {made_from}, the dataset latent cache {source.root} was made from"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -252,10 +419,25 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--top-k", type=int, default=8)
     ap.add_argument("--taxels", default="16x16", help="the twin's tactile grid (the checkpoint's N points)")
     ap.add_argument(
+        "--goal-schedule",
+        default=None,
+        help="the planner's goal schedule, final or every:K (the expert's observations after K, 2K, ... steps, "
+        "advanced as the planner advances it); default: the checkpoint's goal_schedule",
+    )
+    ap.add_argument(
+        "--goal-budget", type=int, default=None, help="control steps per entry (default: the checkpoint's)"
+    )
+    ap.add_argument(
         "--goal-ahead",
         type=int,
         default=None,
-        help="the goal: the expert's observation this many steps after each probed state (default: its last)",
+        help="instead of a schedule: the expert's observation this many steps after each probed state",
+    )
+    ap.add_argument(
+        "--iterations",
+        choices=("all", "first"),
+        default="all",
+        help="candidates from every iteration of the policy's CEM (default) or as its first draws them",
     )
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
@@ -263,11 +445,9 @@ def main(argv: list[str] | None = None) -> None:
         policy = FeelWorldPolicy.from_pretrained(args.policy_path).eval()
         pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(args.policy_path))
         cams = [F.camera_of(k) for k in policy.camera_keys]
-        hw = (
-            tuple(policy.config.input_features[policy.camera_keys[0]].shape[-2:])
-            if policy.camera_keys[0] in policy.config.input_features
-            else (policy.config.sizes.image_size,) * 2
-        )
+        hw, hw_source = training_image_hw(policy, args.policy_path)
+        logger.info("rendering at %dx%d px: %s", *hw, hw_source)
+        schedule = args.goal_schedule or ("final" if args.goal_ahead else policy.config.goal_schedule)
         a, _, b = args.seeds.partition(":")
         seeds = list(range(int(a), int(b))) if b else [int(x) for x in args.seeds.split(",")]
         taxels = tuple(int(x) for x in args.taxels.split("x"))
@@ -284,10 +464,14 @@ def main(argv: list[str] | None = None) -> None:
             cams,
             taxels,
             args.goal_ahead,
+            schedule,
+            args.goal_budget,
+            args.iterations,
         )
     report = {
         "policy_path": str(args.policy_path),
         "goal_ahead": args.goal_ahead,
+        "image_hw_source": hw_source,
         **report,
     }  # feelworld-eval --gates checks it
     args.out.parent.mkdir(parents=True, exist_ok=True)

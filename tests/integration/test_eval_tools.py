@@ -422,7 +422,8 @@ def test_quality_gates_pass_fail_and_incomplete():
     sens = {"ratio": 2.0, "latent_l1": {"true": 0.1, "hold": 0.2, "shuffled": 0.3}, "horizon": 6}
     good = {"horizons": _horizons({h: 0.1 for h in hs}, {h: 0.2 for h in hs}), "contact": contact,
             "action_sensitivity": sens}  # fmt: skip
-    ranking = {"overall": {"spearman": {"mean": 0.65}, "spread_ratio": {"mean": 0.7}}, "states": 8, "task": "chip"}
+    ranking = {"overall": {"spearman": {"mean": 0.65}, "spread_ratio": {"mean": 0.7}}, "states": 8, "task": "chip",
+               "iterations": "all", "image_hw_source": "the checkpoint's observation.images.cam_high"}  # fmt: skip
     g = E.quality_gates(good, ranking)
     assert g["verdict"] == "pass" and g["ranking_spearman"]["states"] == 8
     # One horizon where copying the last frame does better fails the gate, and names it.
@@ -434,7 +435,11 @@ def test_quality_gates_pass_fail_and_incomplete():
     assert E.quality_gates(tie, ranking)["latent_vs_copy_last"]["pass"] is False
     copying = {**contact, "f1": 0.95, "change_f1": 0.0}  # a head that copies the last contact
     assert E.quality_gates({**good, "contact": copying}, ranking)["contact_change_f1"]["pass"] is False
-    assert E.quality_gates(good, {"overall": {"spearman": {"mean": 0.59}}})["verdict"] == "fail"
+    assert E.quality_gates(good, {**ranking, "overall": {"spearman": {"mean": 0.59}}})["verdict"] == "fail"
+    # A report from a probe that drew the first CEM iteration only, or at an unknown size: not measured.
+    for stale in ({"iterations": "first"}, {"image_hw_source": None}):
+        g = E.quality_gates(good, {**ranking, **stale})["ranking_spearman"]
+        assert g["pass"] is None and "rerun feelworld-ranking-probe" in g["why"] and g["spearman"] == 0.65
     # Not measured: no ranking report, horizons the episodes do not hold, no contact labels.
     g = E.quality_gates(good, None)
     assert g["verdict"] == "incomplete" and g["ranking_spearman"]["pass"] is None
@@ -451,7 +456,8 @@ def test_quality_gates_pass_fail_and_incomplete():
 @pytest.mark.e2e  # slow (seconds): CI runs it, the fast lane does not
 def test_eval_gates_copy_baseline_and_ranking_report(work, tmp_path):
     ranking = tmp_path / "ranking.json"
-    ranking.write_text(json.dumps({"policy_path": str(work["full"]), "overall": {"spearman": {"mean": 0.7}}}))
+    ranking.write_text(json.dumps({"policy_path": str(work["full"]), "overall": {"spearman": {"mean": 0.7}},
+                                   "iterations": "all", "image_hw_source": "test"}))  # fmt: skip
     rep = _eval(work, tmp_path / "out", "--gates", "--gate-horizon", "12", "--ranking-report", f"full={ranking}")
     assert rep["checkpoints"]["visual_only"]["gates"]["ranking_spearman"]["pass"] is None  # none given
     full = rep["checkpoints"]["full"]

@@ -101,7 +101,11 @@ def test_probe_ranks_the_true_total_and_its_visual_term_against_progress(monkeyp
         def imagine(self, snap, plan):
             # Privileged state per step: progress toward the zero goal grows with the index.
             priv = torch.arange(n, dtype=torch.float32).view(n, 1, 1).expand(n, plan.shape[1], O.STATE_DIM)
-            return SimpleNamespace(privileged=priv.contiguous(), contact=torch.zeros(n, plan.shape[1]))
+            return SimpleNamespace(
+                privileged=priv.contiguous(),
+                contact=torch.zeros(n, plan.shape[1]),
+                visual=torch.randn(n, plan.shape[1], 2, 4),  # the true latents, for the spread
+            )
 
         def cost(self, pred, r, goal, settings):
             return total, {"visual": visual, "tactile": total - visual, "slip": 0 * visual, "gate": 0 * visual}
@@ -162,9 +166,9 @@ def test_goal_ahead_is_the_experts_observation_k_steps_after_the_probed_state(mo
     seen = []
     real = R.probe_state
 
-    def spy(policy, pre_, env, cand, context, past, settings, k, goal_state=None):
+    def spy(policy, pre_, env, cand, context, past, settings, k, goal_state=None, *rest):
         seen.append((policy.goal.get().visual.clone(), goal_state.clone()))
-        return real(policy, pre_, env, cand, context, past, settings, k, goal_state)
+        return real(policy, pre_, env, cand, context, past, settings, k, goal_state, *rest)
 
     monkeypatch.setattr(R, "probe_state", spy)
     rep = R.run(
