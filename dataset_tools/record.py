@@ -147,6 +147,21 @@ class Policy:
         return dict(zip(F.JOINT_NAMES, vec.tolist(), strict=True)), planner_fields(plan, plan is not before)
 
 
+def bound_mismatch(policy, robot_bound) -> str | None:
+    """Why the robot would clip what `policy` plans (its per-step bound, in the dataset's units,
+    is missing or above the robot's `robot_bound` somewhere), or None when it never would."""
+    planned = policy.max_delta
+    planned = None if planned is None else (planned * policy.action_std).tolist()
+    if planned is not None and len(planned) == len(robot_bound):
+        if all(p <= r * (1 + 1e-6) for p, r in zip(planned, robot_bound, strict=True)):
+            return None
+    return (
+        f"the policy's per-step bound {None if planned is None else [round(p, 4) for p in planned]} is not "
+        f"within the robot's --robot.max_step_delta {list(robot_bound)}: the robot bounds what the planner "
+        "did not, so what is executed may differ from what was planned (set --policy.action_max_delta)"
+    )
+
+
 def load_policy(policy_cfg, n_points: int) -> Policy:
     from lerobot.policies import get_policy_class, make_pre_post_processors
 
@@ -243,15 +258,8 @@ def record(cfg) -> list[dict]:
         episode_records=dict,  # meta/feelworld_episodes.jsonl: the whole record
     )
     source = load_policy(cfg.policy, robot.config.n_points) if cfg.policy is not None else None
-    if cfg.policy is not None and list(cfg.policy.action_max_delta or []) != list(
-        robot.config.max_step_delta
-    ):
-        logger.warning(
-            "--policy.action_max_delta %s differs from the robot's --robot.max_step_delta %s: the robot "
-            "bounds what the planner did not, so what is executed may differ from what was planned",
-            cfg.policy.action_max_delta,
-            robot.config.max_step_delta,
-        )
+    if source is not None and (why := bound_mismatch(source.policy, robot.config.max_step_delta)):
+        logger.warning(why)
     teleop = make_teleoperator_from_config(cfg.teleop) if cfg.teleop is not None else None
     records = []
     from tqdm import tqdm

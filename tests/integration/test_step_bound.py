@@ -143,3 +143,16 @@ def test_the_warning_comes_only_when_the_bound_clips_and_counts_how_often(caplog
     caplog.clear()
     loose = tiny_policy(action_max_delta=[1e3] * 7, **quick)
     assert _episode_log(loose, caplog, steps=5) == [] and loose._bound_hits == 0
+
+
+def test_feelworld_record_warns_only_when_the_robot_would_clip_the_plan():
+    from dataset_tools.record import bound_mismatch
+
+    robot = list(F.IMETA_Y1_MAX_STEP_DELTA)
+    pol = tiny_policy(action_max_delta_source="data")
+    assert bound_mismatch(pol, robot) is None  # no data: the robot's own bound
+    pol.data_step_bound.copy_(torch.tensor([0.03, 0.05, 0.07, 0.09, 0.025, 0.04, 6.0]))
+    assert bound_mismatch(pol, robot) is None  # within the robot's
+    assert "not within the robot's" in bound_mismatch(pol, [0.25] * 6 + [4.0])  # gripper 6 > 4 mm
+    assert "[None" not in bound_mismatch(pol, [0.25] * 6 + [4.0])
+    assert "None is not within" in bound_mismatch(tiny_policy(action_max_delta_source="none"), robot)

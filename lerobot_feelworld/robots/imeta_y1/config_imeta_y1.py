@@ -33,7 +33,8 @@ class ImetaY1Config(RobotConfig):
 
     # Safety (both backends; the twin's one safety module, `sim/safety.py`). Limits in the state
     # layout (joints 1-6 in rad, gripper opening in mm), the defaults are the data contract's and
-    # equal the policy's `action_low/high` and `action_max_delta` (change per control step).
+    # equal the policy's `action_low/high`; the policy's per-step bound (from its training data by
+    # default) lies within `max_step_delta` (change per control step).
     action_low: list[float] = field(default_factory=lambda: list(F.IMETA_Y1_ACTION_LOW))
     action_high: list[float] = field(default_factory=lambda: list(F.IMETA_Y1_ACTION_HIGH))
     max_step_delta: list[float] = field(default_factory=lambda: list(F.IMETA_Y1_MAX_STEP_DELTA))
