@@ -44,9 +44,7 @@ import lerobot_policy_feelworld  # noqa: F401  (registers the env and policies)
 from lerobot_feelworld.cli_common import policy_overrides
 from lerobot_feelworld.eval import oracle as O
 
-PROTOCOL = dict(
-    cem_samples=48, cem_iterations=4, cem_horizon=4, cem_elites=8, goal_schedule="every:3", goal_budget=0
-)
+PROTOCOL = O.Protocol().latent_knobs()  # what `twin_oracle --policy.cost=latent` runs
 
 
 def pixel_tokens(grid: int, dim: int):
@@ -112,8 +110,13 @@ def main() -> None:
     O.run_latent_episode(policy, pre, post, env, args.seed, args.episode_length, on_step=on_step)
     with open(args.out, "w") as f:
         json.dump(
-            {"policy_path": args.policy_path, "seed": args.seed, "overrides": overrides,
-             "pixel_tokens": args.pixel_tokens, "steps": rows},  # fmt: skip
+            {
+                "policy_path": args.policy_path,
+                "seed": args.seed,
+                "overrides": overrides,
+                "pixel_tokens": args.pixel_tokens,
+                "steps": rows,
+            },  # fmt: skip
             f,
             indent=1,
         )

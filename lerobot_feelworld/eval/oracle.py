@@ -18,8 +18,10 @@ step, a budget per entry, the last entry holds).
 
 The protocol's knobs take the policy config's names (`--policy.<field>=<value>`, see `Protocol`).
 
-Not here yet: the `latent` cost (render the candidates, encode them with a checkpoint's frozen
-encoders) and a `twin_oracle` policy type for `lerobot-eval`; see the project notes.
+`--cost latent --policy-path CKPT`: the checkpoint's own planner with the twin as its dynamics in
+its latent space (`LatentTwinOracle`: each candidate rendered and encoded by the checkpoint's
+frozen encoders), costed by its Eq. 15 in the protocol's mode (`Protocol.planner_cost`); the
+`twin_oracle` policy type runs both costs under `lerobot-eval`.
 """
 
 from __future__ import annotations
@@ -384,7 +386,11 @@ class OraclePlanner:
         """The tool space's unit at this replan (`Protocol.tool_scale_from_goal`); while the
         schedule waits for alignment (`misaligned`), the pace of the current entry alone."""
         p = self.p
-        kind = p.tool_scale if p.tool_scale != "auto" else ("goal" if self.sim.task.name in GOAL_PACE else "data")
+        kind = (
+            p.tool_scale
+            if p.tool_scale != "auto"
+            else ("goal" if self.sim.task.name in GOAL_PACE else "data")
+        )
         if kind == "data":
             return self.scale
         i, k = self.store.index, max(resolve_budget(p.goal_budget, p.goal_schedule), 1)
@@ -395,7 +401,10 @@ class OraclePlanner:
         current = self.store.get(i).visual.view(-1)[tool].numpy()
         following = self.store.get(min(i + 1, len(self.store) - 1)).visual.view(-1)[tool].numpy()
         now = privileged(self.sim, self.weights)[tool]
-        pace = max(float(np.linalg.norm(following - current)) / k, float(np.linalg.norm(current - now)) / p.cem_horizon)
+        pace = max(
+            float(np.linalg.norm(following - current)) / k,
+            float(np.linalg.norm(current - now)) / p.cem_horizon,
+        )
         position = float(np.clip(pace * to_m, p.tool_min_scale_mm / 1000.0, self.scale.position_m))
         return action_space.ToolStepScale(position, self.scale.yaw_rad, self.scale.gripper_mm)
 
@@ -420,7 +429,9 @@ class OraclePlanner:
         self.held = self.steps > 0 and self.misaligned()
         if self.steps and not self.held:
             now = torch.from_numpy(privileged(sim, weights)).view(1, 1, STATE_DIM)
-            self.store.advance(now, p.n_action_steps, resolve_budget(p.goal_budget, p.goal_schedule), p.goal_reach)
+            self.store.advance(
+                now, p.n_action_steps, resolve_budget(p.goal_budget, p.goal_schedule), p.goal_reach
+            )
         self.goal_index.append(self.store.index)
         now, target = privileged(sim, weights), self.store.get().visual.view(-1).numpy()
         self.tracking.append([round(float(np.linalg.norm(now[:3] - target[:3]) / weights.tool), 2),
@@ -582,15 +593,18 @@ def latent_setup(policy_path, task: str, image_size: int | None, overrides: dict
 
 
 def latent_episodes(args, extra: list[str], seeds: list[int]) -> tuple[dict, list[dict]]:
-    """`--cost latent`: the checkpoint `--policy-path` plans with its own planner (its settings,
-    overridden by `--policy.<field>=<value>`) through the twin in its latent space, toward the
-    scripted expert's goal schedule on each seed (the env's `goal_from_expert`)."""
+    """`--cost latent`: the checkpoint `--policy-path` plans with its own planner through the twin
+    in its latent space, toward the scripted expert's goal schedule on each seed (the env's
+    `goal_from_expert`), with the protocol's knobs (`Protocol.latent_knobs`, as `twin_oracle
+    --policy.cost=latent` runs it) overridden by `--policy.<field>=<value>`; the checkpoint's own
+    settings hold for the rest."""
     from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 
     if args.policy_path is None:
         raise ValueError("--cost latent needs --policy-path (the checkpoint whose encoders and cost to use)")
     cfg0 = FeelWorldConfig.from_pretrained(args.policy_path)
-    setup = latent_setup(args.policy_path, args.task, args.image_size, policy_overrides(extra, cfg0))
+    knobs = {**Protocol().latent_knobs(), **policy_overrides(extra, cfg0)}
+    setup = latent_setup(args.policy_path, args.task, args.image_size, knobs)
     cfg = setup.policy.config
     settings = {f: getattr(cfg, f) for f in Protocol.__dataclass_fields__ if hasattr(cfg, f)}
     settings |= {"planner_cost": cfg.planner_cost, "policy_path": str(args.policy_path)}

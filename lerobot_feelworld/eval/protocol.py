@@ -78,3 +78,26 @@ class Protocol:
     tool_min_std_mm: float = 0.1
     tool_min_std_gripper_mm: float = 0.2
     tool_ik_iters: int = 2
+    # The latent cost only (`--cost latent`, `twin_oracle --policy.cost=latent`): the Eq. 15 mode
+    # (`planning.costs`) the checkpoint's planner costs with; the state cost has no modes.
+    # "visual_only": with the true contact as the gate, Eq. 15's tactile term ("contact_aware",
+    # the checkpoint default, w 0.1) is paid only by candidates that touch, so near the grasp it
+    # ranks not touching first. Measured on chip with `--pixel-tokens 4` (N 48 / I 4 / H 4,
+    # every:3): contact_aware 3/10 on the held-out seeds 510000-510009 (the gripper closed 0.5-1.3
+    # cm behind the expert's at step 25, the tool 0.6-1.2 cm above the chip when it closed: 3
+    # missed, 4 dropped); visual_only 5/5 on the tuning seeds 500000-500004 (docs/closed_loop.md).
+    planner_cost: str = "visual_only"
+
+    def latent_knobs(self) -> dict:
+        """The knobs a checkpoint's own planner takes for the latent cost, by its config's names:
+        all but `STATE_COST_ONLY`, which are in the state cost's units or have no field there
+        (its own `goal_reach`, in visual-latent units, stays the checkpoint's: 0 = the budget
+        alone paces the schedule)."""
+        return {k: v for k, v in self.__dict__.items() if k not in STATE_COST_ONLY}
+
+
+# Protocol fields the latent cost does not take: `goal_reach` is a distance in the weighted
+# privileged state (0.25 there would be compared with a visual latent's mean |z - g|); the
+# alignment wait and the tool scale's pace read the privileged state; `episode_length` is the
+# run's, not the planner's.
+STATE_COST_ONLY = ("episode_length", "goal_reach", "goal_align_mm", "tool_scale", "tool_min_scale_mm")

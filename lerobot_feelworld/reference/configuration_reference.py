@@ -107,6 +107,9 @@ class TwinOracleConfig(_ReferenceConfig):
     tool_min_std_mm: float = Protocol.tool_min_std_mm
     tool_min_std_gripper_mm: float = Protocol.tool_min_std_gripper_mm
     tool_ik_iters: int = Protocol.tool_ik_iters
+    # cost=latent only: the checkpoint's Eq. 15 mode (`Protocol.planner_cost`, where the measured
+    # reason is); the knobs of `eval.protocol.STATE_COST_ONLY` do not reach the checkpoint.
+    planner_cost: str = Protocol.planner_cost
     # The state cost's weights per cm of tool point and opening and per rad of the tool's axes.
     state_weights: list[float] = field(default_factory=lambda: list(astuple(StateWeights())))
     # Seeds of the scripted expert's runs whose action statistics normalise the plan (as a
@@ -116,6 +119,7 @@ class TwinOracleConfig(_ReferenceConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         from lerobot_feelworld.goals import parse_schedule
+        from lerobot_feelworld.planning.costs import COSTS
         from lerobot_feelworld.sim.tasks import TASKS
 
         if self.task is not None and self.task not in TASKS:
@@ -141,6 +145,8 @@ class TwinOracleConfig(_ReferenceConfig):
             raise ValueError(f"twin_oracle: cem_return must be best or mean, got {self.cem_return!r}")
         if self.tool_scale not in ("auto", "data", "goal"):
             raise ValueError(f"twin_oracle: tool_scale must be auto, data or goal, got {self.tool_scale!r}")
+        if self.planner_cost not in COSTS:
+            raise ValueError(f"twin_oracle: planner_cost must be one of {COSTS}, got {self.planner_cost!r}")
         if len(self.state_weights) != 3 or min(self.state_weights) <= 0:
             raise ValueError(
                 f"twin_oracle: state_weights takes three positive numbers, got {self.state_weights}"

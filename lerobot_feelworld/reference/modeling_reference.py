@@ -94,11 +94,11 @@ class TwinOraclePolicy(_ReferencePolicy):
             self.sim.close()
         self.task, self.planner, self._seed = task, None, None
         if config.cost == "latent":
-            # The checkpoint plans with the protocol's knobs, rendering in a private env.
-            knobs = {
-                f: getattr(self.protocol, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"
-            }
-            self.latent = O.latent_setup(config.checkpoint, task, config.image_size, knobs)
+            # The checkpoint plans with the protocol's knobs (those the latent cost takes),
+            # rendering in a private env.
+            self.latent = O.latent_setup(
+                config.checkpoint, task, config.image_size, self.protocol.latent_knobs()
+            )
             self.sim = self.latent.env.sim
             return
         self.weights = O.StateWeights(*config.state_weights)

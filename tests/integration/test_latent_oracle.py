@@ -164,6 +164,8 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
     pre, post = make_pre_post_processors(cfg)
     inner = policy.latent.policy
     assert inner.config.cem_samples == 5 and inner.config.goal_budget == 3  # the knobs reached it
+    # the protocol's Eq. 15 mode replaced the checkpoint's; the state cost's goal_reach did not
+    assert inner.config.planner_cost == "visual_only" and inner.config.goal_reach == 0.0
     model_calls = _count_model_imagines(monkeypatch, inner.world)
     vec = make_env(env_cfg, n_envs=1)["imeta_y1_sim"][0]
     steps, got = 4, []
@@ -180,10 +182,7 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
         vec.close()
     assert not model_calls and isinstance(inner.planning_world, O.LatentTwinOracle)
     assert inner.planning_world.n_imagined == 2 * 5 * 2  # 2 replans x N 5 x H 2
-    protocol = {
-        f: getattr(policy.protocol, f) for f in O.Protocol.__dataclass_fields__ if f != "episode_length"
-    }
-    ref = O.latent_setup(ck, "chip", None, protocol)
+    ref = O.latent_setup(ck, "chip", None, policy.protocol.latent_knobs())
     try:
         row = O.run_latent_episode(ref.policy, ref.pre, ref.post, ref.env, 500000, steps)
     finally:
@@ -204,6 +203,8 @@ def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
     rep = json.loads(out.read_text())
     assert rep["cost"] == "latent" and rep["n"] == 1 and rep["episodes"][0]["steps"] == 2
     assert rep["protocol"]["cem_samples"] == 4 and rep["protocol"]["policy_path"] == str(ck)
-    assert rep["episodes"][0]["imagined_steps"] == 4 * 2  # one replan (2 actions executed) x N 4 x H 2
+    assert rep["protocol"]["planner_cost"] == "visual_only"  # the protocol's, not the checkpoint's
+    # one replan (2 actions executed) x N 4 x the protocol's H (the checkpoint's is 2)
+    assert rep["episodes"][0]["imagined_steps"] == 4 * O.Protocol.cem_horizon
     with pytest.raises(SystemExit, match="needs --policy-path"):
         O.main(["--task", "chip", "--seeds", "500000", "--cost", "latent", "--out", str(out)])
