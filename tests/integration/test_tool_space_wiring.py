@@ -14,7 +14,7 @@ from lerobot_feelworld import kinematics as K
 from lerobot_feelworld.planning import latent_planner
 from lerobot_feelworld.planning.action_space import ToolSpace
 from lerobot_feelworld.sim.core import READY_Q
-from lerobot_feelworld.step_stats import dataset_step_statistics, tool_step_scale
+from lerobot_feelworld.step_stats import action_step_bound, dataset_step_statistics, tool_step_scale
 
 from helpers import observation, tiny_config, tiny_policy, training_batch
 
@@ -68,6 +68,8 @@ def test_the_training_datasets_step_reaches_the_policys_tool_space(tmp_path, mon
     from lerobot_feelworld.modeling_feelworld import FeelWorldPolicy
 
     pol = FeelWorldPolicy(tiny_config(), dataset_meta=SimpleNamespace(root=tmp_path, stats=None))
+    # the same read gives the commands' per-step bound (action_max_delta_source='data')
+    np.testing.assert_allclose(pol.data_step_bound.numpy(), action_step_bound(eps), rtol=1e-6)
     torch.testing.assert_close(
         pol.tool_step_scale,
         torch.tensor([scale.position_m, scale.yaw_rad, scale.gripper_mm]),
