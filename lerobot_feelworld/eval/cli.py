@@ -66,6 +66,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="the latent gate holds at every horizon 1..this (default: the paper's planning horizon H)",
     )
     p.add_argument(
+        "--sensitivity-horizon",
+        type=int,
+        default=E.SENSITIVITY_HORIZON,
+        help="open-loop steps of the action-sensitivity rollouts (cut to what the episodes hold)",
+    )
+    p.add_argument(
         "--ranking-report",
         type=Path,
         nargs="+",
@@ -76,8 +82,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     check_dataset_args(p, args)
     if args.names and len(args.names) != len(args.policy_path):
         p.error(f"--names has {len(args.names)} entries for {len(args.policy_path)} checkpoints")
-    if args.stride < 1 or args.batch_size < 1 or args.gate_horizon < 1:
-        p.error("--stride, --batch-size and --gate-horizon must be >= 1")
+    if min(args.stride, args.batch_size, args.gate_horizon, args.sensitivity_horizon) < 1:
+        p.error("--stride, --batch-size, --gate-horizon and --sensitivity-horizon must be >= 1")
     return args
 
 
@@ -222,6 +228,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         stride=args.stride,
         batch_size=args.batch_size,
         device=args.device,
+        sensitivity_horizon=args.sensitivity_horizon,
     )
     report: dict[str, Any] = {
         "dataset": dataset,
@@ -234,6 +241,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "table_horizon_used": E.table_horizon(settings),
             "transition_window": settings.transition_window,
             "stride": settings.stride,
+            "sensitivity_horizon": settings.sensitivity_horizon,
+            "gate_horizon": args.gate_horizon,
         },
         "definitions": {
             "latent_l1": "mean absolute error of the visual latents (= latent MAE, the training loss L_vis)",
@@ -244,6 +253,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "both directions summed (mm)",
             "transition": f"frames with |t - onset or offset| <= {settings.transition_window}",
             "contact / slip": "one-step-ahead predictions thresholded at each checkpoint's gate_threshold",
+            "contact copy_last": "copy-last-contact: c_t predicted as c_t-1, the last context frame's contact",
+            "contact change_f1": "F1 of predicted contact changes (c_hat_t != c_t-1) against true ones (c_t != c_t-1) "
+            "at the exact frame; onset_f1: 0 -> 1 only, release_f1: 1 -> 0 only; copy-last scores 0 where changes happen",
+            "action_sensitivity": "visual latent L1 over sensitivity_horizon open-loop steps fed the true actions, the "
+            "last executed command held, another window's actions (half the windows away) and the mean action "
+            "(normalised 0); ratio = min(hold, shuffled) / true",
         },
         "skipped": [],
         "checkpoints": {},

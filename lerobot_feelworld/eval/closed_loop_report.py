@@ -394,6 +394,34 @@ def verdict(planners: dict[str, dict]) -> list[str]:
     return out
 
 
+def offline_gates(offline: dict[str, Any] | None) -> dict[str, dict]:
+    """The quality gates of the `offline` stage (`feelworld-eval --gates`) by checkpoint."""
+    if offline is None:
+        return {}
+    return {n: c["gates"] for n, c in offline["json"].get("checkpoints", {}).items() if "gates" in c}
+
+
+def quality_gate_findings(gated: dict[str, dict]) -> list[str]:
+    """One statement per gated checkpoint: its verdict and the gates it failed or left unmeasured."""
+    out = []
+    names = {
+        "latent_vs_copy_last": "latent L1 vs copy-last",
+        "contact_change_f1": "contact change F1 vs copy-last-contact",
+        "ranking_spearman": "ranking Spearman",
+        "action_sensitivity": "action sensitivity",
+    }
+    for n, g in gated.items():
+        failed = [label for k, label in names.items() if k in g and g[k]["pass"] is False]
+        unmeasured = [label for k, label in names.items() if k in g and g[k]["pass"] is None]
+        text = f"Quality gates of the {n} model before the closed loop: {g['verdict']}"
+        if failed:
+            text += f"; failed: {', '.join(failed)}"
+        if unmeasured:
+            text += f"; not measured: {', '.join(unmeasured)}"
+        out.append(text + " (each beside its baseline in the section below).")
+    return out
+
+
 def gate_findings(planners: dict[str, dict]) -> list[str]:
     """Whether the contact gate made the contact-aware planner differ from the naive one."""
     ca, nv = planners.get("contact_aware"), planners.get("naive")
@@ -452,7 +480,7 @@ def build_report(run: Path) -> dict[str, Any]:
         "task": recipe["task"],
         "recipe": recipe,
         "planners": planners,
-        "verdict": verdict(planners),
+        "verdict": verdict(planners) + quality_gate_findings(offline_gates(offline)),
         "seeds": {
             "evaluation": sorted(eval_seeds),
             "demonstrations": sorted(demo_seeds),
@@ -466,6 +494,32 @@ def build_report(run: Path) -> dict[str, Any]:
 # Writing
 def _pct(x: float) -> str:
     return f"{100 * x:.1f}%"
+
+
+GATES_HEADING = "## Quality gates before a closed loop"
+
+
+def _gates_lines(rep: dict[str, Any]) -> list[str]:
+    """The offline stage's quality gates, each beside its baseline (`eval.report.gates_section`)."""
+    from lerobot_feelworld.eval.report import gates_section
+
+    gated = offline_gates(rep.get("offline"))
+    if not gated:
+        return []
+    lines = gates_section(gated)
+    lines[0] = GATES_HEADING + " (feelworld-eval --gates on the held-out demonstrations)"
+    return lines
+
+
+def _without_gates(lines: list[str]) -> list[str]:
+    """A feelworld-eval report.md without its quality-gates section (to the next `## ` heading)."""
+    out, skipping = [], False
+    for ln in lines:
+        if ln.startswith("## "):
+            skipping = ln.startswith(GATES_HEADING)
+        if not skipping:
+            out.append(ln)
+    return out
 
 
 def markdown(rep: dict[str, Any]) -> str:
@@ -491,6 +545,7 @@ def markdown(rep: dict[str, Any]) -> str:
         "",
         *(f"- {v}" for v in rep["verdict"]),
         "",
+        *_gates_lines(rep),
         "## Table III: success rate (Wilson 95% CI) beside the paper",
         "",
         "Encoders of every row are given in the last column; the paper's numbers are 40 real-robot trials with "
@@ -558,7 +613,7 @@ def markdown(rep: dict[str, Any]) -> str:
     )
     if rep["offline"] is not None:
         enc = next((res["encoders"] for res in P.values() if res.get("encoders")), None)
-        body = rep["offline"]["md"].splitlines()
+        body = _without_gates(rep["offline"]["md"].splitlines())  # shown near the top
         body = [("#" + ln if ln.startswith("#") else ln) for ln in body]
         lines += [
             "",
@@ -583,7 +638,9 @@ def figure(rep: dict[str, Any], path: Path, n_timelines: int = 3) -> Path:
     rates = [P[p]["success_rate"] for p in names]
     # Clipped at 0: at 10 / 10 the Wilson upper bound can round to just below the rate.
     err = np.clip(
-        np.array([[P[p]["success_rate"] - P[p]["ci95"][0], P[p]["ci95"][1] - P[p]["success_rate"]] for p in names]).T,
+        np.array(
+            [[P[p]["success_rate"] - P[p]["ci95"][0], P[p]["ci95"][1] - P[p]["success_rate"]] for p in names]
+        ).T,
         0.0,
         None,
     )

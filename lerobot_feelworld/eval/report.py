@@ -27,53 +27,118 @@ def _gate(ok: bool | None) -> str:
     return {True: "pass", False: "FAIL", None: "not measured"}[ok]
 
 
-def gates_section(gated: dict[str, dict]) -> list[str]:
-    """The quality gates of `evaluate.quality_gates`, one row per checkpoint."""
-    rows = []
-    for n, g in gated.items():
-        lat, con, rank = g["latent_vs_copy_last"], g["contact_change_f1"], g["ranking_spearman"]
-        lat_note = (
-            f"worse than copying at +{', +'.join(map(str, lat['failed_at']))}"
-            if lat["failed_at"]
-            else (
-                f"not measured at +{lat['not_measured_at'][0]}..."
-                if lat["not_measured_at"]
-                else "every horizon"
-            )
+def _x(x: float | None) -> str:
+    return "-" if x is None else ("inf" if x == float("inf") else f"{x:.2f}x")
+
+
+def gate_rows(g: dict[str, Any]) -> list[list[str]]:
+    """One checkpoint's gates as rows: gate, the model's figure, its baseline, the bar, the result."""
+    lat, con = g["latent_vs_copy_last"], g["contact_change_f1"]
+    rank, sens = g["ranking_spearman"], g["action_sensitivity"]
+    h = lat["gate_horizon"]
+    hs = [k for k in (str(1), str(h)) if k in lat["horizons"]]
+    lat_note = (
+        f"worse than copying at +{', +'.join(map(str, lat['failed_at']))}"
+        if lat["failed_at"]
+        else (
+            f"not measured at +{', +'.join(map(str, lat['not_measured_at']))}"
+            if lat["not_measured_at"]
+            else ""
         )
-        rows.append(
-            [
-                n,
-                f"{_gate(lat['pass'])} ({lat_note})",
-                f"{_gate(con['pass'])} ({_f(con['change_f1'], pct=True)} vs {_f(con['change_copy_last_f1'], pct=True)} %; "
-                f"F1 {_f(con['f1'], pct=True)} vs {_f(con['copy_last_f1'], pct=True)} %)",
-                f"{_gate(rank['pass'])} ({_f(rank['spearman'])})",
-                g["verdict"],
-            ]
-        )
-    first = next(iter(gated.values()))
-    return [
-        "## Quality gates before a closed loop",
+    )
+    rows = [
+        [
+            f"latent L1 below copy-last at +1..+{h}",
+            " / ".join(f"+{k}: {_f(lat['horizons'][k]['model'])}" for k in hs) or "-",
+            "copy-last " + (" / ".join(f"+{k}: {_f(lat['horizons'][k]['copy_last'])}" for k in hs) or "-"),
+            "below at every horizon",
+            f"{_gate(lat['pass'])} {lat_note}".strip(),
+        ],
+        [
+            "contact change F1 above copy-last-contact's",
+            f"change F1 {_f(con['change_f1'], pct=True)} %, F1 {_f(con['f1'], pct=True)} %",
+            f"copy-last change F1 {_f(con['change_copy_last_f1'], pct=True)} %, F1 {_f(con['copy_last_f1'], pct=True)} %",
+            "change F1 above, F1 not below",
+            f"{_gate(con['pass'])} {con.get('why', '')}".strip(),
+        ],
+    ]
+    goal = rank.get("goal") or {}
+    aim = goal.get("schedule") if not goal.get("goal_ahead") else f"goal {goal['goal_ahead']} ahead"
+    hw = rank.get("image_hw")
+    rows.append(
+        [
+            "ranking Spearman (model vs true cost)",
+            f"{_f(rank['spearman'])} (last CEM iteration {_f(rank.get('spearman_last_iteration'))})",
+            "0 (chance)",
+            f">= {rank['threshold']}"
+            + (f", toward {aim}" if aim else "")
+            + (f", {hw[0]}x{hw[1]} px" if hw else ""),
+            f"{_gate(rank['pass'])} {rank.get('why', '')}".strip(),
+        ]
+    )
+    err = sens.get("latent_l1") or {}
+    rows.append(
+        [
+            f"action sensitivity (L1 over {sens.get('horizon') or '-'} steps; spread over candidates)",
+            f"held {_f(err.get('hold'))}, shuffled {_f(err.get('shuffled'))}, mean action {_f(err.get('mean_action'))}"
+            f" -> {_x(sens['error_ratio'])}; spread ratio {_f(sens['spread_ratio'])}",
+            f"true actions {_f(err.get('true'))} (1x); twin's spread (1)",
+            f">= {sens['error_threshold']}x and >= {sens['spread_threshold']}",
+            f"{_gate(sens['pass'])} {sens.get('why', '')}".strip(),
+        ]
+    )
+    return rows
+
+
+GATES_NOTE = (
+    "Copy-last: the last context frame's latent taken as the prediction at every horizon. Contact: the one-step "
+    "F1 of predicted contact changes (c_hat_t != c_t-1) against the true ones (c_t != c_t-1), beside "
+    "copy-last-contact's (c_t = c_t-1: it predicts no change, so 0 wherever contact changes); the plain F1 must "
+    "not fall below copy-last's either. Ranking: `feelworld-ranking-probe`'s mean Spearman between the model's "
+    "cost and the twin's true latent cost over candidates from every iteration of the policy's CEM, toward the "
+    "planner's goals, the twin rendered at the training frames' size. Action sensitivity: the model's latent L1 "
+    "over the rollout when fed the last command held or another window's actions, over its L1 under the true "
+    "actions (the smaller of the two ratios is gated; the mean action is shown), and the spread of its "
+    "predicted latents across the probe's candidates over the twin's. Every value is in report.json (`gates`)."
+)
+
+
+def gates_section(gated: dict[str, dict], level: str = "##") -> list[str]:
+    """The quality gates of `evaluate.quality_gates`, each beside its baseline: a summary row per
+    checkpoint, then each checkpoint's figures."""
+    summary = [
+        [
+            n,
+            *(
+                _gate(g[k]["pass"])
+                for k in (
+                    "latent_vs_copy_last",
+                    "contact_change_f1",
+                    "ranking_spearman",
+                    "action_sensitivity",
+                )
+            ),
+            g["verdict"],
+        ]
+        for n, g in gated.items()
+    ]
+    lines = [
+        f"{level} Quality gates before a closed loop",
         "",
         *_table(
-            [
-                "model",
-                f"latent L1 < copy-last, +1..+{first['latent_vs_copy_last']['gate_horizon']}",
-                "contact change F1 > copy-last's (model vs copy-last)",
-                f"ranking Spearman >= {first['ranking_spearman']['threshold']}",
-                "verdict",
-            ],
-            rows,
+            ["model", "latent vs copy-last", "contact change F1", "ranking", "action sensitivity", "verdict"],
+            summary,
         ),
         "",
-        "Copy-last: the last context frame's latent taken as the prediction at every horizon. Contact: the "
-        "one-step F1 of predicted contact changes (from the last observed contact) against the true ones, beside "
-        "copy-last-contact's (c_t = c_t-1: no change predicted, 0 wherever contact changes); the plain F1 must "
-        "not fall below copy-last's either. Ranking: "
-        "`feelworld-ranking-probe`'s mean Spearman between the model's cost and the twin's true latent cost "
-        "over CEM candidates. Per-horizon values are in report.json (`gates`).",
-        "",
     ]
+    for n, g in gated.items():
+        lines += [
+            f"{level}# {n}",
+            "",
+            *_table(["gate", "model", "baseline", "bar", "result"], gate_rows(g)),
+            "",
+        ]
+    return [*lines, GATES_NOTE, ""]
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -234,6 +299,42 @@ def markdown(report: dict[str, Any]) -> str:
             "Copy-last-contact predicts c_t = c_t-1 (the last context frame's contact). Change F1: predicted "
             "changes from c_t-1 (c_hat_t != c_t-1) against true ones (c_t != c_t-1), at the exact frame; onset: "
             "0 -> 1 only, release: 1 -> 0 only. Copying predicts no change, so its change F1 is 0.",
+            "",
+        ]
+
+    rows = [
+        [
+            n,
+            str(a["horizon"]),
+            str(a["windows"]),
+            *(_f(a["latent_l1"][k]) for k in ("true", "hold", "shuffled", "mean_action")),
+            _x(a["ratio"]),
+        ]
+        for n, c in ok.items()
+        if (a := c["result"].get("action_sensitivity")) is not None
+    ]
+    if rows:
+        lines += [
+            "## Action sensitivity: latent L1 under other actions",
+            "",
+            *_table(
+                [
+                    "model",
+                    "steps",
+                    "windows",
+                    "true actions",
+                    "last command held",
+                    "shuffled",
+                    "mean action",
+                    "min(held, shuffled) / true",
+                ],
+                rows,
+            ),  # fmt: skip
+            "",
+            "Open-loop rollouts from the same context windows fed the true actions, the last executed command "
+            "held, the actions of another window (half the evaluated windows away) and the dataset's mean action; "
+            "visual latent L1 averaged over the steps. A model that ignores its actions has the same error under "
+            "all of them (1.00x).",
             "",
         ]
 

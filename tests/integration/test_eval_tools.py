@@ -490,6 +490,12 @@ def test_eval_gates_copy_baseline_and_ranking_report(work, tmp_path):
         assert res["horizons"][str(h)]["copy_latent_l1"] == pytest.approx(np.mean(errs), rel=1e-5), h
     md = (tmp_path / "out" / "report.md").read_text()
     assert "## Quality gates before a closed loop" in md and "0.700" in md
+    # Action sensitivity reaches the report: 12-frame episodes hold 3 + 6 frames, 4 windows each.
+    sens = res["action_sensitivity"]
+    assert sens["horizon"] == 6 and sens["windows"] == 2 * 4
+    assert gates["action_sensitivity"]["latent_l1"] == sens["latent_l1"]
+    assert gates["action_sensitivity"]["spread_ratio"] is None  # the report given has no spread
+    assert "## Action sensitivity" in md and f"{sens['latent_l1']['hold']:.3f}" in md
 
 
 @pytest.mark.e2e
