@@ -47,6 +47,9 @@ CEM_INIT_MEANS = ("auto", "state", "last_action", "dataset_mean")
 CEM_RETURNS = ("best", "mean")
 CEM_STD_UNITS = ("normalised", "step")
 MAX_DELTA_SOURCES = ("data", "robot", "none")
+# `goal_reach=-1`: an entry is reached within this fraction of the data's mean per-step change of
+# the visual latent.
+REACH_FRACTION = 0.5
 
 
 @PreTrainedConfig.register_subclass("feelworld")
@@ -263,7 +266,11 @@ class FeelWorldConfig(PreTrainedConfig):
     # last) or "phases" (pre-grasp, first contact, grasp closed, last, from its contact and
     # gripper streams). The planner plans toward the current entry and moves to the next after
     # `goal_budget` control steps, or sooner when the observed visual latent is within
-    # `goal_reach` (mean absolute distance; 0 = budget only) of it; the last entry holds.
+    # `goal_reach` (mean absolute distance in the visual latents; 0 = budget only) of it; the
+    # last entry holds. -1 = from the data: `REACH_FRACTION` of the mean distance between
+    # consecutive training frames' visual latents (buffer `visual_step_distance`, measured during
+    # training and saved with the checkpoint; 0, budget only, where it was not measured), i.e. an
+    # entry counts as reached within half of what one control step of the data changes.
     # "final" stays the default (the paper's single subgoal; `goal_frame` keeps its meaning), but
     # with the twin as the world model the final goal alone is a myopic trap (the tool hovers
     # above the untouched object) and "every:3" with a budget of 4 succeeds (`feelworld-oracle`,
@@ -273,7 +280,7 @@ class FeelWorldConfig(PreTrainedConfig):
     # to get there from the one before; 4 for final / phases), `goals.resolve_budget`. A budget
     # of 4 on every:3 made the lifted subgoal current at about step 40 of 50.
     goal_budget: int = 0
-    goal_reach: float = 0.0
+    goal_reach: float = -1.0
     goal_capacity: int = 32  # entries a checkpoint can hold (the size of its goal buffers)
     # Opt-in per-replan trace (Fig. 6): path of a JSON-lines file to which every replan appends
     # the executed plan's cost, its tactile part and the predicted contact / gate over the
@@ -357,6 +364,8 @@ class FeelWorldConfig(PreTrainedConfig):
             raise ValueError(
                 f"cem_init_std_unit must be one of {CEM_STD_UNITS}, got {self.cem_init_std_unit!r}"
             )
+        if self.goal_reach < 0 and self.goal_reach != -1:
+            raise ValueError(f"goal_reach must be >= 0 (a distance) or -1 (from the data), got {self.goal_reach}")
         if self.action_max_delta_source not in MAX_DELTA_SOURCES:
             raise ValueError(
                 f"action_max_delta_source must be one of {MAX_DELTA_SOURCES}, got {self.action_max_delta_source!r}"

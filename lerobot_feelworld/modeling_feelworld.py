@@ -22,7 +22,7 @@ from torch import Tensor
 
 from lerobot_feelworld import checkpoint, folded, latent_cache, plan_timing
 from lerobot_feelworld import features as F
-from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
+from lerobot_feelworld.configuration_feelworld import REACH_FRACTION, FeelWorldConfig
 from lerobot_feelworld.goals import GoalStore, resolve_budget
 from lerobot_feelworld.history import History
 from lerobot_feelworld.observation_guard import ObservationGuard
@@ -219,6 +219,11 @@ class FeelWorldPolicy(PreTrainedPolicy):
         # contact (`tactile_before_contact='free_pad'`), and how many frames it averages (0: none).
         self.register_buffer("free_pad_tactile", torch.zeros(max(len(self.sensors), 1), self.config.sizes.tactile_dim))
         self.register_buffer("free_pad_frames", torch.zeros(()))
+        # The mean distance between consecutive training frames' visual latents (mean |v[t+1] -
+        # v[t]|, the goal schedule's distance) and how many frame pairs it averages (0: none):
+        # `goal_reach=-1` reaches an entry within `REACH_FRACTION` of it.
+        self.register_buffer("visual_step_distance", torch.zeros(()))
+        self.register_buffer("visual_step_pairs", torch.zeros(()))
         visual_shape = (self.n_visual_tokens, self.vision_encoder.dim)
         self.goal = GoalStore(
             visual_shape, self.sensors, self.config.sizes.tactile_dim, self.config.goal_capacity
@@ -382,7 +387,10 @@ class FeelWorldPolicy(PreTrainedPolicy):
     # The dataset's action range may be unbounded (inf) where no statistics were given.
     _MAY_BE_INFINITE = ("dataset_action_min", "dataset_action_max")
     # Buffers that checkpoints written before them lack; loading one keeps the default and logs it.
-    _OPTIONAL_BUFFERS = ("tool_step_scale", "data_step_bound", "free_pad_tactile", "free_pad_frames")
+    _OPTIONAL_BUFFERS = (
+        "tool_step_scale", "data_step_bound", "free_pad_tactile", "free_pad_frames",
+        "visual_step_distance", "visual_step_pairs",
+    )  # fmt: skip
 
     @classmethod
     def _load_as_safetensor(cls, model: FeelWorldPolicy, model_file: str, map_location: str, strict: bool):
@@ -428,6 +436,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         frames = self.world.encode(batch)
         if self.training:
             self._measure_free_pad(frames)
+            self._measure_visual_step(frames)
         b, w = frames.visual.shape[:2]
         if w != cfg.window:
             raise ValueError(
@@ -466,6 +475,27 @@ class FeelWorldPolicy(PreTrainedPolicy):
         mean = self.free_pad_tactile.double() * (self.free_pad_frames / total) + latents.sum(0) / total
         self.free_pad_tactile.copy_(mean.to(self.free_pad_tactile.dtype))
         self.free_pad_frames.copy_(total)
+
+    def _measure_visual_step(self, frames: Frames) -> None:
+        """Add the windows' consecutive-frame distances mean |v[t+1] - v[t]| (B, W-1) to the
+        running mean `visual_step_distance` (`goal_reach=-1`)."""
+        v = frames.visual.detach().double()
+        if v.shape[1] < 2:
+            return
+        d = (v[:, 1:] - v[:, :-1]).abs().flatten(2).mean(-1)  # (B, W-1)
+        total = self.visual_step_pairs + d.numel()
+        mean = self.visual_step_distance.double() * (self.visual_step_pairs / total) + d.sum() / total
+        self.visual_step_distance.copy_(mean.to(self.visual_step_distance.dtype))
+        self.visual_step_pairs.copy_(total)
+
+    @property
+    def goal_reach(self) -> float:
+        """The goal schedule's reach distance (`goal_reach`; -1 = `REACH_FRACTION` of the data's
+        `visual_step_distance`, 0 where it was not measured)."""
+        reach = self.config.goal_reach
+        if reach >= 0:
+            return reach
+        return REACH_FRACTION * float(self.visual_step_distance) if float(self.visual_step_pairs) else 0.0
 
     # Goals
     @torch.no_grad()
@@ -714,7 +744,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         if not first:  # the control steps spent toward the current goal entry since the last replan
             steps = self._observed - self._observed_at_plan
             budget = resolve_budget(cfg.goal_budget, cfg.goal_schedule)
-            self.goal.advance(self.history.frames[-1].visual[:, -1], steps, budget, cfg.goal_reach)
+            self.goal.advance(self.history.frames[-1].visual[:, -1], steps, budget, self.goal_reach)
         self._observed_at_plan = self._observed
         context, past_actions = self.history.context()
         result = self.plan(context, past_actions, last_action=self.history.last_action)

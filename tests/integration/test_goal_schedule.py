@@ -117,6 +117,16 @@ def test_goal_reach_reaches_the_policy(monkeypatch):
     assert _goals_per_replan(pol, batch, monkeypatch) == [0, 0, 0, 0, 0]
 
 
+def test_the_datas_reach_paces_the_schedule_and_an_explicit_one_overrides(monkeypatch):
+    pol, batch = _schedule_policy(goal_budget=100)  # goal_reach -1: the data's
+    assert _goals_per_replan(pol, batch, monkeypatch) == [0, 0, 0, 0, 0]  # nothing measured: budget only
+    pol.visual_step_distance.fill_(1e9)
+    pol.visual_step_pairs.fill_(10)
+    assert _goals_per_replan(pol, batch, monkeypatch) == [0, 1, 2, 2, 2]  # every entry within reach
+    pol.config.goal_reach = 0.0
+    assert _goals_per_replan(pol, batch, monkeypatch) == [0, 0, 0, 0, 0]
+
+
 def test_the_schedule_is_saved_with_the_policy_and_traced(tmp_path, monkeypatch):
     pol, batch = _schedule_policy(goal_budget=2, plan_trace_path=str(tmp_path / "trace.jsonl"))
     pol.save_pretrained(tmp_path / "ckpt")
@@ -183,7 +193,9 @@ def test_cem_init_std_in_step_units_reaches_the_cem(monkeypatch):
 
     monkeypatch.setattr(latent_planner, "cem", spy)
     delta = [0.1, 0.2, 0.1, 0.1, 0.1, 0.1, 4.0]
-    pol = tiny_policy(cem_init_std=0.5, cem_init_std_unit="step", action_max_delta=delta, planner_action_space="joint")
+    pol = tiny_policy(
+        cem_init_std=0.5, cem_init_std_unit="step", action_max_delta=delta, planner_action_space="joint"
+    )
     batch = training_batch(pol.config, batch=1)
     pol.set_goal({k: v[0] for k, v in observation(batch, 3).items()})
     pol.predict_action_chunk(observation(batch, 0))
@@ -210,17 +222,28 @@ def test_the_twins_expert_schedule_reaches_the_policy():
     try:
         obs, _ = env.reset(seed=7)
         e = GOAL_MAX_STEPS // 5 + 1
-        assert obs["goal_image.cam_high"].shape == (e, 3, 24, 24) and obs["goal_tactile.left_finger"].shape == (e, 16, 3)
+        assert obs["goal_image.cam_high"].shape == (e, 3, 24, 24) and obs[
+            "goal_tactile.left_finger"
+        ].shape == (e, 16, 3)
         ref.reset(seed=7)
         expert = Expert(ref.sim, None, np.random.default_rng(7))
         for _ in range(10):
             ref.step(expert.act())
         want = ref.sim.render("cam_high").transpose(2, 0, 1) / 255.0  # after step 10: entry 1
         np.testing.assert_allclose(obs["goal_image.cam_high"][1], want, atol=1e-6)
-        np.testing.assert_array_equal(obs["goal_image.cam_high"][-1], obs["goal_image.cam_high"][-2])  # padded
-        inputs, outputs = F.policy_features({"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS})
+        np.testing.assert_array_equal(
+            obs["goal_image.cam_high"][-1], obs["goal_image.cam_high"][-2]
+        )  # padded
+        inputs, outputs = F.policy_features(
+            {"cam_high": (24, 24)}, {s: 16 for s in F.DEFAULT_TACTILE_SENSORS}
+        )
         pol = tiny_policy(input_features=inputs, output_features=outputs)
-        batch = preprocess_observation({k: np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()} for k, v in obs.items()})
+        batch = preprocess_observation(
+            {
+                k: np.asarray(v)[None] if not isinstance(v, dict) else {c: x[None] for c, x in v.items()}
+                for k, v in obs.items()
+            }
+        )
         pol._goal_from_observation(batch)
         assert len(pol.goal) == e
         single = tiny_policy(input_features=inputs, output_features=outputs)
@@ -238,7 +261,11 @@ def test_the_twins_expert_schedule_reaches_the_policy():
 def test_budget_zero_is_the_schedule_spacing_and_overshoot_carries():
     from lerobot_feelworld.goals import resolve_budget
 
-    assert resolve_budget(0, "every:3") == 3 and resolve_budget(0, "final") == 4 and resolve_budget(5, "every:3") == 5
+    assert (
+        resolve_budget(0, "every:3") == 3
+        and resolve_budget(0, "final") == 4
+        and resolve_budget(5, "every:3") == 5
+    )
     store = GoalStore((2, 4), [], 0, capacity=16)
     store.set_schedule([Goal(torch.full((2, 4), float(i))) for i in range(10)])
     far = torch.full((1, 2, 4), 100.0)
@@ -270,7 +297,9 @@ def test_the_oracle_and_the_env_take_the_expert_state_after_k_steps():
         np.testing.assert_allclose(planner.store.get(1).visual.view(-1).numpy(), by_hand[5], atol=1e-6)
     finally:
         sim.close()
-    env = ImetaY1SimEnv("chip", image_height=32, image_width=32, goal_from_expert=True, goal_schedule="every:3")
+    env = ImetaY1SimEnv(
+        "chip", image_height=32, image_width=32, goal_from_expert=True, goal_schedule="every:3"
+    )
     steps = []
     real = env._goal_entry
 
