@@ -14,6 +14,7 @@ from lerobot_feelworld.eval import metrics as M
 
 from helpers import CAMERAS, IMAGE_HW, N_POINTS, SENSORS, tiny_policy
 
+pytestmark = pytest.mark.e2e  # seconds: every pass of the evaluation on a tiny checkpoint
 T = 14
 CONTACT = np.array([0] * 6 + [1] * 5 + [0] * 3)  # an onset at 6, a release at 11
 

@@ -48,6 +48,7 @@ def test_candidates_come_from_every_iteration_of_the_policys_cem(monkeypatch):
     assert R.candidate_spread(torch.ones(7, 3, 4, 8)) == 0.0
 
 
+@pytest.mark.e2e  # about a second: imagines through the tiny model
 def test_spread_ratio_is_the_models_spread_over_the_twins(monkeypatch):
     from lerobot_feelworld.eval import oracle as O
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from lerobot_feelworld.eval import evaluate as E
 from lerobot_feelworld.eval import report as REP
 
@@ -54,6 +56,7 @@ def test_each_gate_is_shown_beside_its_baseline():
     assert "| copying | pass | FAIL | pass | FAIL | fail |" in md and "-> 1.00x" in md
 
 
+@pytest.mark.e2e  # about a second: the report draws its figure
 def test_the_closed_loop_report_puts_the_gates_first_and_names_the_failures(tmp_path):
     from test_closed_loop_report import _run_folder
 
