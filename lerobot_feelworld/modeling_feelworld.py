@@ -264,9 +264,15 @@ class FeelWorldPolicy(PreTrainedPolicy):
         q_mean, q_std = (torch.as_tensor(q[k], dtype=torch.float32) for k in ("mean", "std"))
         a_std, q_std = a_std.clamp(min=1e-8), q_std.clamp(min=1e-8)
         if a_mean.shape == q_mean.shape:
-            # q_{t+1} = a_t in the dataset's units, mapped between the two normalisations.
+            # q_{t+1} - E[q] = a_t - E[a] in the dataset's units, mapped between the two
+            # normalisations: the command plus the data's mean offset E[q] - E[a]. Not q_{t+1} =
+            # a_t: while the gripper squeezes, the measured opening is wider than the command (on
+            # usb the command is 0 mm and the plug holds the fingers 5.5 mm apart for the whole
+            # episode), and a constant opening with a floored std would put the imagined state
+            # about 70 sigma away in every imagined frame; the joints track their commands, so
+            # for them the two agree. The shift stays a buffer for the checkpoints written with it.
             self.model.action_to_state_scale.copy_(a_std / q_std)
-            self.model.action_to_state_shift.copy_((a_mean - q_mean) / q_std)
+            self.model.action_to_state_shift.zero_()
         self.action_mean.copy_(a_mean)
         self.action_std.copy_(a_std)
         if a.get("min") is not None and a.get("max") is not None:

@@ -241,14 +241,13 @@ def test_make_policy_unfolds_a_stock_recorded_dataset(stock):
         assert tuple(ins[F.tactile_key(s)].shape) == (N, 3)
     assert tuple(ins[F.CONTACT_KEY].shape) == (1,) and tuple(ins[F.SLIP_KEY].shape) == (1,)
     assert policy.sensors == list(F.DEFAULT_TACTILE_SENSORS)
-    # The joints' statistics reach the model: q_{t+1} = a_t mapped between the two normalisations.
+    # The joints' statistics reach the model: q_{t+1} - E[q] = a_t - E[a], mapped between the two
+    # normalisations (the fixture's actions are the joints + 0.5: the mean offset, not a shift).
     q, a = meta.stats[F.STATE_KEY], meta.stats[F.ACTION_KEY]
     q_std = np.maximum(q["std"][:7], 1e-8)
     scale = np.maximum(a["std"], 1e-8) / q_std
     np.testing.assert_allclose(policy.model.action_to_state_scale.numpy(), scale, rtol=1e-5)
-    shift = (a["mean"] - q["mean"][:7]) / q_std  # the fixture's actions are the joints + 0.5
-    assert np.all(shift > 0)
-    np.testing.assert_allclose(policy.model.action_to_state_shift.numpy(), shift, rtol=1e-5)
+    assert not policy.model.action_to_state_shift.any()
 
 
 def test_the_pre_processor_splits_a_stock_batch_before_normalising_and_the_policy_trains(stock):

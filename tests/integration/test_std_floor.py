@@ -5,6 +5,7 @@ the policy and in its pre-processor alike."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from lerobot_feelworld import features as F
@@ -67,3 +68,49 @@ def test_a_constant_joint_stays_within_a_few_sigma_under_tool_space_commands():
     assert normalised[..., 4].abs().max() < 3.0
     raw = (command - start) / (STD + 1e-8)  # unfloored, as LeRobot would divide
     assert raw[..., 4].abs().max() > 3.0  # the IK's rounding alone is many unfloored sigma
+
+
+@pytest.mark.e2e  # seconds: runs the twin's experts
+@pytest.mark.parametrize("task", ["chip", "usb"])
+def test_the_imagined_proprioception_stays_near_the_measured_state_on_the_experts_data(task):
+    """The world model imagines q[t+1] from the command a[t] (`imagined_proprio='action'`). While
+    the gripper squeezes, the measured opening is wider than the command (on usb the command is
+    0 mm and the plug holds the fingers about 5.5 mm apart): checked against the expert's data,
+    with the statistics a dataset of those episodes gives, the offset stays within a few sigma."""
+    pytest.importorskip("mujoco")
+    import lerobot_feelworld.sim  # noqa: F401  (chooses the GL backend before mujoco loads)
+    from lerobot_feelworld.sim.core import TwinSim
+    from lerobot_feelworld.sim.expert import Expert
+
+    sim = TwinSim(task)
+    states, commands = [], []
+    try:
+        for seed in (0, 1):
+            sim.reset(seed)
+            expert = Expert(sim, None, np.random.default_rng(seed))
+            q, a = [sim.state()], []
+            for _ in range(48):
+                a.append(np.asarray(expert.act(), dtype=np.float32))
+                sim.step(a[-1])
+                q.append(sim.state())
+            states.append(np.stack(q)), commands.append(np.stack(a))
+    finally:
+        sim.close()
+    q_all, a_all = np.concatenate(states), np.concatenate(commands)
+    stats = {
+        F.STATE_KEY: {"mean": q_all.mean(0), "std": q_all.std(0), "min": q_all.min(0), "max": q_all.max(0)},
+        F.ACTION_KEY: {"mean": a_all.mean(0), "std": a_all.std(0), "min": a_all.min(0), "max": a_all.max(0)},
+    }
+    stats = {k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in d.items()} for k, d in stats.items()}
+    pol = tiny_policy(stats=F.floor_stats(stats))
+    q_std = F.floor_stats(stats)[F.STATE_KEY]["std"]
+    worst = torch.zeros(7)
+    squeeze_mm = 0.0
+    for q, a in zip(states, commands, strict=True):
+        a_norm = (torch.as_tensor(a) - pol.action_mean) / pol.action_std
+        imagined = pol.model._imagined_state(None, a_norm)  # q[t+1] as the model imagines it
+        measured = (torch.as_tensor(q[1:]) - stats[F.STATE_KEY]["mean"]) / q_std
+        worst = torch.maximum(worst, (imagined - measured).abs().amax(0))
+        squeeze_mm = max(squeeze_mm, float((q[1:, 6] - a[:, 6]).max()))
+    assert squeeze_mm > 1.0  # the expert's data does hold a squeeze (opening wider than the command)
+    assert worst.max() < 3.0, worst
