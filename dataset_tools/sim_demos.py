@@ -9,8 +9,9 @@ tactile extension (point clouds, contact and slip per finger), with every path f
     attrs["outcome"]        "success", or the failure: broken, bruised, dropped, jammed, missed
     attrs["perturbation"]   "none", a failed attempt (weak, strong, off_centre, misaligned),
                             slip_recover (a caught slip: the grasp slides and holds, success),
-                            or play (see below)
+                            play or explore (see below)
     attrs["play_events"]    play episodes only: JSON list of {"step", "kind"} (control steps)
+    attrs["explore_events"] explore episodes only: JSON list of {"step", "kind", "steps", "sigma"}
     attrs["sim_seed"]       the twin's seed of the episode (same seed, same episode)
     attrs["sim_hidden"]     JSON of the hidden properties drawn from it (forces in N, m, s)
     attrs["feelworld_origin"]  "twin" (the converter and the dataset card tell it from real data)
@@ -25,11 +26,20 @@ recorded as any other's (a play episode may succeed or fail). The play episodes 
 round(play_share x episodes), chosen from `--seed`; `--failure-share` and `--slip-share` then
 apply to the others.
 
+Explore episodes (`--explore-share`, default 0) hold the planner's own distribution: from the
+expert's states the arm executes bursts of tool-space steps drawn as the planner's first CEM
+iteration draws its candidates (the same `ToolSpace` sampler: displacements, gripper changes,
+holds), returns to where the expert left off and lets it go on: it recovers or fails
+(`lerobot_feelworld.sim.explore`; perturbation `explore`, never chosen as a goal). They are
+round(explore_share x episodes) of the episodes that are not play, chosen from `--seed` by a
+generator of their own; the summary reports the share of frames at which contact changes.
+
 Sample i of every stream is at i / 30 s: the observation before tick i and the command sent at
 tick i (the control step's target, bounded per tick by the safety module).
 
     feelworld-sim-demos --task chip --episodes 20 --out raw/chip --seed 0 [--steps 96]
-        [--failure-share 0.3] [--slip-share 0.5] [--play-share 0.0] [--height 224 --width 224]
+        [--failure-share 0.3] [--slip-share 0.5] [--play-share 0.0] [--explore-share 0.0]
+        [--height 224 --width 224]
         [--cameras cam_high,cam_right_wrist]
 """
 
@@ -60,8 +70,11 @@ ATTR_PERTURBATION = "perturbation"
 ATTR_SIM_SEED = "sim_seed"
 ATTR_SIM_HIDDEN = "sim_hidden"
 ATTR_PLAY_EVENTS = "play_events"
+ATTR_EXPLORE_EVENTS = "explore_events"
 # Generator stream of the play (beside the twin's seed): "play" in ASCII.
 PLAY_STREAM = 0x706C6179
+# ... and of the exploration: "expl".
+EXPLORE_STREAM = 0x6578706C
 TICKS_PER_STEP = 5
 
 
@@ -75,6 +88,9 @@ class DemoConfig:
     # Share of all episodes that are play (`lerobot_feelworld.sim.play`); failure_share and
     # slip_share apply to the others.
     play_share: float = 0.0
+    # Share of all episodes that are exploration (`lerobot_feelworld.sim.explore`), chosen among
+    # those that are not play; failure_share and slip_share apply to the others.
+    explore_share: float = 0.0
     height: int = TWIN_IMAGE_HEIGHT
     width: int = TWIN_IMAGE_WIDTH
     cameras: tuple[str, ...] = TWIN_CAMERAS
@@ -91,6 +107,12 @@ class DemoConfig:
             raise ValueError(f"slip_share must be in [0, 1], got {self.slip_share}")
         if not 0.0 <= self.play_share <= 1.0:
             raise ValueError(f"play_share must be in [0, 1], got {self.play_share}")
+        if not 0.0 <= self.explore_share <= 1.0:
+            raise ValueError(f"explore_share must be in [0, 1], got {self.explore_share}")
+        if self.play_share + self.explore_share > 1.0:
+            raise ValueError(
+                f"play_share + explore_share must be at most 1, got {self.play_share} + {self.explore_share}"
+            )
         bad = [c for c in self.cameras if c not in IMETA_CAMERAS]
         if bad or not self.cameras:
             raise ValueError(f"cameras must be among {', '.join(IMETA_CAMERAS)}, got {list(self.cameras)}")
@@ -102,25 +124,42 @@ def episode_seed(seed: int, index: int) -> int:
 
 
 def perturbations(
-    task: str, episodes: int, share: float, seed: int, slip_share: float = 0.0, play_share: float = 0.0
+    task: str,
+    episodes: int,
+    share: float,
+    seed: int,
+    slip_share: float = 0.0,
+    play_share: float = 0.0,
+    explore_share: float = 0.0,
 ) -> list[str | None]:
     """Which episodes are play and which perturbed attempts: round(play_share x episodes) play
     episodes (`"play"`), chosen from `seed` by a generator of their own; of the other m,
     round(share x m) failed attempts, chosen and given a kind from `seed`; then, for the lift
     tasks, round(slip_share x the rest) caught slips (`slip_recover`), also chosen from `seed`.
-    With play_share 0 this is the choice made before play existed, for every seed."""
+    With play_share 0 this is the choice made before play existed, for every seed. Exploration
+    episodes (`"explore"`), round(explore_share x episodes), are chosen among those that are not
+    play by a generator of their own, before the failed attempts; explore_share 0 changes nothing."""
     from lerobot_feelworld.sim.expert import FAILURES, PERTURBATIONS, SLIP_RECOVER
+    from lerobot_feelworld.sim.explore import EXPLORE
     from lerobot_feelworld.sim.play import PLAY
 
     n_play = int(round(play_share * episodes))
     play = set(np.random.default_rng([seed, 8]).permutation(episodes)[:n_play].tolist()) if n_play else set()
-    others = [i for i in range(episodes) if i not in play]
+    n_explore = int(round(explore_share * episodes))
+    free = [i for i in range(episodes) if i not in play]
+    if n_explore > len(free):
+        raise ValueError(f"{n_explore} explore episodes do not fit beside {len(play)} play of {episodes}")
+    picked = np.random.default_rng([seed, 9]).permutation(len(free))[:n_explore].tolist()
+    explore = {free[j] for j in picked}
+    others = [i for i in free if i not in explore]
     rng = np.random.default_rng([seed, 7])
     n = int(round(share * len(others)))
     order = [others[j] for j in rng.permutation(len(others)).tolist()]
     chosen = set(order[:n])
     kinds = FAILURES[task]
-    out: list[str | None] = [PLAY if i in play else None for i in range(episodes)]
+    out: list[str | None] = [
+        PLAY if i in play else EXPLORE if i in explore else None for i in range(episodes)
+    ]
     for i in range(episodes):  # kinds drawn in episode order, as before play existed
         if i in chosen:
             out[i] = str(kinds[rng.integers(len(kinds))])
@@ -135,11 +174,14 @@ def record_episode(sim, cfg: DemoConfig, perturbation: str | None, sim_seed: int
     """Run the expert (or, for `"play"`, the play on it) for `cfg.steps` control steps; the raw
     streams at 30 Hz and the outcome."""
     from lerobot_feelworld.sim.expert import Expert
+    from lerobot_feelworld.sim.explore import EXPLORE, ExploreExpert
     from lerobot_feelworld.sim.play import PLAY, PlayExpert, object_width_mm
 
     sim.reset(sim_seed)
     if perturbation == PLAY:
         expert = PlayExpert(sim, np.random.default_rng([sim_seed, PLAY_STREAM]))
+    elif perturbation == EXPLORE:
+        expert = ExploreExpert(sim, np.random.default_rng([sim_seed, EXPLORE_STREAM]))
     else:
         expert = Expert(sim, perturbation, np.random.default_rng(sim_seed))
     T = cfg.steps * TICKS_PER_STEP
@@ -185,7 +227,8 @@ def record_episode(sim, cfg: DemoConfig, perturbation: str | None, sim_seed: int
         "hidden": dict(sim.task.hidden),
         "description": sim.task.description,
         "object_width_mm": object_width_mm(sim.task),
-        "play_events": getattr(expert, "events", None),
+        "play_events": getattr(expert, "events", None) if perturbation == PLAY else None,
+        "explore_events": getattr(expert, "events", None) if perturbation == EXPLORE else None,
     }
 
 
@@ -203,6 +246,8 @@ def write_episode(path: Path, ep: dict, perturbation: str | None, sim_seed: int)
         f.attrs[ATTR_SIM_HIDDEN] = json.dumps(ep["hidden"], sort_keys=True)
         if ep.get("play_events") is not None:
             f.attrs[ATTR_PLAY_EVENTS] = json.dumps(ep["play_events"])
+        if ep.get("explore_events") is not None:
+            f.attrs[ATTR_EXPLORE_EVENTS] = json.dumps(ep["explore_events"])
         f.create_dataset(L.STATE, data=ep["state"])
         f.create_dataset(L.VELOCITY, data=ep["velocity"])
         f.create_dataset(L.EFFORT, data=ep["effort"])
@@ -228,7 +273,9 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
     from lerobot_feelworld.sim.play import closed_in_free_space
 
     sim = TwinSim(cfg.task, image_size=RenderSize(cfg.height, cfg.width), taxels=cfg.taxels)
-    kinds = perturbations(cfg.task, episodes, cfg.failure_share, cfg.seed, cfg.slip_share, cfg.play_share)
+    kinds = perturbations(
+        cfg.task, episodes, cfg.failure_share, cfg.seed, cfg.slip_share, cfg.play_share, cfg.explore_share
+    )
     summaries = []
     try:
         for i in tqdm(range(episodes), desc=f"sim demos ({cfg.task})", disable=not progress):
@@ -256,12 +303,20 @@ def generate(out: Path, episodes: int, cfg: DemoConfig, progress: bool = True) -
                     "slip_frames_6fps": int(any_slip.reshape(-1, TICKS_PER_STEP).any(axis=1).sum()),
                     # The gripper closed on air (`sim.play.closed_in_free_space`), at 6 fps.
                     "free_closed_frames_6fps": int(free[::TICKS_PER_STEP].sum()),
+                    # 6 fps frames whose contact differs from the frame before (onsets, releases).
+                    "contact_changes_6fps": contact_changes(any_contact[::TICKS_PER_STEP]),
                     "seconds": time.perf_counter() - t0,
                 }
             )
     finally:
         sim.close()
     return summaries
+
+
+def contact_changes(contact: np.ndarray) -> int:
+    """Frames (after the first) whose contact differs from the frame before."""
+    c = np.asarray(contact, dtype=bool)
+    return int(np.count_nonzero(c[1:] != c[:-1]))
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -297,6 +352,13 @@ def main(argv: list[str] | None = None) -> None:
         help="share of play episodes (exploration data: the expert with noise, pauses, retreats, "
         "closures on air, regrasps; perturbation 'play'); failure and slip shares apply to the others",
     )
+    ap.add_argument(
+        "--explore-share",
+        type=float,
+        default=0.0,
+        help="share of explore episodes (the planner's own distribution: bursts of tool-space steps drawn "
+        "as its CEM draws candidates, from the expert's states; perturbation 'explore'), among those not play",
+    )
     ap.add_argument("--height", type=int, default=TWIN_IMAGE_HEIGHT)
     ap.add_argument("--width", type=int, default=TWIN_IMAGE_WIDTH)
     ap.add_argument("--cameras", default=",".join(TWIN_CAMERAS), help="comma-separated")
@@ -316,6 +378,7 @@ def main(argv: list[str] | None = None) -> None:
             failure_share=args.failure_share,
             slip_share=args.slip_share,
             play_share=args.play_share,
+            explore_share=args.explore_share,
             height=args.height,
             width=args.width,
             cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
@@ -349,10 +412,12 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def summary_table(summaries: list[dict]) -> str:
-    """Per perturbation (play included): episodes, outcomes, contact and slip shares of the 6 fps
-    frames, and the share with the gripper closed on air (`sim.play.closed_in_free_space`)."""
+    """Per perturbation (play and explore included): episodes, outcomes, contact and slip shares
+    of the 6 fps frames, the share with the gripper closed on air (`sim.play.
+    closed_in_free_space`) and the share at which contact changes (onsets and releases)."""
     rows = [
-        "perturbation | episodes | outcomes | contact (6 fps) | slip (6 fps) | closed, no contact (6 fps)"
+        "perturbation | episodes | outcomes | contact (6 fps) | slip (6 fps) | closed, no contact (6 fps) "
+        "| contact changes (6 fps)"
     ]
     groups: dict[str, list[dict]] = {}
     for s in summaries:
@@ -363,9 +428,11 @@ def summary_table(summaries: list[dict]) -> str:
         contact = sum(s["contact_frames_6fps"] for s in group) / max(n, 1)
         slip = sum(s["slip_frames_6fps"] for s in group) / max(n, 1)
         free = sum(s.get("free_closed_frames_6fps", 0) for s in group) / max(n, 1)
+        changes = sum(s.get("contact_changes_6fps", 0) for s in group) / max(n, 1)
         shown = ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
         rows.append(
-            f"{name} | {len(group)} | {shown} | {100 * contact:.1f}% | {100 * slip:.2f}% | {100 * free:.1f}%"
+            f"{name} | {len(group)} | {shown} | {100 * contact:.1f}% | {100 * slip:.2f}% | {100 * free:.1f}% "
+            f"| {100 * changes:.1f}%"
         )
     return "\n".join(rows)
 

@@ -32,6 +32,7 @@ logger = logging.getLogger(__name__)
 EPISODES_FILE = "meta/feelworld_episodes.jsonl"
 SUCCESS = "success"
 PLAY = "play"  # the kind of `feelworld-sim-demos --play-share` episodes: exploration, never a goal
+EXPLORE = "explore"  # `feelworld-sim-demos --explore-share` episodes: the planner's candidates, never a goal
 
 
 def episode_records(root: str | Path) -> list[dict]:
@@ -85,7 +86,7 @@ def choose_goal_episode(records: list[dict], num_episodes: int) -> GoalChoice:
     outcomes = {int(r["episode_index"]): r.get("outcome") for r in records}
     if all(o is None for o in outcomes.values()):
         return GoalChoice(0, f"the dataset records no outcomes ({EPISODES_FILE} has none)")
-    play = {int(r["episode_index"]) for r in records if r.get("perturbation") == PLAY}
+    play = {int(r["episode_index"]) for r in records if r.get("perturbation") in (PLAY, EXPLORE)}
     wins = [i for i in sorted(outcomes) if outcomes[i] == SUCCESS and i not in play]  # a demonstration's
     if not wins:
         seen = ", ".join(f"{o} {n}" for o, n in sorted(Counter(map(str, outcomes.values())).items()))

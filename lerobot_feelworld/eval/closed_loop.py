@@ -108,6 +108,9 @@ class Recipe:
     demo_steps: int = 60  # control steps per demonstration (6 fps)
     # Share of the demonstrations that are play episodes (`feelworld-sim-demos --play-share`).
     play_share: float = 0.0
+    # Share that are explore episodes (`feelworld-sim-demos --explore-share`: the planner's own
+    # candidates executed from the expert's states).
+    explore_share: float = 0.0
     # Self-supervised pretraining steps of the visual encoder on the training episodes' frames
     # (`feelworld-pretrain-visual`); 0 keeps the preset's encoder (random-initialised below `base`).
     visual_steps: int = 0
@@ -336,7 +339,7 @@ class Pipeline:
             "raw",
             lambda tmp: [py, "-m", "dataset_tools.sim_demos", "--task", self.task,
                          "--episodes", r.demo_episodes, "--steps", r.demo_steps, "--failure-share", 0.3,
-                         "--play-share", r.play_share,
+                         "--play-share", r.play_share, "--explore-share", r.explore_share,
                          "--seed", r.demo_seed, "--height", r.image_size, "--width", r.image_size,
                          "--cameras", cams, "--out", tmp, "--no-progress"],
         )  # fmt: skip
@@ -447,7 +450,7 @@ class Pipeline:
         """The first successful training demonstration (not a play episode): the planning goal."""
         summary = json.loads((self.path("raw") / "sim_demos.json").read_text())["episodes"]
         for s in summary:
-            if s["outcome"] == "success" and s["episode"] in self.train_eps and s.get("perturbation") != "play":
+            if s["outcome"] == "success" and s["episode"] in self.train_eps and s.get("perturbation") not in ("play", "explore"):
                 return int(s["episode"])
         raise RuntimeError(f"no successful training demonstration in {self.path('raw')} to take a goal from")
 

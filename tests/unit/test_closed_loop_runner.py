@@ -207,8 +207,9 @@ def _opt(argv, flag):
 
 def test_play_share_and_visual_pretraining_reach_their_commands(tmp_path, monkeypatch):
     pipe, argv = _planned(tmp_path, monkeypatch, play_share=0.4, visual_steps=17, visual_objective="sigreg",
-                          demo_episodes=8, val_fraction=0.25, image_size=40)  # fmt: skip
+                          demo_episodes=8, val_fraction=0.25, image_size=40, explore_share=0.3)  # fmt: skip
     assert _opt(argv["raw"], "--play-share") == "0.4"
+    assert _opt(argv["raw"], "--explore-share") == "0.3"
     vis = argv["visual"]
     assert vis[:3] == [sys.executable, "-m", "lerobot_feelworld.eval.pretrain_visual"]
     assert _opt(vis, "--steps") == "17" and _opt(vis, "--objective") == "sigreg"
@@ -223,7 +224,7 @@ def test_play_share_and_visual_pretraining_reach_their_commands(tmp_path, monkey
     _, off = _planned(tmp_path / "off", monkeypatch, visual_steps=0, play_share=0.0)
     assert "visual" not in off and "--vision-encoder" not in off["latents"]
     assert "--policy.vision_encoder" not in _flags(off["train_full"])
-    assert _opt(off["raw"], "--play-share") == "0.0"
+    assert _opt(off["raw"], "--play-share") == "0.0" and _opt(off["raw"], "--explore-share") == "0.0"
 
 
 def test_visual_pool_grid_reaches_the_cache_the_trainings_and_the_visual_pretraining(tmp_path, monkeypatch):
