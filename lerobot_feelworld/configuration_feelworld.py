@@ -140,6 +140,11 @@ class FeelWorldConfig(PreTrainedConfig):
     lambda_slip: float = 0.03  # lambda_s
     lambda_rollout: float = 0.5  # lambda_roll
     rollout_steps: int = 4  # R, autoregressive steps of the rollout loss (Eq. 14)
+    # Weight of an inverse-dynamics loss (0 = off, no head): a small MLP predicts a_t from the
+    # observed latents of frame t and the model's prediction of frame t+1 (`FeelWorldModel.
+    # inverse_dynamics`), so that a prediction that ignores a_t costs something; 0.1-1 in
+    # ContactWorld and PLDM. Not a paper term.
+    lambda_idm: float = 0.0
     context_noise_std: float = 0.007  # sigma of the context noise (Eq. 13), training only
     focal_alpha: float = 0.95  # alpha of the focal slip loss (Eq. 8), positive class
     focal_gamma: float = 2.0  # gamma of the focal slip loss (Eq. 8)
@@ -326,6 +331,8 @@ class FeelWorldConfig(PreTrainedConfig):
             )
         if self.n_context < 1:
             raise ValueError(f"n_context must be >= 1, got {self.n_context}")
+        if self.lambda_idm < 0:
+            raise ValueError(f"lambda_idm must be >= 0, got {self.lambda_idm}")
         if self.rollout_steps < 0:
             raise ValueError(f"rollout_steps must be >= 0, got {self.rollout_steps}")
         if self.slip_kernel < 1:

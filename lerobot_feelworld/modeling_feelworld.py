@@ -195,6 +195,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             dropout=cfg.dropout,
             residual=cfg.predict_residual,
             action_conditioning=cfg.action_conditioning,
+            inverse_dynamics=cfg.lambda_idm > 0,
         )
 
     def _register_buffers(self) -> None:
@@ -421,6 +422,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
             "contact": cfg.lambda_contact,
             "slip": cfg.lambda_slip,
             "rollout": cfg.lambda_rollout,
+            "idm": cfg.lambda_idm,
         }
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:

@@ -26,6 +26,13 @@ def l1_latent_loss(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     return _masked_mean(err, mask)
 
 
+def inverse_dynamics_loss(pred_action: Tensor, action: Tensor, mask: Tensor) -> Tensor:
+    """||a_hat - a||^2 of the inverse-dynamics head, averaged over action dimensions and valid
+    steps; pred_action, action (B, T, A) normalised, mask (B, T)."""
+    err = (pred_action - action).pow(2).mean(-1)
+    return _masked_mean(err, mask)
+
+
 def contact_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """BCE(c_hat, c) (Eq. 5); logits, target (B, T)."""
     bce = F.binary_cross_entropy_with_logits(logits, target.to(logits.dtype), reduction="none")

@@ -120,6 +120,7 @@ class FeelWorldModel(nn.Module):
         dropout: float = 0.0,
         residual: bool = False,
         action_conditioning: str = "add",
+        inverse_dynamics: bool = False,
     ):
         super().__init__()
         if attention not in MODES:
@@ -176,7 +177,15 @@ class FeelWorldModel(nn.Module):
             self.contact_head = ContactHead(dim)  # H_c (Eq. 4)
         if self.use_hierarchical:
             self.slip_head = SlipHead(dim, slip_kernel)  # H_s (Eq. 7)
-        # q_{t+1} = a_t in normalised units: q = a * scale + shift (set from dataset stats).
+        # Inverse dynamics (`lambda_idm`): a_t from the observed z_t and the *predicted* z_{t+1}
+        # (token means of the visual latents, and of the tactile ones where the model has them),
+        # so that its loss reaches the dynamics: a prediction that does not depend on a_t cannot
+        # tell the head which action was taken (ContactWorld's and PLDM's IDM term; here on the
+        # predictions, since the encoders are frozen).
+        if inverse_dynamics:
+            idm_in = 2 * (visual_dim + (tactile_dim if self.use_tactile else 0))
+            self.idm_head = nn.Sequential(nn.Linear(idm_in, dim), nn.GELU(), nn.Linear(dim, action_dim))
+        # q_{t+1} from a_t in normalised units: q = a * scale + shift (set from dataset stats).
         self.register_buffer("action_to_state_scale", torch.ones(state_dim))
         self.register_buffer("action_to_state_shift", torch.zeros(state_dim))
 
@@ -228,9 +237,13 @@ class FeelWorldModel(nn.Module):
             pred.contact_logit = self.contact_head(zo.mean(dim=2).detach())  # (B, T)
         return pred
 
-    def teacher_forcing(self, frames: Frames, actions: Tensor, kernels: Kernels = DEFAULT_KERNELS) -> Prediction:
+    def teacher_forcing(
+        self, frames: Frames, actions: Tensor, kernels: Kernels = DEFAULT_KERNELS
+    ) -> Prediction:
         """Ground-truth inputs 0..T-2 with g_t = c_t -> predictions of frames 1..T-1."""
-        return self.step(frames.slice(slice(0, -1)), actions[:, : frames.visual.shape[1] - 1], kernels=kernels)
+        return self.step(
+            frames.slice(slice(0, -1)), actions[:, : frames.visual.shape[1] - 1], kernels=kernels
+        )
 
     # Rollouts
     def _imagined_state(self, state: Tensor, action: Tensor) -> Tensor:
@@ -263,7 +276,9 @@ class FeelWorldModel(nn.Module):
         cache = KVCache.empty(self.depth)
         slip_past = None
         if c > 1:
-            prefix = self.step(context.slice(slice(0, c - 1)), past_actions[:, : c - 1], cache, kernels=kernels)
+            prefix = self.step(
+                context.slice(slice(0, c - 1)), past_actions[:, : c - 1], cache, kernels=kernels
+            )
             if prefix.z_tactile is not None and self.slip_kernel > 1:
                 slip_past = prefix.z_tactile[:, -(self.slip_kernel - 1) :]
         return ContextState(cache=cache.share(), slip_past=slip_past, last=context.slice(slice(c - 1, c)))
@@ -322,7 +337,9 @@ class FeelWorldModel(nn.Module):
         """
         noise = _Noise(noise_std, generator)
         context = replace(context, visual=noise(context.visual), tactile=noise(context.tactile))
-        return self.imagine(self.prepare_context(context, past_actions, kernels), plan, noise=noise, kernels=kernels)
+        return self.imagine(
+            self.prepare_context(context, past_actions, kernels), plan, noise=noise, kernels=kernels
+        )
 
     def rollout_reference(
         self, context: Frames, past_actions: Tensor, plan: Tensor, kernels: Kernels = DEFAULT_KERNELS
@@ -383,6 +400,11 @@ class FeelWorldModel(nn.Module):
         total = L.combine(tf_terms, weights)  # L_tf (Eq. 10)
         terms = {f"tf_{name}": value for name, value in tf_terms.items()}
         terms["tf"] = total
+        if hasattr(self, "idm_head") and weights.get("idm", 0.0) > 0:
+            terms["idm"] = L.inverse_dynamics_loss(
+                self.inverse_dynamics(frames, tf), actions[:, : w - 1], tf_valid
+            )
+            total = total + weights["idm"] * terms["idm"]
         rollout_steps = w - n_context
         if rollout_steps > 0 and weights.get("rollout", 0.0) > 0:
             roll = self.rollout(
@@ -402,6 +424,14 @@ class FeelWorldModel(nn.Module):
             terms["rollout"] = L.combine(roll_terms, weights)
             total = total + weights["rollout"] * terms["rollout"]
         return total, terms
+
+    def inverse_dynamics(self, frames: Frames, pred: Prediction) -> Tensor:
+        """a_hat_t (B, T, A) from frames 0..T-1 and the predictions of frames 1..T."""
+        t = pred.visual.shape[1]
+        parts = [frames.visual[:, :t].mean(2), pred.visual.mean(2)]
+        if self.use_tactile and pred.tactile is not None and frames.tactile is not None:
+            parts += [frames.tactile[:, :t].mean(2), pred.tactile.mean(2)]
+        return self.idm_head(torch.cat(parts, dim=-1))
 
     def _terms(
         self,
