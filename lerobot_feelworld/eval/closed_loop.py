@@ -128,7 +128,12 @@ class Recipe:
     train_steps: int = 400
     batch_size: int = 8
     n_context: int = 9
-    rollout_steps: int = 4
+    # R = H: the rollout loss covers as many steps as the planner imagines (cem_horizon 6).
+    rollout_steps: int = 6
+    # `--policy.action_conditioning` ("add": c_t on the input tokens; "adaln": AdaLN-zero in every
+    # block) and `--policy.lambda_idm` (the inverse-dynamics loss; 0 = off) of every training.
+    action_conditioning: str = "add"
+    lambda_idm: float = 0.0
     eval_episodes: int = 20
     episode_length: int = 50  # control steps per closed-loop episode, as in the paper
     cem_samples: int = 400  # the paper's planner: N 400, K 8, I 8, H 6
@@ -424,6 +429,7 @@ class Pipeline:
         if r.visual_pool_grid:
             argv.append(f"--policy.visual_pool_grid={r.visual_pool_grid}")
         argv.append(f"--policy.predict_residual={str(r.predict_residual).lower()}")
+        argv += [f"--policy.action_conditioning={r.action_conditioning}", f"--policy.lambda_idm={r.lambda_idm}"]
         return argv
 
     def ranking_argv(self, tmp: Path) -> list:
@@ -432,7 +438,7 @@ class Pipeline:
             sys.executable, "-m", "lerobot_feelworld.eval.ranking", "--policy-path", self.ckpt("full"),
             "--task", self.task, "--seeds", f"{r.eval_seed}:{r.eval_seed + r.probe_seeds}",
             "--steps", r.probe_steps, "--candidates", r.probe_candidates, "--top-k", r.probe_top_k,
-            "--out", tmp / "report.json",
+            "--goal-schedule", r.goal_schedule, "--out", tmp / "report.json",
         ]  # fmt: skip
 
     def offline_argv(self, tmp: Path) -> list:

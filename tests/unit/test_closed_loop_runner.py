@@ -77,13 +77,15 @@ def test_eval_commands_planner_checkpoint_cost_and_seeds(tmp_path):
 
 
 def test_ranking_stage_and_gates_reach_their_commands(tmp_path):
-    pipe = _pipe(tmp_path, eval_seed=900, probe_seeds=3, probe_steps="4,9", probe_candidates=12, probe_top_k=3)
+    pipe = _pipe(tmp_path, eval_seed=900, probe_seeds=3, probe_steps="4,9", probe_candidates=12, probe_top_k=3,
+                 goal_schedule="every:5")  # fmt: skip
     argv = [str(a) for a in pipe.ranking_argv(tmp_path / "ranking.tmp")]
     assert argv[:3] == [sys.executable, "-m", "lerobot_feelworld.eval.ranking"]
     opt = dict(zip(argv[3::2], argv[4::2], strict=True))
     assert opt["--policy-path"] == str(pipe.ckpt("full")) and opt["--seeds"] == "900:903"
     assert opt["--steps"] == "4,9" and opt["--candidates"] == "12" and opt["--top-k"] == "3"
     assert opt["--out"] == str(tmp_path / "ranking.tmp" / "report.json")
+    assert opt["--goal-schedule"] == "every:5"  # the planner's own subgoals
     off = [str(a) for a in pipe.offline_argv(tmp_path / "offline.tmp")]
     assert "--gates" in off
     assert off[off.index("--ranking-report") + 1] == f"full={tmp_path / 'ranking' / 'report.json'}"
@@ -285,3 +287,12 @@ def test_an_unknown_visual_objective_is_refused_before_any_stage_runs(tmp_path, 
     assert not ran and not out.exists()
     CL.main(["--task", "chip", "--out", str(out), "--recipe", "smoke", "--visual-objective", "sigreg"])
     assert len(ran) == 1 and ran[0].r.visual_objective == "sigreg"
+
+
+def test_conditioning_idm_and_rollout_length_reach_every_training(tmp_path):
+    assert CL.RECIPES["cpu"].rollout_steps == CL.RECIPES["cpu"].cem_horizon  # R = H
+    pipe = _pipe(tmp_path, action_conditioning="adaln", lambda_idm=0.3, rollout_steps=3)
+    for a in CL.ABLATIONS:
+        f = _flags(pipe.train_argv(a, tmp_path / a))
+        assert f["--policy.action_conditioning"] == "adaln" and f["--policy.lambda_idm"] == "0.3"
+        assert f["--policy.rollout_steps"] == "3"
