@@ -171,6 +171,10 @@ class FeelWorldConfig(PreTrainedConfig):
     # of the per-step change bound `action_max_delta` of each dimension (what one control step
     # can do), so that sigma_0 = 1 spreads the candidates over one step's reach.
     cem_init_std_unit: str = "normalised"
+    # Colour of the CEM's sampling noise along the horizon (`cem.colored_noise_matrix`, iCEM):
+    # 0 = white (Algorithm 1), 2 = close to a random walk (smooth, correlated steps). Not measured
+    # in closed loop yet: the default stays the paper's.
+    cem_noise_beta: float = 0.0
     # The executed sequence: "best", the lowest-cost candidate seen (Algorithm 1), or "mean", the
     # final Gaussian's mean (the elites' average: smoother, what TD-MPC and DINO-WM execute).
     cem_return: str = "best"
@@ -331,6 +335,8 @@ class FeelWorldConfig(PreTrainedConfig):
             )
         if self.n_context < 1:
             raise ValueError(f"n_context must be >= 1, got {self.n_context}")
+        if not 0 <= self.cem_noise_beta <= 4:
+            raise ValueError(f"cem_noise_beta must be in [0, 4], got {self.cem_noise_beta}")
         if self.lambda_idm < 0:
             raise ValueError(f"lambda_idm must be >= 0, got {self.lambda_idm}")
         if self.rollout_steps < 0:

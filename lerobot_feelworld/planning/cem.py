@@ -15,7 +15,23 @@ from torch import Tensor
 
 from lerobot_feelworld.planning.action_space import JointSpace, clip_sequences
 
-__all__ = ["CEMResult", "cem", "clip_sequences"]
+__all__ = ["CEMResult", "cem", "clip_sequences", "colored_noise_matrix"]
+
+
+def colored_noise_matrix(horizon: int, beta: float) -> Tensor:
+    """M (H, H) such that white @ M.T is noise with power spectrum 1 / f^beta along the horizon
+    and unit variance at every step (iCEM's coloured noise, Pinneri et al. 2020): beta 0 is the
+    identity (white), beta 2 is close to a random walk, correlated from step to step. A circulant
+    filter of the real FFT, so every step has the same variance."""
+    if beta == 0 or horizon < 2:
+        return torch.eye(horizon, dtype=torch.float64)
+    freqs = torch.fft.rfftfreq(horizon, dtype=torch.float64)
+    freqs[0] = freqs[1]  # the mean component weighted as the lowest frequency
+    gain = freqs.pow(-beta / 2)
+    eye = torch.eye(horizon, dtype=torch.float64)
+    m = torch.fft.irfft(torch.fft.rfft(eye, dim=0) * gain[:, None], n=horizon, dim=0)  # columns: responses
+    return m / m.pow(2).sum(dim=1, keepdim=True).sqrt()
+
 
 # objective(actions (B, N, H, A)) -> costs (B, N), or (costs, {name: (B, N)}) for diagnostics.
 Objective = Callable[[Tensor], Tensor | tuple[Tensor, dict[str, Tensor]]]
@@ -56,6 +72,7 @@ def cem(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float32,
     space=None,
+    noise_beta: float = 0.0,
 ) -> CEMResult:
     """Minimise `objective` over action sequences.
 
@@ -71,6 +88,9 @@ def cem(
 
     Candidates with a non-finite cost are never elites; if every candidate of a problem has a
     non-finite cost, a ValueError is raised rather than returning an arbitrary sequence.
+
+    `noise_beta` > 0 draws the noise coloured along the horizon (`colored_noise_matrix`): the
+    same marginal std, steps correlated (smoother sequences); 0 is white, as Algorithm 1.
     """
     if not 1 <= elites <= samples:
         raise ValueError(f"elites must be in [1, samples={samples}], got {elites}")
@@ -88,8 +108,11 @@ def cem(
     best_cost = torch.full((batch,), float("inf"), device=device, dtype=dtype)
     history: list[dict[str, Tensor]] = []
     rows = torch.arange(batch, device=device)
+    colour = None if noise_beta == 0 else colored_noise_matrix(horizon, noise_beta).to(device, dtype)
     for _ in range(iterations):
         noise = torch.randn((batch, samples, *shape[1:]), generator=generator, device=device, dtype=dtype)
+        if colour is not None:  # (B, N, H, D): mix the steps of each sequence
+            noise = torch.einsum("ts,bnsd->bntd", colour, noise)
         z = space.clip(mean.unsqueeze(1) + std.unsqueeze(1) * noise)  # (B, N, H, D)
         cand = space.to_command(z)  # (B, N, H, A)
         out = objective(cand)
@@ -116,7 +139,9 @@ def cem(
         for name, value in info.items():
             record[name] = value[rows, elite_idx[:, 0]]
         history.append(record)
-    mean_command = mean if isinstance(space, JointSpace) else space.to_command(space.clip(mean.unsqueeze(1)))[:, 0]
+    mean_command = (
+        mean if isinstance(space, JointSpace) else space.to_command(space.clip(mean.unsqueeze(1)))[:, 0]
+    )
     return CEMResult(
         best=best_command, best_cost=best_cost, mean=mean_command, std=std, history=history,
         best_variables=best, mean_variables=mean,

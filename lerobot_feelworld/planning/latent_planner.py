@@ -10,7 +10,7 @@ V-JEPA 2-AC do; it gives the same plan and serves as the speed baseline.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from functools import partial
 
 import torch
@@ -36,10 +36,20 @@ class PlannerSettings:
     w_slip: float
     gate_threshold: float
     tactile_before_contact: str = "zero"
+    cem_noise_beta: float = 0.0
 
     @classmethod
     def from_config(cls, config) -> PlannerSettings:
-        return cls(**{f.name: getattr(config, f.name) for f in fields(cls)})
+        """By name; a field with a default may be missing from `config` (a protocol that does
+        not set it) and then takes the default."""
+        return cls(
+            **{
+                f.name: getattr(config, f.name)
+                if f.default is MISSING
+                else getattr(config, f.name, f.default)
+                for f in fields(cls)
+            }
+        )
 
 
 @torch.inference_mode()
@@ -107,4 +117,5 @@ def plan(
         device=context.visual.device,
         dtype=context.visual.dtype,
         space=space,
+        noise_beta=settings.cem_noise_beta,
     )
