@@ -118,27 +118,24 @@ class TwinSim:
         return d.site_xpos[self.tcp_site].copy(), d.site_xmat[self.tcp_site].reshape(3, 3).copy()
 
     def ik(self, pos: np.ndarray, rot: np.ndarray = TOOL_DOWN, q0: np.ndarray | None = None, iters: int = 60):
-        """Joint angles putting the tool point at `pos` with orientation `rot` (damped least squares)."""
-        mj, m, d = self._mj, self.model, self._ik_data
-        low = np.asarray(self.safety.limits.low[:N_ARM])
-        high = np.asarray(self.safety.limits.high[:N_ARM])
+        """Joint angles putting the tool point at `pos` with orientation `rot`: the pure
+        kinematics module's damped least squares (`lerobot_feelworld.kinematics.ik`, the vendor
+        URDF's chain, no MuJoCo world), within this twin's joint limits, from `q0` (default: the
+        measured joints). The planner's tool space and the real arm use the same code."""
+        import torch
+
+        from lerobot_feelworld import kinematics
+
         q = np.array(self.data.qpos[self.arm_qadr] if q0 is None else q0, dtype=np.float64)
-        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-        for _ in range(iters):
-            d.qpos[self.arm_qadr] = q
-            mj.mj_kinematics(m, d)
-            mj.mj_comPos(m, d)
-            p, R = d.site_xpos[self.tcp_site], d.site_xmat[self.tcp_site].reshape(3, 3)
-            e_pos = pos - p
-            e_rot = 0.5 * sum(np.cross(R[:, i], rot[:, i]) for i in range(3))
-            err = np.concatenate([e_pos, e_rot])
-            if np.linalg.norm(e_pos) < 1e-5 and np.linalg.norm(e_rot) < 1e-4:
-                break
-            mj.mj_jacSite(m, d, jp, jr, self.tcp_site)
-            J = np.vstack([jp[:, self.arm_dof], jr[:, self.arm_dof]])
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), err)
-            q = np.clip(q + np.clip(dq, -0.3, 0.3), low, high)
-        return q
+        out = kinematics.ik(
+            torch.as_tensor(np.asarray(pos, dtype=np.float64)),
+            torch.as_tensor(np.asarray(rot, dtype=np.float64)),
+            torch.as_tensor(q),
+            iters=iters,
+            low=tuple(self.safety.limits.low[:N_ARM]),
+            high=tuple(self.safety.limits.high[:N_ARM]),
+        )
+        return out.numpy()
 
     # ---------------------------------------------------------------- stepping
     def _apply(self, cmd: np.ndarray) -> None:

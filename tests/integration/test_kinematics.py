@@ -67,6 +67,18 @@ def test_ik_reaches_a_reachable_target_within_a_tenth_of_a_millimetre(sim):
         np.testing.assert_allclose(_twin_tcp(sim, q[i].numpy())[0], p[i].numpy(), atol=1e-4)
 
 
+def test_the_twins_ik_is_the_pure_module(sim):
+    """The twin (its experts, play, exploration) solves its IK with the pure module the planner's
+    tool space and the real arm use, within the twin's own joint limits."""
+    q0 = np.asarray(sim.command[:6], dtype=np.float64)
+    p, r = K.forward(torch.from_numpy(q0 + 0.1))
+    got = sim.ik(p.numpy(), r.numpy(), q0=q0)
+    low, high = (tuple(v[:6]) for v in (sim.safety.limits.low, sim.safety.limits.high))
+    want = K.ik(p, r, torch.from_numpy(q0), low=low, high=high).numpy()
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(_twin_tcp(sim, got)[0], p.numpy(), atol=1e-4)
+
+
 def test_ik_holds_the_joint_limits():
     q0 = torch.tensor(READY_Q)
     p, r = K.forward(q0)
