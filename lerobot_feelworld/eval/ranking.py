@@ -162,14 +162,12 @@ def probe_state(
         row["predicted_spread"] / row["true_spread"] if row["true_spread"] > 0 else float("nan")
     )
     if goal_state is not None:
-        progress, _ = planning_cost(
-            truth_pred.privileged[None].unsqueeze(-2), goal_state.view(1, -1), mode="visual_only"
-        )
-        p = progress[0].numpy()
+        p = privileged_progress(truth_pred, goal_state)
         row["true_vs_progress"] = spearman(t, p)
         row["model_vs_progress"] = spearman(m, p)
         # The visual term alone (D_v of Eq. 15): what the gated tactile and slip terms add or take.
         row["true_visual_vs_progress"] = spearman(true_parts["visual"][0].numpy(), p)
+    row.update(before_contact_rows(policy, world, twin, pred, truth_pred, goal, settings, goal_state, m, t))
     if pred.contact_logit is not None:
         gate = torch.sigmoid(pred.contact_logit.float()) >= settings.gate_threshold
         truth = truth_pred.contact >= 0.5
@@ -177,6 +175,50 @@ def probe_state(
         row["model_gate_on"] = float(gate.float().mean())
         row["true_contact"] = float(truth.float().mean())
     return row
+
+
+def privileged_progress(truth_pred, goal_state: Tensor) -> np.ndarray:
+    """Each candidate's task progress toward the goal's privileged state (N,): the oracle's
+    state cost of its true imagined states (lower is closer)."""
+    progress, _ = planning_cost(
+        truth_pred.privileged[None].unsqueeze(-2), goal_state.view(1, -1), mode="visual_only"
+    )
+    return progress[0].numpy()
+
+
+def before_contact_rows(policy, world, twin, pred, truth_pred, goal, settings, goal_state, m, t) -> dict:
+    """The contact-aware cost under each `tactile_before_contact` mode ("zero": Eq. 15; "free_pad"
+    where the checkpoint measured an untouched pad): the model's Spearman against the true cost
+    and, with `goal_state`, the true and the model's cost against task progress, as
+    `before_contact_<mode>` entries; `m`, `t` are the costs already computed in `settings`' mode."""
+    from dataclasses import replace
+
+    from lerobot_feelworld.planning.costs import BEFORE_CONTACT
+
+    if settings.planner_cost != "contact_aware":
+        return {}
+    progress = None if goal_state is None else privileged_progress(truth_pred, goal_state)
+    out = {}
+    saved = world.free_tactile
+    try:
+        for mode in BEFORE_CONTACT:
+            if mode == "free_pad" and not float(policy.free_pad_frames):
+                continue
+            if mode == settings.tactile_before_contact:
+                mc, tc = m, t
+            else:
+                world.free_tactile = policy.free_pad_tactile if mode == "free_pad" else saved
+                other = replace(settings, tactile_before_contact=mode)
+                mc = world.cost(pred, 1, goal, other)[0][0].numpy()
+                tc = twin.cost(truth_pred, 1, goal, other)[0][0].numpy()
+            entry = {"spearman": spearman(mc, tc)}
+            if progress is not None:
+                entry["true_vs_progress"] = spearman(tc, progress)
+                entry["model_vs_progress"] = spearman(mc, progress)
+            out[f"before_contact_{mode}"] = entry
+    finally:
+        world.free_tactile = saved
+    return out
 
 
 def _expert_observations(env, pre, seed: int, steps: int) -> list[tuple[dict, np.ndarray]]:

@@ -89,7 +89,9 @@ def test_probe_ranks_the_true_total_and_its_visual_term_against_progress(monkeyp
     n = 6
     cand, context, past = R.draw_candidates(pol, n, torch.Generator().manual_seed(0))
     visual = torch.arange(n, dtype=torch.float32)[None]  # ranks as the progress does
-    total = visual + 3.0 * torch.arange(n - 1, -1, -1, dtype=torch.float32)[None]  # the tactile term reverses it
+    total = (
+        visual + 3.0 * torch.arange(n - 1, -1, -1, dtype=torch.float32)[None]
+    )  # the tactile term reverses it
 
     class FakeTwin:
         def __init__(self, *a, **k):
@@ -108,7 +110,12 @@ def test_probe_ranks_the_true_total_and_its_visual_term_against_progress(monkeyp
             )
 
         def cost(self, pred, r, goal, settings):
-            return total, {"visual": visual, "tactile": total - visual, "slip": 0 * visual, "gate": 0 * visual}
+            return total, {
+                "visual": visual,
+                "tactile": total - visual,
+                "slip": 0 * visual,
+                "gate": 0 * visual,
+            }
 
     monkeypatch.setattr(O, "LatentTwinOracle", FakeTwin)
     row = R.probe_state(
@@ -201,3 +208,53 @@ def test_goal_ahead_is_the_experts_observation_k_steps_after_the_probed_state(mo
         assert torch.equal(visual, want[t][0]), t
         assert torch.equal(state, want[t][1]), t
     assert not torch.equal(seen[0][1], seen[1][1])
+
+
+def test_the_probe_reports_both_before_contact_modes(monkeypatch):
+    """With a checkpoint that measured an untouched pad, the contact-aware cost is ranked under
+    `tactile_before_contact` zero (Eq. 15) and free_pad, whichever the planner uses; without one,
+    only zero."""
+    from types import SimpleNamespace
+
+    from lerobot_feelworld.eval import oracle as O
+
+    pol = _observed_policy()
+    assert pol.config.planner_cost == "contact_aware"
+    n = 6
+    cand, context, past = R.draw_candidates(pol, n, torch.Generator().manual_seed(0))
+    forward = torch.arange(n, dtype=torch.float32)[None]  # ranks as the progress does
+    backward = forward.flip(-1)
+    seen_free = []
+
+    class FakeTwin:
+        def __init__(self, world, *a, **k):
+            self.world = world
+
+        def prepare_context(self, context, past):
+            return None
+
+        def imagine(self, snap, plan):
+            priv = torch.arange(n, dtype=torch.float32).view(n, 1, 1).expand(n, plan.shape[1], O.STATE_DIM)
+            return SimpleNamespace(
+                privileged=priv.contiguous(), contact=torch.zeros(n, plan.shape[1]),
+                visual=torch.randn(n, plan.shape[1], 2, 4),
+            )  # fmt: skip
+
+        def cost(self, pred, r, goal, settings):
+            seen_free.append((settings.tactile_before_contact, self.world.free_tactile))
+            total = forward if settings.tactile_before_contact == "free_pad" else backward
+            return total, {"visual": forward}
+
+    monkeypatch.setattr(O, "LatentTwinOracle", FakeTwin)
+    goal = torch.zeros(O.STATE_DIM)
+    row = R.probe_state(pol, None, None, cand, context, past, pol.planner_settings(), 2, goal_state=goal)
+    assert set(k for k in row if k.startswith("before_contact_")) == {"before_contact_zero"}
+    pol.free_pad_frames.fill_(10)
+    pol.free_pad_tactile.fill_(0.25)
+    row = R.probe_state(pol, None, None, cand, context, past, pol.planner_settings(), 2, goal_state=goal)
+    assert row["before_contact_zero"]["true_vs_progress"] == pytest.approx(-1.0)
+    assert row["before_contact_free_pad"]["true_vs_progress"] == pytest.approx(1.0)
+    assert row["before_contact_zero"]["true_vs_progress"] == pytest.approx(row["true_vs_progress"])
+    free = [f for mode, f in seen_free if mode == "free_pad"]
+    assert free and torch.equal(free[-1], pol.free_pad_tactile)  # the measured pad reached the cost
+    assert pol.world.free_tactile is None  # and was put back
