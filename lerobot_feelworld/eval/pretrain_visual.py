@@ -20,9 +20,19 @@ beside it `feelworld_pretraining.json`: the encoder weights' hash, the dataset, 
 cameras, objective, steps and settings. The policy's `VisionEncoder.fingerprint()` carries that
 record, so latent caches and checkpoints say which pretraining made their encoder.
 
+Objectives (`--objective`):
+
+- `vjepa`: the masked prediction above, on single frames;
+- `sigreg`: an action-free MLP predicts the next frame's pooled latents, plus SIGReg;
+- `lewm`: LeWM's objective (Maes et al. 2026): the encoder trained jointly with an
+  action-conditioned predictor (AdaLN-zero transformer over the pooled latents of 3 frames and
+  their actions), teacher-forced next-embedding MSE + 0.09 SIGReg, no EMA, no stop-gradient
+  (`NextEmbeddingPrediction`). Its windows of 4 consecutive frames stay inside an episode.
+
     feelworld-pretrain-visual --dataset-root DATASET [--repo-id ID] --out DIR
         [--episodes 0:36] [--cameras cam_high,cam_right_wrist] [--preset realtime_cpu]
         [--steps 2000] [--batch-size 64] [--lr 5e-4] [--seed 0]
+        [--objective vjepa|sigreg|lewm] [--sigreg-weight W] [--history 3] [--predictor-depth 2]
 """
 
 from __future__ import annotations
@@ -55,7 +65,9 @@ from lerobot_feelworld.world_model.encoders import (
 
 logger = logging.getLogger(__name__)
 
-OBJECTIVES = ("vjepa", "sigreg")
+OBJECTIVES = ("vjepa", "sigreg", "lewm")
+# The SIGReg weight when none is given: LeWM's lambda = 0.09 for `lewm`, 0.1 for `sigreg`.
+DEFAULT_SIGREG_WEIGHT = {"vjepa": 0.1, "sigreg": 0.1, "lewm": 0.09}
 
 
 @dataclass(frozen=True)
@@ -71,11 +83,18 @@ class PretrainSettings:
     # Side of the target block, as a share of the token grid's side: drawn per batch in [min, max].
     mask_min: float = 0.25
     mask_max: float = 0.75
-    # sigreg: weight of the regulariser, its random directions, and the pooled grid of the
-    # latents it shapes (the policy's visual_pool_grid: the latents the world model reads).
-    sigreg_weight: float = 0.1
+    # sigreg, lewm: weight of the regulariser (None: the objective's, `DEFAULT_SIGREG_WEIGHT`),
+    # its random directions, and the pooled grid of the latents it shapes (the policy's
+    # visual_pool_grid: the latents the world model reads).
+    sigreg_weight: float | None = None
     sigreg_directions: int = 256
     pool_grid: int = 2
+    # lewm: frames of context of the predictor (LeWM's history_size; a window holds history + 1
+    # frames), its AdaLN-zero blocks and their MLP width over the latent width. LeWM has 6 blocks;
+    # 2 here, sized for the 2-core CPU (6 doubles the step time at realtime_cpu, docs/training.md).
+    history: int = 3
+    predictor_depth: int = 2
+    predictor_mlp_ratio: float = 4.0
     seed: int = 0
 
     def __post_init__(self):
@@ -87,6 +106,12 @@ class PretrainSettings:
             raise ValueError(f"ema must be in [0, 1], got {self.ema}")
         if not 0.0 < self.mask_min <= self.mask_max < 1.0:
             raise ValueError(f"need 0 < mask_min <= mask_max < 1, got {self.mask_min}, {self.mask_max}")
+        if self.history < 1 or self.predictor_depth < 1:
+            raise ValueError(
+                f"history and predictor_depth must be >= 1, got {self.history}, {self.predictor_depth}"
+            )
+        if self.sigreg_weight is None:  # resolved once, so the record holds the weight used
+            object.__setattr__(self, "sigreg_weight", DEFAULT_SIGREG_WEIGHT[self.objective])
 
 
 def build_model(arch: dict[str, Any], image_size: int, seed: int):
@@ -207,14 +232,19 @@ def sigreg(z: Tensor, g: torch.Generator, directions: int = 256, knots: int = 17
     return (torch.trapezoid(err * phi, t, dim=-1) * z.shape[0]).mean()
 
 
-def pooled_latents(encoder: nn.Module, pixels: Tensor, grid: int, pool_grid: int) -> Tensor:
+def pooled_tokens(encoder: nn.Module, pixels: Tensor, grid: int, pool_grid: int) -> Tensor:
     """What `VisionEncoder` gives the world model, with gradients: layer-normalised tokens
-    average-pooled to pool_grid x pool_grid -> (B, pool_grid^2 * D), flattened."""
+    average-pooled to pool_grid x pool_grid -> (B, pool_grid^2, D), in `VisionEncoder`'s order."""
     tokens = encode_tokens(encoder, pixels)
     tokens = TF.layer_norm(tokens, tokens.shape[-1:])
     b, _, d = tokens.shape
     pooled = TF.adaptive_avg_pool2d(tokens.transpose(1, 2).reshape(b, d, grid, grid), pool_grid)
-    return pooled.flatten(1)
+    return pooled.flatten(2).transpose(1, 2)
+
+
+def pooled_latents(encoder: nn.Module, pixels: Tensor, grid: int, pool_grid: int) -> Tensor:
+    """`pooled_tokens` flattened channel-major -> (B, D * pool_grid^2) (the `sigreg` objective's)."""
+    return pooled_tokens(encoder, pixels, grid, pool_grid).transpose(1, 2).flatten(1)
 
 
 class NextFramePrediction(nn.Module):
@@ -254,11 +284,148 @@ class NextFramePrediction(nn.Module):
         return copy.deepcopy(self.model)
 
 
+class ActionConditionedPredictor(nn.Module):
+    """LeWM's predictor on the policy's pooled latents: frames' tokens (B, T, P, D) and the
+    frames' actions (B, T, A) -> the next frames' tokens (B, T, P, D), causal in time.
+
+    The blocks are the world model's own `Block` in its `visual` mode with AdaLN-zero
+    (`world_model/dynamics.py`, `--policy.action_conditioning=adaln`): spatial attention among a
+    frame's tokens, causal temporal attention over the last `history` frames (RoPE), an MLP; each
+    sublayer reads norm(x) * (1 + scale) + shift and adds gate * sublayer(...), with shift, scale
+    and gate from the embedding of the frame's action a_t (zero-initialised: an untrained block
+    is the identity, `stream`). As LeWM, only the action conditions (no state), and a linear head
+    reads the final norm."""
+
+    def __init__(
+        self, dim: int, n_tokens: int, action_dim: int, depth: int, heads: int, mlp_ratio: float, history: int
+    ):
+        super().__init__()
+        from lerobot_feelworld.world_model.dynamics import Block
+
+        self.history = history
+        self.pos = nn.Parameter(torch.randn(1, 1, n_tokens, dim) * 0.02)  # which pooled cell
+        # LeWM's action encoder: an MLP embedding of a_t (as `Dynamics.condition`).
+        self.action_embed = nn.Sequential(nn.Linear(action_dim, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.blocks = nn.ModuleList(Block(dim, heads, mlp_ratio, "visual", adaln=True) for _ in range(depth))
+        self.norm_out = nn.LayerNorm(dim)
+        self.head = nn.Linear(dim, dim)
+
+    def stream(self, x: Tensor, actions: Tensor) -> Tensor:
+        """The residual stream through the blocks: x (B, T, P, D), actions (B, T, A) -> (B, T, P, D)."""
+        cond = self.action_embed(actions)  # (B, T, D)
+        for block in self.blocks:
+            x, _ = block(x, None, None, None, 0, self.history, cond=cond)
+        return x
+
+    def forward(self, z: Tensor, actions: Tensor) -> Tensor:
+        """z (B, T, P, D) frames t-T+1 .. t, actions (B, T, A) a_{t-T+1} .. a_t -> (B, T, P, D):
+        position i predicts frame i + 1 from frames <= i and actions <= i."""
+        return self.head(self.norm_out(self.stream(z + self.pos, actions)))
+
+
+class NextEmbeddingPrediction(nn.Module):
+    """LeWM's objective (Maes et al. 2026) on the policy's pooled latents, end to end.
+
+    A window holds history + 1 = 4 consecutive frames of one camera and the actions a_t of its
+    first `history` frames (normalised as the policy normalises them). Every frame is encoded
+    (pooled tokens z, `pooled_tokens`); the action-conditioned predictor, teacher-forced over
+    frames 0 .. history-1 (causal), predicts frames 1 .. history:
+
+        loss = mean ||P(z_{<=i}, a_{<=i}) - z_{i+1}||^2 + sigreg_weight * mean_t SIGReg(z_t)
+
+    with SIGReg on each frame position's latents over the batch (flattened, as `sigreg`
+    the objective's; LeWM's `sigreg(emb.transpose(0, 1))`). No EMA and no stop-gradient: the
+    gradient reaches the encoder through the inputs and the targets; SIGReg keeps the latents
+    from collapsing. The predictor is dropped after: the encoder is what is written."""
+
+    def __init__(self, model, settings: PretrainSettings, action_dim: int):
+        super().__init__()
+        self.model = model
+        self.settings = settings
+        self.grid = model.config.crop_size // model.config.patch_size
+        if self.grid % settings.pool_grid:
+            raise ValueError(f"token grid {self.grid} is not divisible by pool_grid={settings.pool_grid}")
+        c = model.config
+        self.predictor = ActionConditionedPredictor(
+            c.hidden_size,
+            settings.pool_grid**2,
+            action_dim,
+            settings.predictor_depth,
+            c.num_attention_heads,
+            settings.predictor_mlp_ratio,
+            settings.history,
+        )
+        self.terms: list[dict[str, float]] = []
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def trained_parameters(self) -> list[nn.Parameter]:
+        return [*self.model.encoder.parameters(), *self.predictor.parameters()]
+
+    def encode(self, frames: Tensor) -> Tensor:
+        """frames (B, T, 3, H, W) in [0, 1] -> pooled tokens (B, T, P, D), with gradients."""
+        b, t = frames.shape[:2]
+        x = pixel_values(frames.flatten(0, 1), self.model.config.crop_size, self.mean, self.std)
+        z = pooled_tokens(self.model.encoder, x, self.grid, self.settings.pool_grid)
+        return z.view(b, t, *z.shape[1:])
+
+    def prediction_loss(self, z: Tensor, actions: Tensor) -> Tensor:
+        """z (B, history + 1, P, D), actions (B, history, A) -> teacher-forced next-embedding MSE."""
+        h = self.settings.history
+        return (self.predictor(z[:, :h], actions[:, :h]) - z[:, 1:]).pow(2).mean()
+
+    def sigreg_loss(self, z: Tensor, g: torch.Generator) -> Tensor:
+        """SIGReg of each frame position's latents z[:, t] (B, P * D) over the batch, averaged."""
+        flat = z.transpose(2, 3).flatten(2)  # (B, T, D * P), `pooled_latents`' order
+        return torch.stack(
+            [sigreg(flat[:, t], g, self.settings.sigreg_directions) for t in range(z.shape[1])]
+        ).mean()
+
+    def loss_terms(self, frames: Tensor, actions: Tensor, g: torch.Generator) -> dict[str, Tensor]:
+        """frames (B, history + 1, 3, H, W) in [0, 1], actions (B, history, A) normalised."""
+        z = self.encode(frames)
+        return {"prediction": self.prediction_loss(z, actions), "sigreg": self.sigreg_loss(z, g)}
+
+    def loss(self, frames: Tensor, actions: Tensor, g: torch.Generator) -> Tensor:
+        terms = self.loss_terms(frames, actions, g)
+        self.terms.append({k: v.item() for k, v in terms.items()})  # per step, for the record
+        return terms["prediction"] + self.settings.sigreg_weight * terms["sigreg"]
+
+    def after_step(self, step: int) -> None:
+        pass
+
+    def trained_model(self):
+        return copy.deepcopy(self.model)
+
+
 def pretrain(
-    frames: Tensor, pairs: Tensor, arch: dict[str, Any], image_size: int, settings: PretrainSettings
+    frames: Tensor,
+    pairs: Tensor,
+    arch: dict[str, Any],
+    image_size: int,
+    settings: PretrainSettings,
+    windows: Tensor | None = None,
+    window_actions: Tensor | None = None,
+):
+    """`train_objective`'s trained encoder -> (VJEPA2Model, losses per step)."""
+    objective, losses = train_objective(frames, pairs, arch, image_size, settings, windows, window_actions)
+    return objective.trained_model().eval(), losses
+
+
+def train_objective(
+    frames: Tensor,
+    pairs: Tensor,
+    arch: dict[str, Any],
+    image_size: int,
+    settings: PretrainSettings,
+    windows: Tensor | None = None,
+    window_actions: Tensor | None = None,
 ):
     """Pretrain on `frames` (N, 3, H, W) uint8, with `pairs` (P, 2) the indices of (frame t,
-    frame t + 1) of one camera (read by the `sigreg` objective) -> (VJEPA2Model, losses per step)."""
+    frame t + 1) of one camera (read by the `sigreg` objective), and for `lewm` `windows`
+    (W, history + 1) the indices of consecutive frames of one camera within an episode and
+    `window_actions` (W, history, A) their first frames' normalised actions (`lewm_windows`)
+    -> (the trained objective, losses per step)."""
     if len(frames) < 2:
         raise ValueError(f"pretraining needs at least 2 frames, got {len(frames)}")
     model = build_model(arch, image_size, settings.seed)
@@ -273,6 +440,22 @@ def pretrain(
         def batch_loss(g: torch.Generator) -> Tensor:
             idx = torch.randint(len(frames), (min(settings.batch_size, len(frames)),), generator=g)
             return objective.loss(images(idx), g)
+    elif settings.objective == "lewm":
+        n = 0 if windows is None else len(windows)
+        if n < 2 or window_actions is None or window_actions.shape[:2] != (n, settings.history):
+            raise ValueError(
+                f"the lewm objective needs windows of {settings.history + 1} consecutive frames and the "
+                f"actions of their first {settings.history}; got {n} windows"
+                + ("" if window_actions is None else f", actions {tuple(window_actions.shape)}")
+            )
+        with seeded(settings.seed + 1):  # the predictor's initialisation, not the caller's RNG
+            objective = NextEmbeddingPrediction(model, settings, window_actions.shape[-1]).to(device).train()
+        window_actions = window_actions.to(device)
+
+        def batch_loss(g: torch.Generator) -> Tensor:
+            pick = torch.randint(n, (min(settings.batch_size, n),), generator=g)
+            clip = images(windows[pick].flatten()).view(len(pick), windows.shape[1], *frames.shape[1:])
+            return objective.loss(clip, window_actions[pick.to(device)], g)
     else:
         if len(pairs) < 2:
             raise ValueError(f"the sigreg objective needs consecutive frames; got {len(pairs)} pairs")
@@ -292,7 +475,7 @@ def pretrain(
         desc="pretrain visual",
         after_step=objective.after_step,
     )
-    return objective.trained_model().eval(), losses
+    return objective, losses
 
 
 # ---------------------------------------------------------------- data
@@ -366,6 +549,42 @@ def load_frames(
     return torch.cat(out), torch.cat(pairs)
 
 
+def lewm_windows(lengths: list[int], n_views: int, size: int) -> tuple[Tensor, Tensor]:
+    """Every window of `size` consecutive time steps inside one episode, per camera, for frames
+    laid out as `load_frames` lays them (episode by episode, frame t of view v at t * V + v) ->
+    frame indices (W, size) and the windows' time steps (W, size), indices into the episodes'
+    concatenated steps (`load_actions`' rows). Episodes shorter than `size` give none."""
+    frames, steps, offset = [], [], 0
+    for n in lengths:
+        if n >= size:
+            t = offset + torch.arange(n - size + 1).view(-1, 1, 1) + torch.arange(size).view(1, 1, -1)
+            t = t.expand(-1, n_views, -1)  # (starts, V, size)
+            frames.append((t * n_views + torch.arange(n_views).view(1, -1, 1)).flatten(0, 1))
+            steps.append(t.flatten(0, 1))
+        offset += n
+    if not frames:
+        return torch.zeros(0, size, dtype=torch.long), torch.zeros(0, size, dtype=torch.long)
+    return torch.cat(frames), torch.cat(steps)
+
+
+def load_actions(ds, episodes: list[int]) -> Tensor:
+    """The actions of `episodes`' frames, episode by episode (`load_frames`' order), normalised
+    with the dataset's statistics as the policy's MEAN_STD normaliser: (a - mean) / (std + 1e-8)
+    -> (sum of lengths, A) float32."""
+    stats = ds.meta.stats.get(F.ACTION_KEY) if ds.meta.stats else None
+    if stats is None or "mean" not in stats or "std" not in stats:
+        raise ValueError(f"dataset {ds.root} has no '{F.ACTION_KEY}' mean / std in meta/stats.json")
+    mean = torch.as_tensor(stats["mean"], dtype=torch.float32).flatten()
+    std = torch.as_tensor(stats["std"], dtype=torch.float32).flatten()
+    out = []
+    for ep in episodes:
+        meta = ds.meta.episodes[ep]
+        lo, hi = int(meta["dataset_from_index"]), int(meta["dataset_to_index"])
+        a = torch.stack([torch.as_tensor(x, dtype=torch.float32) for x in ds.hf_dataset[lo:hi][F.ACTION_KEY]])
+        out.append((a - mean) / (std + 1e-8))
+    return torch.cat(out)
+
+
 def resolve_arch(preset: str, arch_json: str | None) -> dict[str, Any]:
     from lerobot_feelworld.presets import PRESETS
 
@@ -402,7 +621,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=PretrainSettings.lr)
     p.add_argument("--ema", type=float, default=PretrainSettings.ema, help="EMA momentum at the start (-> 1)")
     p.add_argument(
-        "--sigreg-weight", type=float, default=PretrainSettings.sigreg_weight, help="sigreg: weight of SIGReg"
+        "--sigreg-weight",
+        type=float,
+        help=f"sigreg, lewm: weight of SIGReg (default: {DEFAULT_SIGREG_WEIGHT['sigreg']} for sigreg, "
+        f"LeWM's {DEFAULT_SIGREG_WEIGHT['lewm']} for lewm)",
+    )
+    p.add_argument(
+        "--history",
+        type=int,
+        default=PretrainSettings.history,
+        help="lewm: frames of context of the action-conditioned predictor (windows of history + 1 frames)",
+    )
+    p.add_argument(
+        "--predictor-depth",
+        type=int,
+        default=PretrainSettings.predictor_depth,
+        help="lewm: AdaLN-zero blocks of the predictor (LeWM: 6; default sized for the CPU)",
     )
     p.add_argument(
         "--pool-grid",
@@ -437,6 +671,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ema=args.ema,
         sigreg_weight=args.sigreg_weight,
         pool_grid=args.pool_grid or PRESETS[args.preset]["visual_pool_grid"],
+        history=args.history,
+        predictor_depth=args.predictor_depth,
         seed=args.seed,
     )
     if args.out.exists():
@@ -446,6 +682,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     keys = camera_keys(ds, args.cameras.split(",") if args.cameras else None)
     frames, pairs = load_frames(ds, episodes, keys, image_size)
     frames = frames.to(args.device)
+    windows = window_actions = None
+    if settings.objective == "lewm":
+        lengths = list(D.episode_lengths(ds)[e] for e in episodes)
+        windows, steps = lewm_windows(lengths, len(keys), settings.history + 1)
+        window_actions = load_actions(ds, episodes)[steps[:, : settings.history]]
+        logger.info(
+            "lewm: %d windows of %d frames (none crosses an episode)", len(windows), settings.history + 1
+        )
     logger.info(
         "Pretraining on %d frames (%d episodes, cameras %s) at %d px",
         len(frames),
@@ -454,9 +698,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         image_size,
     )
     t0 = time.perf_counter()
-    model, losses = pretrain(frames, pairs, arch, image_size, settings)
+    objective, losses = train_objective(frames, pairs, arch, image_size, settings, windows, window_actions)
     seconds = time.perf_counter() - t0
-    model = model.cpu()
+    model = objective.trained_model().eval().cpu()
+    terms = getattr(objective, "terms", None)  # lewm: the loss terms of every step
     # Written as `<out>.tmp` and renamed when complete (as the closed-loop stages).
     out = Path(args.out)
     tmp = out.with_name(out.name + ".tmp")
@@ -473,6 +718,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "episodes": episodes,
             "cameras": [F.camera_of(k) for k in keys],
             "frames": len(frames),
+            **({} if windows is None else {"windows": len(windows)}),
         },
         "image_size": image_size,
         "preset": args.preset,
@@ -481,7 +727,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "loss_first_50": sum(losses[:50]) / len(losses[:50]),
         "loss_last_50": sum(losses[-50:]) / len(losses[-50:]),
         "train_seconds": round(seconds, 1),
+        "seconds_per_step": round(seconds / settings.steps, 3),
     }
+    if terms:
+        for name in terms[0]:
+            record[f"{name}_first_50"] = sum(t[name] for t in terms[:50]) / len(terms[:50])
+            record[f"{name}_last_50"] = sum(t[name] for t in terms[-50:]) / len(terms[-50:])
     (tmp / PRETRAINING_RECORD).write_text(json.dumps(record, indent=1))
     tmp.rename(out)
     record["use_with"] = f"--policy.vision_encoder={out} --policy.image_size={image_size}"

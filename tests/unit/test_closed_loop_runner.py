@@ -282,7 +282,7 @@ def test_an_unknown_visual_objective_is_refused_before_any_stage_runs(tmp_path, 
     ran = []
     monkeypatch.setattr(CL.Pipeline, "run", lambda self: ran.append(self))
     out = tmp_path / "run"
-    with pytest.raises(SystemExit, match=r"--visual-objective must be one of vjepa, sigreg, got 'jepa'"):
+    with pytest.raises(SystemExit, match=r"--visual-objective must be one of vjepa, sigreg, lewm, got 'jepa'"):
         CL.main(["--task", "chip", "--out", str(out), "--recipe", "smoke", "--visual-objective", "jepa"])
     assert not ran and not out.exists()
     CL.main(["--task", "chip", "--out", str(out), "--recipe", "smoke", "--visual-objective", "sigreg"])
