@@ -333,8 +333,8 @@ class NextEmbeddingPrediction(nn.Module):
 
         loss = mean ||P(z_{<=i}, a_{<=i}) - z_{i+1}||^2 + sigreg_weight * mean_t SIGReg(z_t)
 
-    with SIGReg on each frame position's latents over the batch (flattened, as `sigreg`
-    the objective's; LeWM's `sigreg(emb.transpose(0, 1))`). No EMA and no stop-gradient: the
+    with SIGReg on each frame position's latents over the batch (flattened, as the `sigreg`
+    objective does; LeWM's `sigreg(emb.transpose(0, 1))`). No EMA and no stop-gradient: the
     gradient reaches the encoder through the inputs and the targets; SIGReg keeps the latents
     from collapsing. The predictor is dropped after: the encoder is what is written."""
 
