@@ -6,8 +6,9 @@ tracked against the scripted expert's run on the same seed, one JSON line per co
     python diagnostics/diag_latent_oracle.py --policy-path CKPT --seed 500000 --out diag.json \\
         [--policy.planner_cost=visual_only] [--policy.cem_return=mean]
 
-The protocol is `twin_oracle`'s default (N 48 / K 8 / I 4 / H 4, every:3 goals with a budget of 4);
-`--policy.<field>=<value>` overrides any config field. Lengths are in cm (tool point, object,
+The protocol is `twin_oracle --policy.cost=latent`'s (`Protocol.latent_knobs()`: N 48 / K 8 / I 4 /
+H 4, every:3 goals, budget 0 = the spacing, cost visual_only); `--policy.<field>=<value>` overrides
+any config field. Lengths are in cm (tool point, object,
 gripper opening).
 
 Seen on the 2-core CPU (chip, 96 px, about 6 min per episode; 2026-12-18):
@@ -26,7 +27,25 @@ Seen on the 2-core CPU (chip, 96 px, about 6 min per episode; 2026-12-18):
 | same | 400001 | success at step 48 | from step 44 |
 | same, `--policy.goal_budget=2` | 400001 | success at step 34 | from step 29 |
 
-The checkpoints below the first row were trained 3 steps on the recipe's dataset only to carry
+Held out (chip seeds 510000-510009; tuned on 500000-500004; `--pixel-tokens 4` on the random
+encoder's raw 4 x 4 checkpoint; 2-core CPU, shared):
+
+| cost | seeds | success | Wilson 95% | commit | s / episode | failures |
+| --- | --- | --- | --- | --- | --- | --- |
+| contact_aware (w 0.1, the checkpoint's) | 510000-510009 | 3/10 | 11-60% | 4c49d7e (working tree) | 113-237 (2 at once) | 3 missed, 4 dropped |
+| visual_only | 500000-500004 (tuning) | 5/5 | 57-100% | 489789d | 111-140 | none |
+| visual_only (the protocol's default now) | 510000-510009 | 9/10 | 60-98% | 489789d | 113-205 (mean 149) | 510004 missed |
+
+Under contact_aware the gripper had closed 0.5-1.3 cm less than the expert's by step 25 (the
+gated tactile term charges only candidates that touch), first contact came at steps 24-34 (none on
+510008), and in the failures the tool was 0.6-1.2 cm above the chip's centre when the opening
+reached it: it held the plate by its top edge and lost it. Under visual_only the lag at step 25
+was 0.2-0.7 cm, contact came at steps 24-26 on every seed, and the tool was within 0.5 cm of the
+chip's centre; the one miss (510004) held the chip at 5.6-6.1 cm, short of the 6.19 cm that
+counts as lifted (the expert's last entry lifts it 3.15 cm, 1.5 mm over the bar). Both runs
+still move the tool 0.4-0.5 cm per step while closing, where the expert holds still.
+
+The checkpoints below the first row of the first table were trained 3 steps on the recipe's dataset only to carry
 their encoders and latent settings: the twin is the dynamics here, the model is never called.
 A budget of 3 acts as 4: the goal advances only at a replan, every `n_action_steps` (2) steps.
 """

@@ -85,14 +85,14 @@ class Protocol:
     # ranks not touching first. Measured on chip with `--pixel-tokens 4` (N 48 / I 4 / H 4,
     # every:3): contact_aware 3/10 on the held-out seeds 510000-510009 (the gripper closed 0.5-1.3
     # cm behind the expert's at step 25, the tool 0.6-1.2 cm above the chip when it closed: 3
-    # missed, 4 dropped); visual_only 5/5 on the tuning seeds 500000-500004 (docs/closed_loop.md).
+    # missed, 4 dropped); visual_only 5/5 on the tuning seeds 500000-500004 and 9/10 on
+    # 510000-510009 (contact at steps 24-26 on every seed; docs/closed_loop.md).
     planner_cost: str = "visual_only"
 
     def latent_knobs(self) -> dict:
         """The knobs a checkpoint's own planner takes for the latent cost, by its config's names:
         all but `STATE_COST_ONLY`, which are in the state cost's units or have no field there
-        (its own `goal_reach`, in visual-latent units, stays the checkpoint's: 0 = the budget
-        alone paces the schedule)."""
+        (the checkpoint keeps its own `goal_reach`, a distance in its visual latents)."""
         return {k: v for k, v in self.__dict__.items() if k not in STATE_COST_ONLY}
 
 

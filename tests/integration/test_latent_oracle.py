@@ -149,6 +149,7 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     import lerobot_policy_feelworld
+    from lerobot_feelworld.configuration_feelworld import FeelWorldConfig
 
     ck = _tiny_checkpoint(tmp_path)
     env_cfg = EnvConfig.get_choice_class("imeta_y1_sim")(
@@ -164,8 +165,11 @@ def test_twin_oracle_with_the_latent_cost_plans_as_feelworld_oracle_does(tmp_pat
     pre, post = make_pre_post_processors(cfg)
     inner = policy.latent.policy
     assert inner.config.cem_samples == 5 and inner.config.goal_budget == 3  # the knobs reached it
-    # the protocol's Eq. 15 mode replaced the checkpoint's; the state cost's goal_reach did not
-    assert inner.config.planner_cost == "visual_only" and inner.config.goal_reach == 0.0
+    # the protocol's Eq. 15 mode replaced the checkpoint's; the state cost's goal_reach (0.25 cm of
+    # the weighted state) did not: the checkpoint keeps its own, in its latents' units
+    own = FeelWorldConfig.from_pretrained(ck)
+    assert own.planner_cost == "contact_aware" and inner.config.planner_cost == "visual_only"
+    assert inner.config.goal_reach == own.goal_reach != O.Protocol.goal_reach
     model_calls = _count_model_imagines(monkeypatch, inner.world)
     vec = make_env(env_cfg, n_envs=1)["imeta_y1_sim"][0]
     steps, got = 4, []
@@ -204,7 +208,7 @@ def test_feelworld_oracle_with_the_latent_cost_writes_its_report(tmp_path):
     assert rep["cost"] == "latent" and rep["n"] == 1 and rep["episodes"][0]["steps"] == 2
     assert rep["protocol"]["cem_samples"] == 4 and rep["protocol"]["policy_path"] == str(ck)
     assert rep["protocol"]["planner_cost"] == "visual_only"  # the protocol's, not the checkpoint's
-    # one replan (2 actions executed) x N 4 x the protocol's H (the checkpoint's is 2)
-    assert rep["episodes"][0]["imagined_steps"] == 4 * O.Protocol.cem_horizon
+    # one replan (2 actions executed) x N 4 x the protocol's I and H (the checkpoint's are 1 and 2)
+    assert rep["episodes"][0]["imagined_steps"] == 4 * O.Protocol.cem_iterations * O.Protocol.cem_horizon
     with pytest.raises(SystemExit, match="needs --policy-path"):
         O.main(["--task", "chip", "--seeds", "500000", "--cost", "latent", "--out", str(out)])
