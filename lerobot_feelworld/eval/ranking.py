@@ -177,6 +177,11 @@ def probe_state(
     return row
 
 
+def _rounded(row: dict) -> dict:
+    """A probed state's row for the log: numbers to 3 decimals, nested entries alike."""
+    return {k: _rounded(v) if isinstance(v, dict) else round(v, 3) for k, v in row.items()}
+
+
 def privileged_progress(truth_pred, goal_state: Tensor) -> np.ndarray:
     """Each candidate's task progress toward the goal's privileged state (N,): the oracle's
     state cost of its true imagined states (lower is closer)."""
@@ -342,7 +347,7 @@ def run(
                     TwinSnapshot.take(env.sim).restore(imag.sim)
                     row = probe_state(policy, pre, imag, cand, context, past, settings, k, goal_state, it)
                     rows.append({"seed": seed, "step": t, **where, **row})
-                    logger.info("seed %d step %d: %s", seed, t, {a: round(b, 3) for a, b in row.items()})
+                    logger.info("seed %d step %d: %s", seed, t, _rounded(row))
                 action = expert.act()
                 policy.record_action(
                     (torch.as_tensor(action, dtype=torch.float32)[None] - policy.action_mean)
@@ -355,13 +360,16 @@ def run(
         env.close()
         imag.close()
 
-    def mean(key):
-        vals = [r[key] for r in rows if key in r and np.isfinite(r[key])]
+    def mean_of(values):
+        vals = [v for v in values if np.isfinite(v)]
         return (
             {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
             if vals
             else None
         )
+
+    def mean(key):
+        return mean_of([r[key] for r in rows if key in r])
 
     return {
         "task": task,
@@ -399,6 +407,14 @@ def run(
                 "spearman_first_iteration",
                 "spearman_last_iteration",
             )
+        },
+        # The contact-aware cost under each tactile_before_contact mode (`before_contact_rows`).
+        "before_contact": {
+            name[len("before_contact_") :]: {
+                key: mean_of([r[name][key] for r in rows if name in r and key in r[name]])
+                for key in ("spearman", "true_vs_progress", "model_vs_progress")
+            }
+            for name in sorted({k for r in rows for k in r if k.startswith("before_contact_")})
         },
         "per_state": rows,
     }

@@ -150,6 +150,10 @@ def test_one_probed_state_in_the_twin():
     for key in ("true_vs_progress", "model_vs_progress"):
         assert np.isnan(row[key]) or -1.0 <= row[key] <= 1.0
     assert "true_vs_progress" in report["overall"] and "true_visual_vs_progress" in report["overall"]
+    # the contact-aware cost under Eq. 15's zero (no free pad measured: no free_pad row)
+    assert pol.config.planner_cost == "contact_aware"
+    assert set(report["before_contact"]) == {"zero"} and "before_contact_zero" in row
+    assert report["before_contact"]["zero"]["spearman"]["mean"] == pytest.approx(row["spearman"], nan_ok=True)
 
 
 @pytest.mark.e2e  # seconds: renders and encodes every candidate's true frames
