@@ -36,6 +36,11 @@ encoder's raw 4 x 4 checkpoint; 2-core CPU, shared):
 | visual_only | 500000-500004 (tuning) | 5/5 | 57-100% | 489789d | 111-140 | none |
 | visual_only (the protocol's default now) | 510000-510009 | 9/10 | 60-98% | 489789d | 113-205 (mean 149) | 510004 missed |
 
+The random `realtime_cpu` ViT's 4 x 4 checkpoint, z-scored (no `--pixel-tokens`), same seeds:
+contact_aware 0/2 (510000-510001, no contact; 4c49d7e); visual_only 9/10 (60-98%; 67fe112,
+113-192 s, mean 138; 510006 missed: lifted, held 5.1-6.0 cm, as 510004 above). So the bar of
+issue 31 (>= 80% with a CPU encoder) is met by this untrained encoder once the cost is visual-only.
+
 Under contact_aware the gripper had closed 0.5-1.3 cm less than the expert's by step 25 (the
 gated tactile term charges only candidates that touch), first contact came at steps 24-34 (none on
 510008), and in the failures the tool was 0.6-1.2 cm above the chip's centre when the opening
