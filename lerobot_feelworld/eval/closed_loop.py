@@ -28,8 +28,9 @@ command succeeds, so a rerun skips every finished stage and redoes an interrupte
                      ablation, the twin as the world model (twin_oracle, the protocol's ceiling), the
                      scripted expert (twin_expert) and random actions (random_actions);
                      `oracle_latent` is the twin as the world model with the full model's latent
-                     cost (its encoders, its Eq. 15, the true contact as the gate: the latents'
-                     ceiling), on the first `oracle_latent_episodes` seeds;
+                     cost (its encoders, the protocol's Eq. 15 mode, visual-only: the latents'
+                     ceiling; contact-aware with the true contact as the gate lifted 0/2 where
+                     visual-only lifted 9/10), on the first `oracle_latent_episodes` seeds;
                      the goal of each episode is the scripted expert's run on its seed
                      (`--goal expert`, the default) or one training demonstration (`--goal demo`);
                      `contact_aware_demo` is the contact-aware planner with its goal schedule taken
@@ -74,7 +75,7 @@ PLANNERS = {
     "visual_only": ("visual_only", "visual_only"),
     "expert": (None, None),
     "oracle": (None, None),
-    "oracle_latent": ("full", "contact_aware"),
+    "oracle_latent": ("full", "visual_only"),  # the protocol's latent cost (Protocol.planner_cost)
     "random": (None, None),
     "contact_aware_demo": ("full", "contact_aware"),
 }

@@ -43,7 +43,7 @@ PLANNER_LABELS = {
     "visual_only": "visual only (V-JEPA 2), visual_only ablation",
     "contact_aware_demo": "contact-aware, full model, goal schedule from a training demonstration (another seed)",
     "oracle": "twin as the world model (twin_oracle, state cost): the protocol's ceiling",
-    "oracle_latent": "twin as the world model, the full model's latent cost (twin_oracle, cost latent): the latents' ceiling",
+    "oracle_latent": "twin as the world model, the full model's latents, visual-only cost (twin_oracle, cost latent, the protocol's Eq. 15 mode): the latents' ceiling",
     "expert": "scripted expert (privileged state)",
     "random": "uniformly random actions",
 }
