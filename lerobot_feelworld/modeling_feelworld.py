@@ -496,6 +496,15 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.visual_step_distance.copy_(mean.to(self.visual_step_distance.dtype))
         self.visual_step_pairs.copy_(total)
 
+    def advance_goal(self, steps: int, budget: int | None = None) -> int:
+        """Move the goal schedule on after `steps` control steps toward its current entry, with
+        the last observed visual latent (by `budget`, default the config's, or by reach,
+        `GoalStore.advance`), as each replan does; returns the entry to plan toward."""
+        cfg = self.config
+        if budget is None:
+            budget = resolve_budget(cfg.goal_budget, cfg.goal_schedule)
+        return self.goal.advance(self.history.frames[-1].visual[:, -1], steps, budget, self.goal_reach)
+
     @property
     def goal_reach(self) -> float:
         """The goal schedule's reach distance (`goal_reach`; -1 = `REACH_FRACTION` of the data's
@@ -750,9 +759,7 @@ class FeelWorldPolicy(PreTrainedPolicy):
         self.observe(batch)
         cfg = self.config
         if not first:  # the control steps spent toward the current goal entry since the last replan
-            steps = self._observed - self._observed_at_plan
-            budget = resolve_budget(cfg.goal_budget, cfg.goal_schedule)
-            self.goal.advance(self.history.frames[-1].visual[:, -1], steps, budget, self.goal_reach)
+            self.advance_goal(self._observed - self._observed_at_plan)
         self._observed_at_plan = self._observed
         context, past_actions = self.history.context()
         result = self.plan(context, past_actions, last_action=self.history.last_action)

@@ -60,14 +60,6 @@ def candidate_spread(visual: Tensor) -> float:
     return float(visual.float().std(dim=0, unbiased=False).mean())
 
 
-def _goal_reach(policy) -> float:
-    """The reach distance the policy's own schedule advances by (`policy.goal_reach`, which
-    resolves `goal_reach=-1` from the data), or the config's where the policy has no such
-    property."""
-    reach = getattr(type(policy), "goal_reach", None)
-    return policy.goal_reach if isinstance(reach, property) else policy.config.goal_reach
-
-
 class _RecordingWorld:
     """The policy's world model as the planner sees it, keeping every candidate it imagines."""
 
@@ -319,12 +311,7 @@ def run(
                 policy.observe(env_batch(obs, pre))
                 if frames is not None and t > 0 and t % cfg.n_action_steps == 0:
                     # A replan step: the schedule moves on as the planner's does (`predict_action_chunk`).
-                    policy.goal.advance(
-                        policy.history.frames[-1].visual[:, -1],
-                        cfg.n_action_steps,
-                        budget,
-                        _goal_reach(policy),
-                    )
+                    policy.advance_goal(cfg.n_action_steps, budget)
                 where = {}
                 if t in steps_at and ahead is not None:
                     if not np.array_equal(ahead[t][1], privileged(env.sim)):

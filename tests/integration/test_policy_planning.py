@@ -63,8 +63,10 @@ class CEMSpy:
 
 
 def _pose_in_action_units(state_norm: torch.Tensor) -> torch.Tensor:
-    """Normalised state -> the action that holds it, in normalised action units (by hand)."""
-    return (state_norm * Q_STD + Q_MEAN - A_MEAN) / A_STD
+    """Normalised state -> the action that holds it, in normalised action units (by hand): the
+    state plus the data's mean offset E[a] - E[q], a = q - Q_MEAN + A_MEAN (the imagined
+    proprioception's inverse)."""
+    return state_norm * Q_STD / A_STD
 
 
 # Where the search starts
