@@ -164,7 +164,9 @@ def test_free_pad_charges_ungated_steps_the_untouched_pads_distance_by_hand():
     # visual-only and naive are unchanged by it
     for mode in ("visual_only", "naive"):
         a, _ = planning_cost(visual, goal_v, **{**kw, "mode": mode})
-        b, _ = planning_cost(visual, goal_v, **{**kw, "mode": mode}, before_contact="free_pad", free_tactile=free)
+        b, _ = planning_cost(
+            visual, goal_v, **{**kw, "mode": mode}, before_contact="free_pad", free_tactile=free
+        )
         torch.testing.assert_close(a, b)
     with pytest.raises(ValueError, match="untouched"):
         planning_cost(visual, goal_v, **kw, before_contact="free_pad")
@@ -203,3 +205,21 @@ def test_training_measures_the_free_pad_and_the_policy_plans_with_it(monkeypatch
     unmeasured.set_goal(observation(one, 4))
     with pytest.raises(ValueError, match="no frame without contact"):
         unmeasured.select_action(observation(one, 0))
+
+
+def test_the_best_variables_are_the_best_commands_variables_even_when_an_earlier_iteration_won():
+    """best_variables (what a warm start shifts) belong to the returned best sequence, not to the
+    last iteration's elite, when an earlier iteration found the lowest cost."""
+    from lerobot_feelworld.planning.cem import cem
+
+    g = torch.Generator().manual_seed(3)
+    calls = []
+
+    def objective(cand):  # the first iteration is the best by construction
+        calls.append(1)
+        return torch.rand(cand.shape[:2], generator=g) + (0.0 if len(calls) == 1 else 10.0)
+
+    res = cem(objective, batch=2, horizon=3, action_dim=2, samples=16, elites=4, iterations=4,
+              init_std=1.0, generator=torch.Generator().manual_seed(0))  # fmt: skip
+    assert torch.equal(res.best_variables, res.best)  # joint space: the variables are the commands
+    assert float(res.best_cost.max()) < 1.0  # from the first iteration
