@@ -223,3 +223,11 @@ def test_the_best_variables_are_the_best_commands_variables_even_when_an_earlier
               init_std=1.0, generator=torch.Generator().manual_seed(0))  # fmt: skip
     assert torch.equal(res.best_variables, res.best)  # joint space: the variables are the commands
     assert float(res.best_cost.max()) < 1.0  # from the first iteration
+
+
+def test_the_refitted_std_is_floored_at_min_std():
+    from lerobot_feelworld.planning.cem import cem
+
+    res = cem(lambda cand: cand.pow(2).sum((-1, -2)), batch=1, horizon=2, action_dim=3, samples=32, elites=4,
+              iterations=2, init_std=1e-6, min_std=0.5, generator=torch.Generator().manual_seed(0))  # fmt: skip
+    assert torch.allclose(res.std, torch.full_like(res.std, 0.5))  # the elites' own spread is ~1e-6
