@@ -183,7 +183,8 @@ class FeelWorldConfig(PreTrainedConfig):
     # "auto" = "last_action"; "last_action" = the last executed command (the current state before
     # the first one, if sizes match; else the dataset's mean action), as the twin oracle centres
     # it: while the gripper squeezes, the measured opening is about 6 mm wider than the command,
-    # so a plan centred on the measured state lets go; "state" = the robot's measured state q_t;
+    # so a plan centred on the measured state lets go; "state" = the action that holds the
+    # robot's measured state q_t (q_t plus the data's mean offset E[a] - E[q], `state_as_action`);
     # "dataset_mean" = the normalised zero, i.e. the dataset's mean action. Tool space always
     # counts its displacements from the last command (the state before the first one).
     cem_init_mean: str = "auto"
@@ -378,7 +379,9 @@ class FeelWorldConfig(PreTrainedConfig):
                 f"cem_init_std_unit must be one of {CEM_STD_UNITS}, got {self.cem_init_std_unit!r}"
             )
         if self.goal_reach < 0 and self.goal_reach != -1:
-            raise ValueError(f"goal_reach must be >= 0 (a distance) or -1 (from the data), got {self.goal_reach}")
+            raise ValueError(
+                f"goal_reach must be >= 0 (a distance) or -1 (from the data), got {self.goal_reach}"
+            )
         if self.action_max_delta_source not in MAX_DELTA_SOURCES:
             raise ValueError(
                 f"action_max_delta_source must be one of {MAX_DELTA_SOURCES}, got {self.action_max_delta_source!r}"
